@@ -1,0 +1,33 @@
+# Set-up-and-go targets for a fresh machine (see README). All are idempotent.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.revqom-installed
+
+.PHONY: setup test demo bench clean-venv
+
+setup: $(STAMP)
+
+# Reinstalls when the package metadata changes. open3d (pulled by opencoodx) needs the
+# Debian package libusb-1.0-0 to import: installed here when running as root.
+$(STAMP): pyproject.toml setup.py
+	@if [ "$$(id -u)" = "0" ] && ! dpkg -s libusb-1.0-0 >/dev/null 2>&1; then \
+		echo "installing Debian package libusb-1.0-0"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0; \
+	fi
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[opencoodx,dev]"
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+demo: $(STAMP)
+	$(PY) tools/benchmark_codec.py
+
+bench: $(STAMP)
+	$(PY) tools/benchmark_codec.py --json results/benchmark_codec.json
+
+clean-venv:
+	rm -rf $(VENV)
