@@ -164,11 +164,14 @@ class ReVQomCodec(nn.Module):
     @torch.no_grad()
     def compress(self, features: torch.Tensor) -> list[bytes]:
         """One wire message per agent: [N, C, H, W] -> N byte strings (format v1)."""
-        indices = self.encode(features).cpu().numpy()
+        return self.messages_from_indices(self.encode(features))
+
+    def messages_from_indices(self, indices: torch.Tensor) -> list[bytes]:
+        """Serialize [N, n_q, H, W] codes made by this codec: one message per agent."""
         fingerprint = self.fingerprint()
         return [
             encode_message(Message(self.quantizer.codebook_size, self.reduced_channels, fingerprint, agent))
-            for agent in indices
+            for agent in indices.cpu().numpy()
         ]
 
     def parse(self, data: bytes) -> Message:

@@ -1,0 +1,148 @@
+"""Checkpoints: OpenCOOD-compatible ``net_epochN.pth`` files, loaded safely and strictly."""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+CHECKPOINT_PATTERN = re.compile(r"net_epoch(\d+)\.pth$")
+TRAIN_STATE_NAME = "train_state_epoch{epoch}.pth"
+CODEC_KEY_MARKERS = ("naive_compressor.codec.", "revqom_slots.")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable, or does not fit the model."""
+
+
+@dataclass
+class InitReport:
+    """How a baseline checkpoint fitted a (compressed) model.
+
+    Attributes:
+        loaded: keys copied from the checkpoint.
+        new: model keys the checkpoint lacks (the codec, when it is a baseline).
+        unexpected: checkpoint keys the model has no place for.
+    """
+
+    loaded: list[str] = field(default_factory=list)
+    new: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        codec_new = [k for k in self.new if is_codec_key(k)]
+        other_new = [k for k in self.new if not is_codec_key(k)]
+        lines = [f"loaded {len(self.loaded)} tensors; new: {len(codec_new)} codec tensors"]
+        if other_new:
+            lines.append(f"missing from the checkpoint (left at initialisation): {', '.join(other_new)}")
+        if self.unexpected:
+            lines.append(f"in the checkpoint but not in the model (ignored): {', '.join(self.unexpected)}")
+        return "\n".join(lines)
+
+
+def is_codec_key(key: str) -> bool:
+    """True for state-dict keys of an attached ReVQom codec."""
+    return any(marker in key for marker in CODEC_KEY_MARKERS)
+
+
+def latest_checkpoint(model_dir: str) -> tuple[str, int] | None:
+    """(path, epoch) of the highest ``net_epochN.pth`` in a model dir, or None."""
+    found = []
+    for path in glob.glob(os.path.join(model_dir, "net_epoch*.pth")):
+        match = CHECKPOINT_PATTERN.search(os.path.basename(path))
+        if match:
+            found.append((int(match.group(1)), path))
+    if not found:
+        return None
+    epoch, path = max(found)
+    return path, epoch
+
+
+def resolve_checkpoint(path: str) -> str:
+    """A checkpoint file, or the latest ``net_epochN.pth`` of a model dir."""
+    if os.path.isdir(path):
+        latest = latest_checkpoint(path)
+        if latest is None:
+            raise CheckpointError(f"no net_epoch*.pth checkpoint in {path}")
+        return latest[0]
+    if not os.path.isfile(path):
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    return path
+
+
+def read_state_dict(path: str) -> dict[str, torch.Tensor]:
+    """Load a state dict with ``weights_only=True`` (never unpickle arbitrary objects)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for corrupt or unsafe files
+        raise CheckpointError(f"cannot read checkpoint {path}: {error}") from error
+    if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
+        state = state["model"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path} does not hold a state dict of tensors")
+    return {k.removeprefix("module."): v for k, v in state.items()}
+
+
+def _check_shapes(model_state: dict[str, torch.Tensor], state: dict[str, torch.Tensor], path: str) -> None:
+    wrong = [
+        f"{k}: checkpoint {tuple(v.shape)} vs model {tuple(model_state[k].shape)}"
+        for k, v in state.items()
+        if k in model_state and model_state[k].shape != v.shape
+    ]
+    if wrong:
+        raise CheckpointError(f"{path} has tensors of the wrong shape: " + "; ".join(wrong))
+
+
+def init_from_baseline(model: nn.Module, path: str) -> InitReport:
+    """Initialise from an uncompressed (or any) checkpoint; codec keys may be absent.
+
+    Raises:
+        CheckpointError: unreadable file or wrong shapes.
+    """
+    path = resolve_checkpoint(path)
+    target = getattr(model, "module", model)
+    state = read_state_dict(path)
+    model_state = target.state_dict()
+    _check_shapes(model_state, state, path)
+    target.load_state_dict(state, strict=False)
+    return InitReport(
+        loaded=sorted(k for k in state if k in model_state),
+        new=sorted(k for k in model_state if k not in state),
+        unexpected=sorted(k for k in state if k not in model_state),
+    )
+
+
+def load_strict(model: nn.Module, path: str) -> str:
+    """Load a checkpoint that must fit the model exactly (every key, every shape).
+
+    Unlike OpenCOOD's ``strict=False`` loading, a ReVQom checkpoint loaded into a model
+    without the matching codec (or the reverse) is an error naming the keys.
+
+    Returns:
+        The checkpoint file used.
+    """
+    path = resolve_checkpoint(path)
+    target = getattr(model, "module", model)
+    state = read_state_dict(path)
+    model_state = target.state_dict()
+    missing = sorted(k for k in model_state if k not in state)
+    unexpected = sorted(k for k in state if k not in model_state)
+    if missing or unexpected:
+        parts = []
+        if missing:
+            parts.append(f"missing keys ({len(missing)}): {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''}")
+        if unexpected:
+            parts.append(
+                f"unexpected keys ({len(unexpected)}): {', '.join(unexpected[:8])}{' ...' if len(unexpected) > 8 else ''}"
+            )
+        hint = ""
+        if any(is_codec_key(k) for k in missing + unexpected):
+            hint = " (codec keys differ: is `compression: revqom` and its revqom block the same as in training?)"
+        raise CheckpointError(f"{path} does not fit the model{hint}: " + "; ".join(parts))
+    _check_shapes(model_state, state, path)
+    target.load_state_dict(state, strict=True)
+    return path

@@ -1,0 +1,102 @@
+"""`revqom-compare`: a paper-style table and a rate-accuracy plot from several evaluated model dirs.
+
+    revqom-compare logs/raw logs/revqom_k64 logs/where2comm --out results/compare
+
+Reads each dir's ``eval_summary.json`` (written by ``revqom-infer``) and writes
+``OUT/compare.md`` and ``OUT/rate_accuracy.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def load_summaries(model_dirs: list[str]) -> list[dict[str, Any]]:
+    summaries = []
+    for model_dir in model_dirs:
+        path = Path(model_dir) / "eval_summary.json"
+        if not path.is_file():
+            raise SystemExit(f"{path} not found: run revqom-infer --model_dir {model_dir} first")
+        summary = json.loads(path.read_text())
+        summary["model_dir"] = model_dir
+        summaries.append(summary)
+    return summaries
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return format(value, spec)
+
+
+def markdown_table(summaries: list[dict[str, Any]]) -> str:
+    """Method, K, bpp, AP@0.3/0.5/0.7, compression; sorted by measured bits."""
+    lines = [
+        "| Method | K | bpp | bytes/agent/frame | AP@0.3 | AP@0.5 | AP@0.7 | Compr. |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in sorted(summaries, key=lambda s: -s.get("bytes_per_agent_frame", 0.0)):
+        ratio = s.get("compression_ratio")
+        lines.append(
+            f"| {s['method']} | {s.get('K') or '-'} | {_fmt(s.get('bits_per_pixel'), '.1f')} | "
+            f"{_fmt(s.get('bytes_per_agent_frame'), '.0f')} | {_fmt(s.get('ap30'), '.3f')} | "
+            f"{_fmt(s.get('ap50'), '.3f')} | {_fmt(s.get('ap70'), '.3f')} | "
+            f"{'-' if ratio is None else f'{ratio:.0f}x'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path) -> None:
+    """AP@0.3 and AP@0.5 against bytes per agent and frame (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    points = [s for s in summaries if s.get("bytes_per_agent_frame")]
+    for key, marker in (("ap30", "o"), ("ap50", "s")):
+        xs = [s["bytes_per_agent_frame"] for s in points]
+        ys = [s[key] for s in points]
+        ax.scatter(xs, ys, marker=marker, label=f"AP@{key[2]}.{key[3]}")
+    for s in points:
+        ax.annotate(str(s.get("K") or s["method"])[:24], (s["bytes_per_agent_frame"], s["ap50"]),
+                    textcoords="offset points", xytext=(4, -10), fontsize=7)
+    for s in summaries:
+        if not s.get("bytes_per_agent_frame"):
+            ax.axhline(s["ap50"], linestyle="--", linewidth=0.8, color="grey")
+            ax.annotate(f"{s['method']} (0 bytes)", (ax.get_xlim()[0], s["ap50"]), fontsize=7)
+    if points:
+        ax.set_xscale("log")
+    ax.set_xlabel("bytes per agent and frame (measured)")
+    ax.set_ylabel("average precision")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model_dirs", nargs="+")
+    parser.add_argument("--out", default="results/compare")
+    args = parser.parse_args(argv)
+    summaries = load_summaries(args.model_dirs)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(summaries)
+    (out / "compare.md").write_text(table)
+    rate_accuracy_plot(summaries, out / "rate_accuracy.png")
+    print(table)
+    print(f"wrote {out / 'compare.md'} and {out / 'rate_accuracy.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

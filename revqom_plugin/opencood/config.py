@@ -1,0 +1,168 @@
+"""The `revqom:` block of a hypes file: defaults, validation, and the resolved form."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from ..codec import ReVQomCodec
+
+COMPRESSION_KEY = "compression"
+COMPRESSION_VALUE = "revqom"
+BLOCK_KEY = "revqom"
+
+
+class RevqomConfigError(ValueError):
+    """A `compression: revqom` hypes file has an unknown key or an invalid value."""
+
+
+@dataclass(frozen=True)
+class RevqomSettings:
+    """Options of the ``model.args.revqom`` block (all optional).
+
+    Attributes:
+        channel_reduction_ratio: C_rr; C_r = C / C_rr for each compressed feature map.
+        codebook_size: K per stage, a power of two (2..65536).
+        num_stages: n_q.
+        ema_alpha: weight of the new value in the codebook EMA (decay = 1 - alpha).
+        beta_commit: commitment loss weight.
+        lambda_ortho: orthogonality loss weight.
+        groups: GroupNorm groups (None: gcd(C_r, 4)).
+        kmeans_init: k-means initialisation of the codebooks on the first training batch.
+        dead_code_threshold: revive codes whose EMA count (vectors per batch) falls below it.
+        wire_in_eval: in eval mode, features go through real serialized messages
+            (compress -> bytes -> decompress) and the byte counts are recorded.
+    """
+
+    channel_reduction_ratio: int = 16
+    codebook_size: int = 64
+    num_stages: int = 3
+    ema_alpha: float = 0.8
+    beta_commit: float = 0.05
+    lambda_ortho: float = 1e-4
+    groups: int | None = None
+    kmeans_init: bool = True
+    dead_code_threshold: float = 1.0
+    wire_in_eval: bool = True
+
+    @classmethod
+    def from_block(cls, block: Any) -> RevqomSettings:
+        """Validate a ``revqom:`` mapping (None or {} gives the defaults)."""
+        if block is None:
+            block = {}
+        if not isinstance(block, dict):
+            raise RevqomConfigError(f"model.args.{BLOCK_KEY} must be a mapping, got {type(block).__name__}")
+        known = {f.name: f for f in fields(cls)}
+        for key in block:
+            if key not in known:
+                raise RevqomConfigError(
+                    f"unknown key model.args.{BLOCK_KEY}.{key}; known keys: {', '.join(sorted(known))}"
+                )
+        values = {key: _check_type(key, value, known[key].type) for key, value in block.items()}
+        settings = cls(**values)
+        settings._check_values()
+        return settings
+
+    def _check_values(self) -> None:
+        def fail(key: str, why: str) -> None:
+            raise RevqomConfigError(f"model.args.{BLOCK_KEY}.{key} = {getattr(self, key)!r}: {why}")
+
+        k = self.codebook_size
+        if k < 2 or k > 65536 or k & (k - 1):
+            fail("codebook_size", "must be a power of two in 2..65536")
+        if not 1 <= self.num_stages <= 255:
+            fail("num_stages", "must be in 1..255")
+        if self.channel_reduction_ratio < 1:
+            fail("channel_reduction_ratio", "must be >= 1")
+        if not 0.0 < self.ema_alpha <= 1.0:
+            fail("ema_alpha", "must be in (0, 1]")
+        for key in ("beta_commit", "lambda_ortho", "dead_code_threshold"):
+            if getattr(self, key) < 0 or not math.isfinite(getattr(self, key)):
+                fail(key, "must be a finite number >= 0")
+        if self.groups is not None and self.groups < 1:
+            fail("groups", "must be >= 1")
+
+    def to_block(self) -> dict[str, Any]:
+        """The resolved block, every option written out (as stored in config.yaml)."""
+        return asdict(self)
+
+    def make_codec(self, channels: int, where: str) -> ReVQomCodec:
+        """A codec for a ``channels``-channel feature map; ``where`` names it in errors."""
+        if channels % self.channel_reduction_ratio:
+            raise RevqomConfigError(
+                f"model.args.{BLOCK_KEY}.channel_reduction_ratio = {self.channel_reduction_ratio} "
+                f"does not divide the {channels} channels of {where}"
+            )
+        reduced = channels // self.channel_reduction_ratio
+        if self.groups is not None and reduced % self.groups:
+            raise RevqomConfigError(
+                f"model.args.{BLOCK_KEY}.groups = {self.groups} does not divide C_r = {reduced} at {where}"
+            )
+        return ReVQomCodec(
+            channels=channels,
+            reduction=self.channel_reduction_ratio,
+            codebook_size=self.codebook_size,
+            num_stages=self.num_stages,
+            ema_alpha=self.ema_alpha,
+            commit_weight=self.beta_commit,
+            ortho_weight=self.lambda_ortho,
+            groups=self.groups,
+            kmeans_init=self.kmeans_init,
+            dead_code_threshold=self.dead_code_threshold,
+        )
+
+
+def _check_type(key: str, value: Any, annotation: str) -> Any:
+    """Coerce YAML scalars to the field's type, refusing anything that is not exact."""
+    where = f"model.args.{BLOCK_KEY}.{key}"
+    if "None" in annotation and value is None:
+        return None
+    if annotation.startswith("bool"):
+        if not isinstance(value, bool):
+            raise RevqomConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if annotation.startswith("int"):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise RevqomConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RevqomConfigError(f"{where} must be a number, got {value!r}")
+    return float(value)
+
+
+def compression_locations(args: dict) -> list[dict]:
+    """The mappings that may hold OpenCOOD's ``compression`` key: ``model.args`` and,
+    for attentive fusion, ``model.args.base_bev_backbone``."""
+    places = [args]
+    if isinstance(args.get("base_bev_backbone"), dict):
+        places.append(args["base_bev_backbone"])
+    return [place for place in places if COMPRESSION_KEY in place]
+
+
+def uses_revqom(hypes: dict) -> bool:
+    """True when ``compression: revqom`` is set under ``model.args`` (or its base_bev_backbone).
+
+    Raises:
+        RevqomConfigError: ``compression`` is another string (OpenCOOD takes a number).
+    """
+    args = hypes.get("model", {}).get("args", {}) or {}
+    found = False
+    for place in compression_locations(args):
+        value = place[COMPRESSION_KEY]
+        if isinstance(value, str):
+            if value != COMPRESSION_VALUE:
+                raise RevqomConfigError(
+                    f"compression: {value!r} is not understood; use a number (OpenCOOD) or '{COMPRESSION_VALUE}'"
+                )
+            found = True
+    if not found and BLOCK_KEY in args:
+        raise RevqomConfigError(f"model.args.{BLOCK_KEY} is set but model.args.{COMPRESSION_KEY} is not 'revqom'")
+    return found
+
+
+def settings_from_hypes(hypes: dict) -> RevqomSettings:
+    """The validated settings of a `compression: revqom` hypes dict."""
+    if not uses_revqom(hypes):
+        raise RevqomConfigError(f"model.args.{COMPRESSION_KEY} is not '{COMPRESSION_VALUE}'")
+    return RevqomSettings.from_block(hypes["model"]["args"].get(BLOCK_KEY))

@@ -1,0 +1,226 @@
+"""`revqom-train`: OpenCOOD training with the ReVQom codec (or any stock OpenCOOD model).
+
+    revqom-train --hypes_yaml FILE [--out DIR] [--init_from BASELINE_DIR] [--epochs N]
+    revqom-train --model_dir DIR            # resume
+    torchrun --nproc_per_node 2 -m revqom_plugin.opencood.train --hypes_yaml FILE
+
+Uses OpenCOOD's datasets, collate functions, loss, optimizer and scheduler. Writes
+``config.yaml`` (with the resolved ``revqom`` block), ``net_epochN.pth`` (model state
+dict, as OpenCOOD), ``train_state_epochN.pth`` (optimizer, scheduler) and tensorboard logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from .compat import apply_compat_shims, create_opencood_loss, setup_lr_scheduler
+from .builder import build_model, resolved_hypes
+from .checkpoint import TRAIN_STATE_NAME, init_from_baseline, latest_checkpoint, load_strict
+from .config import settings_from_hypes, uses_revqom
+from .hypes import load_hypes, save_hypes
+from .loss import ReVQomLoss
+from .slots import codec_slots
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--hypes_yaml", help="OpenCOOD hypes file (with `compression: revqom` or not)")
+    parser.add_argument("--model_dir", default="", help="resume training in this model dir")
+    parser.add_argument("--out", default="", help="output dir (default logs/<name>_<timestamp>)")
+    parser.add_argument("--init_from", default="", help="initialise from a trained (uncompressed) model dir or .pth")
+    parser.add_argument("--epochs", type=int, help="override train_params.epoches")
+    parser.add_argument("--max_batches", type=int, help="stop each epoch after this many batches (smoke runs)")
+    parser.add_argument("--num_workers", type=int, default=2, help="DataLoader workers")
+    parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no_validation", action="store_true", help="skip the validation loss")
+    args = parser.parse_args(argv)
+    if not args.hypes_yaml and not args.model_dir:
+        parser.error("give --hypes_yaml FILE or --model_dir DIR")
+    return args
+
+
+def _distributed_setup(device_name: str) -> tuple[int, int, torch.device]:
+    """(rank, world size, device); initialises the process group under torchrun."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    use_cuda = torch.cuda.is_available() and device_name != "cpu"
+    if world_size > 1:
+        local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        dist.init_process_group("nccl" if use_cuda else "gloo")
+        if use_cuda:
+            torch.cuda.set_device(local_rank)
+            return dist.get_rank(), world_size, torch.device("cuda", local_rank)
+        return dist.get_rank(), world_size, torch.device("cpu")
+    return 0, 1, torch.device("cuda" if use_cuda else "cpu")
+
+
+def to_device(batch: object, device: torch.device) -> object:
+    """Move every tensor of a (nested) OpenCOOD batch to ``device``."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device)
+    if isinstance(batch, dict):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, list):
+        return [to_device(v, device) for v in batch]
+    return batch
+
+
+def _output_dir(args: argparse.Namespace, hypes: dict) -> Path:
+    if args.model_dir:
+        return Path(args.model_dir)
+    if args.out:
+        return Path(args.out)
+    stamp = datetime.now().strftime("%Y_%m_%d_%H_%M_%S")
+    return Path("logs") / f"{hypes.get('name', 'model')}_{stamp}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    apply_compat_shims()
+    from opencood.data_utils.datasets import build_dataset
+    from opencood.tools import train_utils
+    from tensorboardX import SummaryWriter
+
+    rank, world_size, device = _distributed_setup(args.device)
+    torch.manual_seed(args.seed)
+    hypes_path = Path(args.model_dir) / "config.yaml" if args.model_dir else Path(args.hypes_yaml)
+    hypes = load_hypes(hypes_path)
+    if uses_revqom(hypes):
+        settings_from_hypes(hypes)  # fail before building datasets on a bad revqom block
+    if args.epochs is not None:
+        hypes["train_params"]["epoches"] = args.epochs
+    out_dir = _output_dir(args, hypes)
+    is_main = rank == 0
+
+    train_set = build_dataset(hypes, visualize=False, train=True)
+    val_set = build_dataset(hypes, visualize=False, train=False)
+    sampler = DistributedSampler(train_set, shuffle=True, seed=args.seed) if world_size > 1 else None
+    batch_size = hypes["train_params"]["batch_size"]
+    train_loader = DataLoader(
+        train_set, batch_size=batch_size, shuffle=sampler is None, sampler=sampler,
+        num_workers=args.num_workers, collate_fn=train_set.collate_batch_train, drop_last=True,
+    )
+    val_loader = DataLoader(
+        val_set, batch_size=batch_size, shuffle=False, num_workers=args.num_workers,
+        collate_fn=train_set.collate_batch_train, drop_last=False,
+    )
+    if len(train_loader) == 0:
+        raise SystemExit(f"the training set has fewer samples ({len(train_set)}) than one batch ({batch_size})")
+
+    model = build_model(hypes).to(device)
+    criterion = ReVQomLoss(create_opencood_loss(hypes))
+    start_epoch = 0
+    if args.model_dir:
+        latest = latest_checkpoint(args.model_dir)
+        if latest is not None:
+            path, start_epoch = latest
+            load_strict(model, path)
+            print(f"resuming from {path} (epoch {start_epoch})")
+    elif args.init_from:
+        report = init_from_baseline(model, args.init_from)
+        if is_main:
+            print(report.summary())
+    optimizer = train_utils.setup_optimizer(hypes, model)
+    scheduler = setup_lr_scheduler(hypes, optimizer, len(train_loader))
+    state_path = out_dir / TRAIN_STATE_NAME.format(epoch=start_epoch)
+    if start_epoch and state_path.exists():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+    if world_size > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None,
+            broadcast_buffers=False, find_unused_parameters=True,
+        )
+    if is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if not args.model_dir:
+            save_hypes(resolved_hypes(hypes), out_dir / "config.yaml")
+    writer = SummaryWriter(str(out_dir)) if is_main else None
+
+    epochs = hypes["train_params"]["epoches"]
+    eval_freq = hypes["train_params"].get("eval_freq", 1)
+    save_freq = hypes["train_params"].get("save_freq", 1)
+    for epoch in range(start_epoch, max(epochs, start_epoch)):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        model.train()
+        batches = len(train_loader) if args.max_batches is None else min(args.max_batches, len(train_loader))
+        progress = tqdm(train_loader, total=batches, desc=f"epoch {epoch}", disable=not is_main, leave=False)
+        for i, batch in enumerate(progress):
+            if i >= batches:
+                break
+            batch = to_device(batch, device)
+            optimizer.zero_grad()
+            loss = criterion(model(batch["ego"]), batch["ego"]["label_dict"])
+            loss.backward()
+            optimizer.step()
+            if is_main:
+                criterion.logging(epoch, i, batches, writer, pbar=progress)
+        progress.close()
+        if is_main and not args.no_validation and epoch % eval_freq == 0:
+            val_loss = _validation_loss(model, criterion, val_loader, device, args.max_batches)
+            print(f"epoch {epoch}: validation loss {val_loss:.4f}")
+            writer.add_scalar("Validate_Loss", val_loss, epoch)
+        scheduler.step()
+        if is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
+            _save(model, optimizer, scheduler, out_dir, epoch + 1)
+    if writer is not None:
+        writer.close()
+    _check_codebooks_in_sync(model, out_dir, world_size, is_main)
+    if world_size > 1:
+        dist.destroy_process_group()
+    if is_main:
+        print(f"training finished; checkpoints in {out_dir}")
+    return 0
+
+
+def _check_codebooks_in_sync(model, out_dir: Path, world_size: int, is_main: bool) -> None:
+    """Write every rank's codebook fingerprints to ``codebook_fingerprints.json``; differing ranks are an error."""
+    fingerprints = [slot.codec.fingerprint().hex() for slot in codec_slots(model)]
+    gathered = [fingerprints]
+    if world_size > 1:
+        gathered = [None] * world_size
+        dist.all_gather_object(gathered, fingerprints)
+    if is_main:
+        (out_dir / "codebook_fingerprints.json").write_text(
+            json.dumps({f"rank{r}": fps for r, fps in enumerate(gathered)}, indent=2)
+        )
+    if any(fps != gathered[0] for fps in gathered):
+        raise RuntimeError(f"codebooks differ between ranks: {gathered}")
+
+
+@torch.no_grad()
+def _validation_loss(model, criterion, loader, device, max_batches) -> float:
+    model.eval()
+    losses = []
+    for i, batch in enumerate(loader):
+        if max_batches is not None and i >= max_batches:
+            break
+        batch = to_device(batch, device)
+        losses.append(float(criterion(model(batch["ego"]), batch["ego"]["label_dict"])))
+    return statistics.mean(losses) if losses else float("nan")
+
+
+def _save(model, optimizer, scheduler, out_dir: Path, epoch: int) -> None:
+    target = getattr(model, "module", model)
+    torch.save(target.state_dict(), out_dir / f"net_epoch{epoch}.pth")
+    torch.save(
+        {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch},
+        out_dir / TRAIN_STATE_NAME.format(epoch=epoch),
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
