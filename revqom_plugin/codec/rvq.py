@@ -128,11 +128,17 @@ class ResidualVQ(nn.Module):
 
     # ----------------------------------------------------------------- layout helpers
     def _flatten(self, z: torch.Tensor) -> torch.Tensor:
-        """[N, D, H, W] -> fresh fp32 [N*H*W, D] (one copy, safe to modify in place)."""
+        """[N, D, H, W] -> fresh fp32 [N*H*W, D] (one copy, safe to modify in place).
+
+        Raises ``ValueError`` on NaN or infinite values (max and min propagate both).
+        """
         n, _, h, w = z.shape
         flat = torch.empty(n, h, w, self.dim, dtype=torch.float32, device=z.device)
         flat.copy_(z.detach().permute(0, 2, 3, 1))
-        return flat.view(-1, self.dim)
+        flat = flat.view(-1, self.dim)
+        if flat.numel() and not (bool(torch.isfinite(flat.amax())) and bool(torch.isfinite(flat.amin()))):
+            raise ValueError("input to the quantizer contains NaN or infinite values")
+        return flat
 
     def _indices_layout(self, flat_indices: torch.Tensor, n: int, h: int, w: int) -> torch.Tensor:
         """[n_q, N*H*W] -> [N, n_q, H, W] contiguous."""
@@ -197,9 +203,6 @@ class ResidualVQ(nn.Module):
             raise ValueError(f"expected a [N, {self.dim}, H, W] tensor, got shape {tuple(z.shape)}")
         if not z.dtype.is_floating_point:
             raise ValueError(f"expected a floating-point tensor, got {z.dtype}")
-        # A float64 sum of float32 values cannot overflow, so it is finite iff every value is.
-        if not bool(torch.isfinite(z.detach().sum(dtype=torch.float64))):
-            raise ValueError("input to the quantizer contains NaN or infinite values")
         return tuple(z.shape)  # type: ignore[return-value]
 
     # --------------------------------------------------------------------- training

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from torch import nn
 
 from .compat import create_opencood_model
+from .models import resolve_model
 from .config import (
     BLOCK_KEY,
     COMPRESSION_KEY,
@@ -76,6 +77,7 @@ def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
             (models without such a place are built unchanged).
     """
     core_method = hypes["model"]["core_method"]
+    resolve_model(core_method)
     args = hypes["model"]["args"]
     attacher = _ATTACHERS.get(core_method, _attach_naive_compressor_slot)
     if not uses_revqom(hypes):
