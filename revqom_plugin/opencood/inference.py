@@ -65,6 +65,21 @@ def method_description(hypes: dict) -> dict[str, Any]:
     return {"method": core if codec == "raw" else f"{core} ({codec})", "codec": codec, "K": None, "n_q": None}
 
 
+class _CommunicationRate:
+    """Forward hook keeping the ``com`` rate (selected pixels / all pixels) a model reports."""
+
+    def __init__(self) -> None:
+        self.rate: float | None = None
+
+    def __call__(self, module: torch.nn.Module, inputs: tuple, output: dict) -> None:
+        if isinstance(output, dict) and "com" in output:
+            self.rate = float(output["com"])
+
+    def pop(self) -> float | None:
+        rate, self.rate = self.rate, None
+        return rate
+
+
 def _inference_fn(hypes: dict):
     from opencood.tools import inference_utils
 
@@ -97,6 +112,8 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
                         collate_fn=dataset.collate_batch_test)
     infer = _inference_fn(hypes)
     description = method_description(hypes)
+    communication = _CommunicationRate()
+    model.register_forward_hook(communication)
     stats, meter = DetectionStats(), BandwidthMeter()
     total = len(loader) if max_frames is None else min(max_frames, len(loader))
     start = time.perf_counter()
@@ -108,7 +125,7 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
             pred_box, pred_score, gt_box = infer(batch, model, dataset)
             stats.add_frame(pred_box, pred_score, gt_box)
             records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
-            meter.add_frame(records)
+            meter.add_frame(records, selected_fraction=communication.pop())
     seconds = time.perf_counter() - start
     summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
     summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,

@@ -1,0 +1,74 @@
+"""AP through OpenCOOD's matching (global sort, non-mutating) and bandwidth accounting."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+pytest.importorskip("opencood")
+
+from revqom_plugin.opencood.bandwidth import BandwidthMeter  # noqa: E402
+from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.metrics import DetectionStats  # noqa: E402
+from revqom_plugin.opencood.slots import SlotRecord  # noqa: E402
+
+
+def corners(centres: list[tuple[float, float]]) -> torch.Tensor:
+    """Axis-aligned 4 x 2 m cars at the given BEV centres, as OpenCOOD's [N, 8, 3] corners."""
+    apply_compat_shims()
+    from opencood.utils.box_utils import boxes_to_corners_3d
+
+    boxes = torch.tensor([[x, y, 0.0, 1.5, 2.0, 4.0, 0.0] for x, y in centres])  # x y z h w l yaw
+    return boxes_to_corners_3d(boxes, order="hwl")
+
+
+def test_perfect_detections_give_ap_one_and_no_gt_gives_nan() -> None:
+    stats = DetectionStats()
+    gt = corners([(0, 0), (10, 0)])
+    stats.add_frame(gt.clone(), torch.tensor([0.9, 0.8]), gt)
+    summary = stats.summary()
+    assert summary["ap50"] == pytest.approx(1.0) and summary["ap50_per_frame"] == pytest.approx(1.0)
+    assert math.isnan(DetectionStats().average_precision(0.5))
+
+
+def test_global_sort_differs_from_frame_order_and_does_not_mutate() -> None:
+    stats = DetectionStats()
+    # Frame 1: one false positive at high score; frame 2: one true positive at low score.
+    stats.add_frame(corners([(50, 50)]), torch.tensor([0.95]), corners([(0, 0)]))
+    stats.add_frame(corners([(20, 0)]), torch.tensor([0.10]), corners([(20, 0)]))
+    # Frame 3: a true positive at a high score.
+    stats.add_frame(corners([(30, 0)]), torch.tensor([0.99]), corners([(30, 0)]))
+    first = stats.summary()
+    second = stats.summary()
+    assert first == second, "summary must not mutate the accumulated statistics"
+    # Frame order: FP, TP(0.10), TP(0.99) -> precision 0, 1/2, 2/3; global: TP, FP, TP.
+    assert first["ap50_per_frame"] == pytest.approx(2 / 3 * 2 / 3, rel=1e-6)
+    assert first["ap50"] == pytest.approx(1 / 3 * 1.0 + 1 / 3 * 2 / 3, rel=1e-6)
+    assert stats.num_frames == 3
+
+
+def test_bandwidth_of_messages_raw_and_selected_pixels() -> None:
+    codec = BandwidthMeter()
+    codec.add_frame([SlotRecord(2, 256, 4, 8, 18.0, message_bytes=[110, 110])])
+    summary = codec.summary()
+    assert summary["bytes_per_agent_frame"] == 110
+    assert summary["bits_per_pixel"] == pytest.approx(110 * 8 / 32)
+    assert summary["compression_ratio"] == pytest.approx(32 * 256 * 32 / 8 / 110)
+
+    raw = BandwidthMeter()
+    raw.add_frame([SlotRecord(3, 256, 4, 8, 32.0 * 256)])
+    assert raw.summary()["bytes_per_agent_frame"] == 32 * 256 * 32 / 8
+    assert raw.summary()["compression_ratio"] == 1.0
+
+    sparse = BandwidthMeter()
+    sparse.add_frame([SlotRecord(2, 256, 4, 8, 32.0 * 256)], selected_fraction=0.25)
+    assert sparse.summary()["compression_ratio"] == pytest.approx(4.0)
+
+    multi = BandwidthMeter()
+    multi.add_frame([SlotRecord(2, 64, 8, 8, 6.0, message_bytes=[86, 86]),
+                     SlotRecord(2, 128, 4, 4, 6.0, message_bytes=[50, 50])])
+    assert multi.summary()["bytes_per_agent_frame"] == 136
+    assert multi.summary()["bits_per_pixel"] == pytest.approx(136 * 8 / 64)
+    assert BandwidthMeter().summary()["bytes_per_agent_frame"] == 0.0
