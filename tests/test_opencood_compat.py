@@ -20,7 +20,6 @@ from revqom_plugin.opencood.compat import (  # noqa: E402
     apply_compat_shims,
     create_opencood_loss,
     create_opencood_model,
-    eval_final_results,
     setup_lr_scheduler,
 )
 
@@ -309,8 +308,8 @@ def test_setup_lr_scheduler_opencoodx_and_main_signatures(monkeypatch: pytest.Mo
     assert dict(scheduler.milestones) == {10: 1, 15: 1} and scheduler.gamma == 0.1
 
     if not compat._accepts_positional(train_utils.setup_lr_schedular, 3):
-        hypes["lr_scheduler"]["core_method"] = "cosineannealwarm"
-        with pytest.raises(ValueError, match="cosineannealwarm"):
+        hypes["lr_scheduler"]["core_method"] = "no_such_schedule"
+        with pytest.raises(ValueError, match="no_such_schedule"):
             setup_lr_scheduler(hypes, optimizer, 7)
 
     calls = []
@@ -319,23 +318,28 @@ def test_setup_lr_scheduler_opencoodx_and_main_signatures(monkeypatch: pytest.Mo
     assert setup_lr_scheduler(hypes, optimizer, 7) == "sched" and calls == [7]
 
 
-def _result_stat() -> dict:
-    return {iou: {"tp": [1, 0, 1], "fp": [0, 1, 0], "gt": 4} for iou in (0.3, 0.5, 0.7)}
+def test_cosineannealwarm_fallback_follows_the_timm_schedule() -> None:
+    from opencood.tools import train_utils
+
+    if compat._accepts_positional(train_utils.setup_lr_schedular, 3):
+        pytest.skip("the installed OpenCOOD has its own cosineannealwarm")
+    hypes = _shipped_hypes()
+    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", "epoches": 10, "warmup_lr": 2e-4,
+                             "warmup_epoches": 2, "lr_min": 2e-5}
+    optimizer = torch.optim.Adam(torch.nn.Linear(2, 2).parameters(), lr=1e-3)
+    scheduler = setup_lr_scheduler(hypes, optimizer, n_iter_per_epoch=5)  # 50 steps, 10 warm-up
+    assert isinstance(scheduler, compat.WarmupCosineLR)
+    lr = lambda: optimizer.param_groups[0]["lr"]  # noqa: E731
+    assert lr() == pytest.approx(2e-4)
+    scheduler.step_update(5)
+    assert lr() == pytest.approx(2e-4 + 0.5 * (1e-3 - 2e-4))
+    scheduler.step_update(25)
+    assert lr() == pytest.approx(2e-5 + 0.5 * (1e-3 - 2e-5) * (1 + math.cos(math.pi * 25 / 50)))
+    scheduler.step_update(60)
+    assert lr() == pytest.approx(2e-5)
+    state = scheduler.state_dict()
+    other = setup_lr_scheduler(hypes, torch.optim.Adam(torch.nn.Linear(2, 2).parameters(), lr=1e-3), 5)
+    other.load_state_dict(state)
+    assert other.optimizer.param_groups[0]["lr"] == pytest.approx(2e-5)
 
 
-def test_eval_final_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from opencood.utils import eval_utils
-
-    aps = eval_final_results(_result_stat(), tmp_path)
-    # VOC all-point AP of tp/fp = [1,0,1]/[0,1,0] with 4 GT: 0.25 * 1 + 0.25 * 2/3
-    assert aps == pytest.approx((0.25 + 0.25 * 2 / 3,) * 3)
-    assert (tmp_path / "eval.yaml").is_file()
-    if not compat._accepts_positional(eval_utils.eval_final_results, 3):
-        with pytest.raises(NotImplementedError, match="global"):
-            eval_final_results(_result_stat(), tmp_path, global_sort=True)
-
-    seen = []
-    monkeypatch.setattr(eval_utils, "eval_final_results",
-                        lambda stat, path, global_sort: seen.append(global_sort) or (0.1, 0.2, 0.3))
-    assert eval_final_results(_result_stat(), tmp_path, global_sort=True) == (0.1, 0.2, 0.3)
-    assert seen == [True]

@@ -87,7 +87,6 @@ __all__ = [
     "apply_compat_shims",
     "create_opencood_loss",
     "create_opencood_model",
-    "eval_final_results",
     "setup_lr_scheduler",
 ]
 
@@ -160,12 +159,14 @@ def setup_lr_scheduler(
     OpenCOOD main's ``setup_lr_schedular(hypes, optimizer, n_iter_per_epoch)`` gets all
     three arguments; opencoodx's ``setup_lr_schedular(hypes, optimizer)`` gets two
     (chosen by inspecting the signature). opencoodx knows only ``step``, ``multistep``
-    and (for any other name) ``ExponentialLR``, so on it a ``core_method`` that is none
-    of ``step``, ``multistep``, ``exponential`` (e.g. main's ``cosineannealwarm``) raises
-    ``ValueError`` instead of silently becoming an exponential decay.
+    and (for any other name) ``ExponentialLR``. Main's ``cosineannealwarm`` (timm's
+    cosine schedule with linear warm-up, stepped per iteration) is provided for it by
+    :class:`WarmupCosineLR`; any other unknown name raises ``ValueError`` instead of
+    silently becoming an exponential decay.
 
     Returns:
-        The ``torch.optim.lr_scheduler`` object OpenCOOD builds.
+        The scheduler. Per-iteration schedulers have ``step_update(num_updates)``
+        (as timm's); the training loop calls it every iteration and ``step()`` per epoch.
     """
     apply_compat_shims()
     from opencood.tools import train_utils
@@ -173,61 +174,72 @@ def setup_lr_scheduler(
     fn = train_utils.setup_lr_schedular
     if _accepts_positional(fn, 3):
         return fn(hypes, optimizer, n_iter_per_epoch)
-    method = str(hypes["lr_scheduler"]["core_method"])
+    config = hypes["lr_scheduler"]
+    method = str(config["core_method"])
+    if method == "cosineannealwarm":
+        return WarmupCosineLR(
+            optimizer,
+            total_steps=int(config["epoches"]) * n_iter_per_epoch,
+            warmup_steps=int(config["warmup_epoches"]) * n_iter_per_epoch,
+            warmup_lr=float(config["warmup_lr"]),
+            lr_min=float(config["lr_min"]),
+        )
     if method not in ("step", "multistep") and not method.lower().startswith("exp"):
         raise ValueError(
             f"lr_scheduler.core_method {method!r} is not implemented by the installed "
-            "OpenCOOD (opencoodx knows step, multistep and exponential; anything else "
-            "would silently become ExponentialLR)"
+            "OpenCOOD (opencoodx knows step, multistep and exponential, and this plug-in "
+            "adds cosineannealwarm; anything else would silently become ExponentialLR)"
         )
     return fn(hypes, optimizer)
 
 
-def eval_final_results(
-    result_stat: dict, save_path: str | os.PathLike[str], global_sort: bool = False
-) -> tuple[float, float, float]:
-    """Compute AP@0.3/0.5/0.7 with OpenCOOD's ``eval_utils.eval_final_results``.
+class WarmupCosineLR:
+    """OpenCOOD main's ``cosineannealwarm`` for an OpenCOOD that lacks it (opencoodx).
 
-    It writes ``eval.yaml`` into ``save_path`` and mutates ``result_stat`` in place (the
-    tp/fp lists become cumulative sums): call it once per ``result_stat``.
-
-    ``global_sort`` is OpenCOOD main's third argument (sort all detections of the test
-    set by score before accumulating, the standard VOC AP). opencoodx's function takes
-    two arguments and always accumulates in per-frame score order (AP then depends on
-    frame order); its ``result_stat`` holds no scores, so a global sort cannot be
-    emulated: ``global_sort=False`` calls it with two arguments and ``global_sort=True``
-    raises ``NotImplementedError`` there rather than report per-frame-sorted AP as
-    globally sorted.
-
-    Returns:
-        ``(ap_30, ap_50, ap_70)``: what main returns, or read back from the
-        ``eval.yaml`` that opencoodx writes (it returns nothing).
+    Same schedule as main's timm ``CosineLRScheduler(t_initial=total_steps,
+    lr_min=lr_min, warmup_lr_init=warmup_lr, warmup_t=warmup_steps, t_in_epochs=False)``,
+    per iteration ``t``: ``warmup_lr + t (lr - warmup_lr) / warmup_steps`` while
+    ``t < warmup_steps``, then ``lr_min + (lr - lr_min) (1 + cos(pi t / total_steps)) / 2``
+    (``lr_min`` after ``total_steps``).
     """
-    apply_compat_shims()
-    from opencood.utils import eval_utils
 
-    fn = eval_utils.eval_final_results
-    if _accepts_positional(fn, 3):
-        out = fn(result_stat, str(save_path), global_sort)
-    elif global_sort:
-        raise NotImplementedError(
-            "the installed OpenCOOD (opencoodx) has no global-sort AP: its "
-            "eval_final_results(result_stat, save_path) sorts detections per frame only"
-        )
-    else:
-        out = fn(result_stat, str(save_path))
-    if isinstance(out, (tuple, list)) and len(out) >= 3:
-        return float(out[0]), float(out[1]), float(out[2])
-    import yaml
+    def __init__(self, optimizer: torch.optim.Optimizer, total_steps: int, warmup_steps: int,
+                 warmup_lr: float, lr_min: float) -> None:
+        if total_steps < 1 or warmup_steps < 0:
+            raise ValueError(f"cosineannealwarm needs total_steps >= 1 and warmup_steps >= 0, "
+                             f"got {total_steps}, {warmup_steps}")
+        self.optimizer = optimizer
+        self.total_steps = total_steps
+        self.warmup_steps = warmup_steps
+        self.warmup_lr = warmup_lr
+        self.lr_min = lr_min
+        self.base_lrs = [group["lr"] for group in optimizer.param_groups]
+        self.num_updates = 0
+        self.step_update(0)
 
-    with open(Path(save_path) / "eval.yaml", encoding="utf-8") as f:
-        dumped = yaml.safe_load(f)
-    return float(dumped["ap30"]), float(dumped["ap_50"]), float(dumped["ap_70"])
+    def lr_at(self, t: int, base_lr: float) -> float:
+        """Learning rate after ``t`` iterations for a group whose configured rate is ``base_lr``."""
+        if t < self.warmup_steps:
+            return self.warmup_lr + t * (base_lr - self.warmup_lr) / self.warmup_steps
+        if t >= self.total_steps:
+            return self.lr_min
+        return self.lr_min + 0.5 * (base_lr - self.lr_min) * (1 + math.cos(math.pi * t / self.total_steps))
 
+    def step_update(self, num_updates: int) -> None:
+        """Set every group's rate for iteration ``num_updates``."""
+        self.num_updates = num_updates
+        for group, base_lr in zip(self.optimizer.param_groups, self.base_lrs):
+            group["lr"] = self.lr_at(num_updates, base_lr)
 
-# --------------------------------------------------------------------------------------
-# wrappers' helpers
-# --------------------------------------------------------------------------------------
+    def step(self, epoch: int | None = None) -> None:
+        """Per-epoch call of the training loop: nothing to do for a per-iteration schedule."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"num_updates": self.num_updates, "base_lrs": list(self.base_lrs)}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.base_lrs = [float(v) for v in state["base_lrs"]]
+        self.step_update(int(state["num_updates"]))
 
 
 def _accepts_positional(fn: Callable[..., Any], n: int) -> bool:

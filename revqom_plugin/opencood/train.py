@@ -166,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
             loss = criterion(model(batch["ego"]), batch["ego"]["label_dict"])
             loss.backward()
             optimizer.step()
+            if hasattr(scheduler, "step_update"):  # per-iteration schedules (cosineannealwarm)
+                scheduler.step_update(epoch * batches + i + 1)
             if is_main:
                 criterion.logging(epoch, i, batches, writer, pbar=progress)
         progress.close()
@@ -173,7 +175,10 @@ def main(argv: list[str] | None = None) -> int:
             val_loss = _validation_loss(model, criterion, val_loader, device, args.max_batches)
             print(f"epoch {epoch}: validation loss {val_loss:.4f}")
             writer.add_scalar("Validate_Loss", val_loss, epoch)
-        scheduler.step()
+        if hasattr(scheduler, "step_update"):
+            scheduler.step(epoch + 1)
+        else:
+            scheduler.step()
         if is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
             _save(model, optimizer, scheduler, out_dir, epoch + 1)
     if writer is not None:

@@ -1,0 +1,1 @@
+"""Fusion modules of the OpenCOOD-main models this package provides (same module names as main)."""
