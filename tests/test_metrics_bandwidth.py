@@ -49,11 +49,11 @@ def test_global_sort_differs_from_frame_order_and_does_not_mutate() -> None:
     assert stats.num_frames == 3
 
 
-def test_bandwidth_of_messages_raw_and_selected_pixels() -> None:
+def test_bandwidth_counts_collaborators_messages_raw_and_selected_pixels() -> None:
     codec = BandwidthMeter()
-    codec.add_frame([SlotRecord(2, 256, 4, 8, 18.0, message_bytes=[110, 110])])
+    codec.add_frame([SlotRecord(3, 256, 4, 8, 18.0, message_bytes=[999, 110, 110])])  # row 0: ego
     summary = codec.summary()
-    assert summary["bytes_per_agent_frame"] == 110
+    assert summary["bytes_per_agent_frame"] == 110 and summary["transmitting_agent_frames"] == 2
     assert summary["bits_per_pixel"] == pytest.approx(110 * 8 / 32)
     assert summary["compression_ratio"] == pytest.approx(32 * 256 * 32 / 8 / 110)
 
@@ -62,9 +62,29 @@ def test_bandwidth_of_messages_raw_and_selected_pixels() -> None:
     assert raw.summary()["bytes_per_agent_frame"] == 32 * 256 * 32 / 8
     assert raw.summary()["compression_ratio"] == 1.0
 
-    sparse = BandwidthMeter()
-    sparse.add_frame([SlotRecord(2, 256, 4, 8, 32.0 * 256)], selected_fraction=0.25)
-    assert sparse.summary()["compression_ratio"] == pytest.approx(4.0)
+    alone = BandwidthMeter()
+    alone.add_frame([SlotRecord(1, 256, 4, 8, 32.0 * 256)])
+    assert alone.summary()["bytes_per_agent_frame"] == 0.0 and alone.frames == 1
+
+    rate = BandwidthMeter()
+    rate.add_frame([SlotRecord(2, 256, 4, 8, 32.0 * 256)], selected_fraction=0.25)
+    assert rate.summary()["compression_ratio"] == pytest.approx(4.0)
+
+    masks = torch.zeros(3, 1, 4, 8)
+    masks[0] = 1  # the ego keeps everything: not transmitted
+    masks[1, 0, :2, :4] = 1  # 8 selected pixels
+    masks[2, 0, 0, 0] = 1  # 1 selected pixel
+    where2comm = BandwidthMeter()
+    where2comm.add_frame([SlotRecord(3, 256, 4, 8, 32.0 * 256)], selection_masks=masks)
+    assert where2comm.summary()["bytes_per_agent_frame"] == pytest.approx(9 * 256 * 4 / 2)
+    assert where2comm.summary()["where2comm_selected_raw_bytes_per_agent_frame"] == pytest.approx(9 * 256 * 4 / 2)
+
+    both = BandwidthMeter()
+    both.add_frame([SlotRecord(3, 256, 4, 8, 18.0, message_bytes=[110, 110, 110])], selection_masks=masks)
+    expected_bits = 9 * 18 + 2 * (32 + 8 * 38)
+    assert both.summary()["bytes_per_agent_frame"] == pytest.approx(expected_bits / 8 / 2)
+    assert both.summary()["dense_message_bytes_per_agent_frame"] == 110
+    assert both.summary()["where2comm_selected_raw_bytes_per_agent_frame"] == pytest.approx(9 * 256 * 4 / 2)
 
     multi = BandwidthMeter()
     multi.add_frame([SlotRecord(2, 64, 8, 8, 6.0, message_bytes=[86, 86]),

@@ -66,18 +66,21 @@ def method_description(hypes: dict) -> dict[str, Any]:
 
 
 class _CommunicationRate:
-    """Forward hook keeping the ``com`` rate (selected pixels / all pixels) a model reports."""
+    """Forward hook keeping the ``com`` rate and ``comm_masks`` a (Where2comm) model reports."""
 
     def __init__(self) -> None:
         self.rate: float | None = None
+        self.masks: torch.Tensor | None = None
 
     def __call__(self, module: torch.nn.Module, inputs: tuple, output: dict) -> None:
-        if isinstance(output, dict) and "com" in output:
-            self.rate = float(output["com"])
+        if isinstance(output, dict):
+            self.rate = float(output["com"]) if "com" in output else None
+            self.masks = output.get("comm_masks")
 
-    def pop(self) -> float | None:
-        rate, self.rate = self.rate, None
-        return rate
+    def pop(self) -> dict[str, Any]:
+        found = {"selected_fraction": self.rate, "selection_masks": self.masks}
+        self.rate, self.masks = None, None
+        return found
 
 
 def _inference_fn(hypes: dict):
@@ -125,12 +128,12 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
             pred_box, pred_score, gt_box = infer(batch, model, dataset)
             stats.add_frame(pred_box, pred_score, gt_box)
             records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
-            meter.add_frame(records, selected_fraction=communication.pop())
+            meter.add_frame(records, ego_rows=(0,), **communication.pop())
     seconds = time.perf_counter() - start
     summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
     summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"])
-    if description["codec"] in {"none", "late"} or not meter.agent_frames:
+    if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     save_hypes(summary, model_path / "eval.yaml")
     (model_path / "eval_summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True))
