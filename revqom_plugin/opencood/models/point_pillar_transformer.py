@@ -1,0 +1,204 @@
+"""V2X-ViT with a PointPillars backbone: OpenCOOD main's ``point_pillar_transformer``.
+
+Registered as ``opencood.models.point_pillar_transformer`` by
+:func:`revqom_plugin.opencood.models.resolve_model` when the installed OpenCOOD lacks it
+(opencoodx 0.1.19 does), so ``create_model`` finds class :class:`PointPillarTransformer`
+for ``model.core_method: point_pillar_transformer``. Same hypes keys (``model.args``),
+batch keys and output keys as OpenCOOD main.
+
+Per agent: PillarVFE -> PointPillarScatter -> BaseBEVBackbone -> ``shrink_conv`` ->
+``naive_compressor`` (when ``self.compression``; the slot where ``compression: revqom``
+puts the ReVQom codec, applied to every agent, ego included) -> :func:`regroup` to
+[B, max_cav, C, H, W] -> prior encoding appended -> :class:`V2XTransformer` -> ego map
+-> ``cls_head`` / ``reg_head``.
+
+Batch keys: ``processed_lidar`` (``voxel_features``, ``voxel_coords``,
+``voxel_num_points``), ``record_len`` [B], ``prior_encoding`` [B, max_cav, 3] =
+(velocity / 30, time delay in frames, infrastructure flag) and
+``spatial_correction_matrix`` [B, max_cav, 4, 4]. OpenCOOD main's
+IntermediateFusionDataset provides the last two; opencoodx's does not, so when missing
+they default to zeros (no delay, every agent a vehicle) and identities (no correction),
+with a :class:`V2XInputsWarning` once per model.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .fuse_modules.v2xvit_basic import PRIOR_CHANNELS, V2XTransformer
+
+__all__ = ["PointPillarTransformer", "V2XInputsWarning", "regroup"]
+
+
+class V2XInputsWarning(UserWarning):
+    """A batch lacks ``prior_encoding`` or ``spatial_correction_matrix``; defaults are used."""
+
+
+def regroup(features: torch.Tensor, record_len: torch.Tensor | Sequence[int],
+            max_cav: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Split the stacked agents of a batch into samples, zero-padded to ``max_cav``.
+
+    Args:
+        features: [sum(record_len), C, H, W], the agents of sample 0 first (ego first).
+        record_len: [B] agents per sample.
+        max_cav: L.
+
+    Returns:
+        ([B, L, C, H, W] features, [B, L] bool mask, True for real agents).
+
+    Raises:
+        ValueError: a sample has no agent or more than ``max_cav``, or the counts do not
+            add up to the number of feature maps.
+    """
+    counts = [int(n) for n in (record_len.tolist() if torch.is_tensor(record_len) else record_len)]
+    if any(n < 1 or n > max_cav for n in counts):
+        raise ValueError(f"record_len {counts}: every sample needs 1..max_cav={max_cav} agents")
+    if sum(counts) != features.shape[0]:
+        raise ValueError(f"record_len {counts} adds up to {sum(counts)} agents but there are "
+                         f"{features.shape[0]} feature maps")
+    parts = torch.split(features, counts)
+    padded = [F.pad(part, (0, 0, 0, 0, 0, 0, 0, max_cav - n)) for part, n in zip(parts, counts)]
+    lengths = torch.tensor(counts, device=features.device)
+    mask = torch.arange(max_cav, device=features.device)[None, :] < lengths[:, None]
+    return torch.stack(padded, dim=0), mask
+
+
+def _feature_channels(args: Mapping[str, Any]) -> int:
+    if "shrink_header" in args:
+        return int(args["shrink_header"]["dim"][-1])
+    return int(sum(args["base_bev_backbone"]["num_upsample_filter"]))
+
+
+class PointPillarTransformer(nn.Module):
+    """V2X-ViT (PointPillars backbone, V2X-ViT fusion, anchor heads).
+
+    Args:
+        args: ``model.args`` of a ``point_pillar_transformer`` hypes file: ``max_cav``,
+            ``voxel_size``, ``lidar_range``, ``anchor_number``, ``compression`` (a number,
+            0 for none), ``backbone_fix``, ``pillar_vfe``, ``point_pillar_scatter``,
+            ``base_bev_backbone``, ``shrink_header`` (optional), ``transformer.encoder``.
+
+    Outputs of ``forward``: ``{'psm': [B, anchor_number, H, W], 'rm': [B, 7 * anchor_number, H, W]}``.
+    """
+
+    def __init__(self, args: Mapping[str, Any]) -> None:
+        super().__init__()
+        from revqom_plugin.opencood.compat import apply_compat_shims
+
+        apply_compat_shims()
+        from opencood.models.sub_modules.base_bev_backbone import BaseBEVBackbone
+        from opencood.models.sub_modules.downsample_conv import DownsampleConv
+        from opencood.models.sub_modules.naive_compress import NaiveCompressor
+        from opencood.models.sub_modules.pillar_vfe import PillarVFE
+        from opencood.models.sub_modules.point_pillar_scatter import PointPillarScatter
+
+        self.max_cav = int(args["max_cav"])
+        self.pillar_vfe = PillarVFE(args["pillar_vfe"], num_point_features=4, voxel_size=args["voxel_size"],
+                                    point_cloud_range=args["lidar_range"])
+        self.scatter = PointPillarScatter(args["point_pillar_scatter"])
+        self.backbone = BaseBEVBackbone(args["base_bev_backbone"], int(args["point_pillar_scatter"]["num_features"]))
+        self.shrink_flag = "shrink_header" in args
+        if self.shrink_flag:
+            self.shrink_conv = DownsampleConv(args["shrink_header"])
+        channels = _feature_channels(args)
+
+        ratio = args.get("compression", 0)
+        if isinstance(ratio, str):
+            raise ValueError(f"compression: {ratio!r} is not a number; models with `compression: revqom` "
+                             f"are built by revqom_plugin.opencood.builder.build_model")
+        self.compression = False
+        if ratio and ratio > 0:
+            self.compression = True
+            self.naive_compressor = NaiveCompressor(channels, int(ratio))
+
+        self.fusion_net = V2XTransformer(args["transformer"])
+        if self.fusion_net.encoder.dim != channels:
+            raise ValueError(f"transformer.encoder.cav_att_config.dim ({self.fusion_net.encoder.dim}) must equal "
+                             f"the feature channels after shrink_header ({channels})")
+        anchors = int(args["anchor_number"])
+        self.cls_head = nn.Conv2d(channels, anchors, kernel_size=1)
+        self.reg_head = nn.Conv2d(channels, 7 * anchors, kernel_size=1)
+        self._warned: set[str] = set()
+
+        if args.get("backbone_fix", False):
+            self.backbone_fix()
+
+    def backbone_fix(self) -> None:
+        """Freeze everything but the fusion (OpenCOOD: fine-tuning on time delay)."""
+        frozen = [self.pillar_vfe, self.scatter, self.backbone, self.cls_head, self.reg_head]
+        if self.compression:
+            frozen.append(self.naive_compressor)
+        if self.shrink_flag:
+            frozen.append(self.shrink_conv)
+        for module in frozen:
+            for parameter in module.parameters():
+                parameter.requires_grad = False
+
+    def _warn_once(self, key: str, default: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            warnings.warn(
+                f"the batch has no '{key}' (OpenCOOD main's IntermediateFusionDataset provides it, "
+                f"opencoodx's does not); using {default}", V2XInputsWarning, stacklevel=3)
+
+    def prior_and_correction(self, data_dict: Mapping[str, Any], batch_size: int,
+                             device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """``prior_encoding`` [B, L, 3] and ``spatial_correction_matrix`` [B, L, 4, 4] (float32).
+
+        Missing entries: zeros and identities, with a warning once per model. Entries with
+        fewer than ``max_cav`` agents are padded (zeros / identities).
+
+        Raises:
+            ValueError: wrong batch size, more than ``max_cav`` agents, or wrong trailing shape.
+        """
+        prior = data_dict.get("prior_encoding")
+        if prior is None:
+            self._warn_once("prior_encoding", "zeros (no velocity, no time delay, every agent a vehicle)")
+            prior = torch.zeros(batch_size, self.max_cav, PRIOR_CHANNELS, device=device)
+        prior = self._check_and_pad("prior_encoding", torch.as_tensor(prior, device=device).float(),
+                                    batch_size, (PRIOR_CHANNELS,), torch.zeros(PRIOR_CHANNELS, device=device))
+        correction = data_dict.get("spatial_correction_matrix")
+        if correction is None:
+            self._warn_once("spatial_correction_matrix", "identity matrices (no spatial-temporal correction)")
+            correction = torch.eye(4, device=device).expand(batch_size, self.max_cav, 4, 4)
+        correction = torch.as_tensor(correction, device=device).float()
+        correction = self._check_and_pad("spatial_correction_matrix", correction, batch_size, (4, 4),
+                                         torch.eye(4, device=device))
+        return prior, correction
+
+    def _check_and_pad(self, key: str, value: torch.Tensor, batch_size: int, tail: tuple[int, ...],
+                       fill: torch.Tensor) -> torch.Tensor:
+        expected = f"[B={batch_size}, L<={self.max_cav}, {', '.join(map(str, tail))}]"
+        if value.dim() != 2 + len(tail) or value.shape[0] != batch_size or tuple(value.shape[2:]) != tail \
+                or value.shape[1] > self.max_cav:
+            raise ValueError(f"{key} must be {expected}, got {list(value.shape)}")
+        missing = self.max_cav - value.shape[1]
+        if missing:
+            value = torch.cat([value, fill.expand(batch_size, missing, *tail)], dim=1)
+        return value
+
+    def forward(self, data_dict: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        lidar = data_dict["processed_lidar"]
+        record_len = data_dict["record_len"]
+        batch_dict = {"voxel_features": lidar["voxel_features"], "voxel_coords": lidar["voxel_coords"],
+                      "voxel_num_points": lidar["voxel_num_points"], "record_len": record_len}
+        batch_dict = self.backbone(self.scatter(self.pillar_vfe(batch_dict)))
+        features = batch_dict["spatial_features_2d"]  # [N, C, H, W], all agents
+        if self.shrink_flag:
+            features = self.shrink_conv(features)
+        if self.compression:
+            features = self.naive_compressor(features)
+
+        regrouped, mask = regroup(features, record_len, self.max_cav)  # [B, L, C, H, W], [B, L]
+        b, l, _, h, w = regrouped.shape
+        prior, correction = self.prior_and_correction(data_dict, b, features.device)
+        prior_map = prior.to(regrouped.dtype)[:, :, None, None, :].expand(b, l, h, w, PRIOR_CHANNELS)
+        x = torch.cat([regrouped.permute(0, 1, 3, 4, 2), prior_map], dim=-1)  # [B, L, H, W, C+3]
+        fused = self.fusion_net(x, mask, correction).permute(0, 3, 1, 2)  # [B, C, H, W]
+        return {"psm": self.cls_head(fused), "rm": self.reg_head(fused)}

@@ -1,0 +1,405 @@
+"""V2X-ViT (`point_pillar_transformer`): fusion parts, the model, hypes files and the ReVQom slot."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("opencood")
+
+from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+
+apply_compat_shims()
+
+from revqom_plugin.opencood.builder import build_model  # noqa: E402
+from revqom_plugin.opencood.compat import create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
+from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
+from revqom_plugin.opencood.models import resolve_model  # noqa: E402
+from revqom_plugin.opencood.models.fuse_modules.hmsa import HGTCavAttention  # noqa: E402
+from revqom_plugin.opencood.models.fuse_modules.mswin import PyramidWindowAttention  # noqa: E402
+from revqom_plugin.opencood.models.fuse_modules.split_attn import SplitAttn  # noqa: E402
+from revqom_plugin.opencood.models.fuse_modules.v2xvit_basic import (  # noqa: E402
+    STTF,
+    RelTemporalEncoding,
+    V2XTransformer,
+)
+from revqom_plugin.opencood.models.point_pillar_transformer import (  # noqa: E402
+    PointPillarTransformer,
+    V2XInputsWarning,
+    regroup,
+)
+from revqom_plugin.opencood.slots import codec_slots  # noqa: E402
+
+from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+VOXEL = [0.4, 0.4, 4.0]
+PIXEL = VOXEL[0] * 4  # metres per feature pixel at downsample rate 4
+
+
+@pytest.fixture(autouse=True)
+def _own_models(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Test our implementation even where the installed OpenCOOD (main) has its own."""
+    monkeypatch.setenv("REVQOM_FORCE_OWN_MODELS", "1")
+
+
+def encoder_args(dim: int = 16, windows: tuple[int, ...] = (2, 4), use_roi_mask: bool = True,
+                 fusion_method: str = "split_attn") -> dict:
+    """A small ``transformer.encoder`` block in OpenCOOD main's layout (no dropout)."""
+    return {
+        "num_blocks": 1, "depth": 1, "use_roi_mask": use_roi_mask, "use_RTE": True, "RTE_ratio": 2,
+        "cav_att_config": {"dim": dim, "use_hetero": True, "use_RTE": True, "RTE_ratio": 2, "heads": 2,
+                           "dim_head": 8, "dropout": 0.0},
+        "pwindow_att_config": {"dim": dim, "heads": [2] * len(windows), "dim_head": [8] * len(windows),
+                               "dropout": 0.0, "window_size": list(windows), "relative_pos_embedding": True,
+                               "fusion_method": fusion_method},
+        "feed_forward": {"mlp_dim": 2 * dim, "dropout": 0.0},
+        "sttf": {"voxel_size": list(VOXEL), "downsample_rate": 4},
+    }
+
+
+def model_args(max_cav: int = 3, dim: int = 16, compression: float = 0) -> dict:
+    """``model.args`` for a 32 x 32 pillar grid -> 8 x 8 fused map (small channels)."""
+    return {
+        "voxel_size": list(VOXEL), "lidar_range": [-6.4, -6.4, -3.0, 6.4, 6.4, 1.0], "anchor_number": 2,
+        "max_cav": max_cav, "compression": compression, "backbone_fix": False,
+        "pillar_vfe": {"use_norm": True, "with_distance": False, "use_absolute_xyz": True, "num_filters": [16]},
+        "point_pillar_scatter": {"num_features": 16, "grid_size": np.array([32, 32, 1])},
+        "base_bev_backbone": {"layer_nums": [1, 1, 1], "layer_strides": [2, 2, 2], "num_filters": [16, 16, 16],
+                              "upsample_strides": [1, 2, 4], "num_upsample_filter": [8, 8, 8]},
+        "shrink_header": {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [dim], "input_dim": 24},
+        "transformer": {"encoder": encoder_args(dim)},
+    }
+
+
+def synthetic_batch(record_len: list[int], pillars: int = 40, points: int = 4, seed: int = 0) -> dict:
+    """OpenCOOD-style ``processed_lidar`` for the 32 x 32 grid of :func:`model_args`."""
+    g = torch.Generator().manual_seed(seed)
+    feats, coords, nums = [], [], []
+    for agent in range(sum(record_len)):
+        cells = torch.randperm(32 * 32, generator=g)[:pillars]
+        ys, xs = cells // 32, cells % 32
+        coords.append(torch.stack([torch.full_like(ys, agent), torch.zeros_like(ys), ys, xs], 1))
+        xyz = torch.stack([xs.float() * 0.4 - 6.4, ys.float() * 0.4 - 6.4, torch.zeros(pillars)], 1)
+        pts = xyz[:, None, :] + torch.rand(pillars, points, 3, generator=g) * torch.tensor([0.4, 0.4, 2.0])
+        feats.append(torch.cat([pts, torch.rand(pillars, points, 1, generator=g)], 2))
+        nums.append(torch.randint(1, points + 1, (pillars,), generator=g))
+    return {"processed_lidar": {"voxel_features": torch.cat(feats), "voxel_coords": torch.cat(coords).int(),
+                                "voxel_num_points": torch.cat(nums)},
+            "record_len": torch.tensor(record_len)}
+
+
+def fusion_inputs(b: int = 2, l: int = 4, h: int = 8, w: int = 8, dim: int = 16) -> tuple:
+    x = torch.randn(b, l, h, w, dim + 3)
+    x[..., -3:] = 0.0
+    mask = torch.ones(b, l, dtype=torch.long)
+    mask[0, 2:] = 0  # sample 0: ego and one collaborator; the others: every agent
+    return x, mask, torch.eye(4).repeat(b, l, 1, 1)
+
+
+# --------------------------------------------------------------------------------------
+# fusion parts
+# --------------------------------------------------------------------------------------
+
+
+def test_padding_agents_do_not_change_the_ego_output() -> None:
+    fusion = V2XTransformer({"encoder": encoder_args()}).eval()
+    x, mask, scm = fusion_inputs()
+    x[0, 1, ..., -1] = 1.0  # the real collaborator of sample 0 is infrastructure, 2 frames late
+    x[0, 1, ..., -2] = 2.0
+    with torch.no_grad():
+        out = fusion(x, mask, scm)
+        assert out.shape == (2, 8, 8, 16)
+        other = x.clone()
+        other[0, 2:] = torch.randn(2, 8, 8, 19) * 100  # features and priors of the padding agents
+        other[0, 3] = float("nan")
+        other_scm = scm.clone()
+        other_scm[0, 2, :2, 3] = torch.tensor([5.0, -3.0])
+        assert torch.equal(fusion(other, mask, other_scm)[0], out[0])
+        # a real collaborator does matter: features, node type and time delay
+        for change in ("features", "infra", "delay"):
+            moved = x.clone()
+            if change == "features":
+                moved[0, 1, ..., :4] += 1.0
+            else:
+                moved[0, 1, ..., -1 if change == "infra" else -2] = 0.0
+            assert not torch.allclose(fusion(moved, mask, scm)[0], out[0]), change
+
+
+@pytest.mark.parametrize("fusion_method", ["split_attn", "naive"])
+def test_fusion_forward_backward_for_1_to_max_cav_agents(fusion_method: str) -> None:
+    fusion = V2XTransformer({"encoder": encoder_args(fusion_method=fusion_method, windows=(2, 4, 8))})
+    max_cav = 4
+    for agents in range(1, max_cav + 1):
+        x, _, scm = fusion_inputs(b=1, l=max_cav)
+        x.requires_grad_(True)
+        mask = (torch.arange(max_cav) < agents).long()[None]
+        scm[0, 1:, 0, 3] = PIXEL  # every collaborator moved by one pixel
+        fusion.zero_grad()
+        out = fusion(x, mask, scm)
+        assert out.shape == (1, 8, 8, 16) and torch.isfinite(out).all()
+        out.square().mean().backward()
+        assert x.grad[0, :agents].abs().sum() > 0
+        assert x.grad[0, agents:].abs().sum() == 0, "no gradient may reach padding agents"
+        grads = {n: p.grad for n, p in fusion.named_parameters()}
+        assert all(g is not None and torch.isfinite(g).all() for g in grads.values())
+
+
+def test_sttf_identity_translation_rotation_and_ego() -> None:
+    sttf = STTF({"voxel_size": VOXEL, "downsample_rate": 4})
+    x = torch.randn(1, 3, 8, 8, 5)
+    eye = torch.eye(4).repeat(1, 3, 1, 1)
+    assert torch.equal(sttf(x, None, eye), x), "identity corrections must leave the maps untouched"
+    bump = torch.zeros(1, 3, 8, 8, 1)
+    bump[0, :, 3, 5] = 1.0  # row 3, column 5 of every agent
+    scm = eye.clone()
+    scm[0, 0, :2, 3] = torch.tensor([10.0, 10.0])  # the ego is never warped
+    scm[0, 1, :2, 3] = torch.tensor([-2 * PIXEL, PIXEL])  # x: 2 columns left, y: 1 row down
+    angle = np.pi / 2
+    scm[0, 2, :2, :2] = torch.tensor([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    out = sttf(bump, None, scm)[0, ..., 0]
+    assert torch.equal(out[0], bump[0, 0, ..., 0])
+    expected = torch.zeros(8, 8)
+    expected[4, 3] = 1.0
+    torch.testing.assert_close(out[1], expected, atol=1e-5, rtol=0)
+    # offset from the centre (3.5, 3.5): (x=+1.5, y=-0.5) -> rotated by 90 deg: (+0.5, +1.5)
+    expected = torch.zeros(8, 8)
+    expected[5, 4] = 1.0
+    torch.testing.assert_close(out[2], expected, atol=1e-5, rtol=0)
+    roi = sttf.roi_mask((1, 3, 8, 8, 1), torch.tensor([[1, 1, 0]]), scm)[0]  # [H, W, L]
+    assert roi[..., 0].all() and not roi[..., 2].any()
+    assert not roi[:, 6:, 1].any() and not roi[0, :, 1].any() and roi[1:, :6, 1].all()
+
+
+def test_hetero_attention_uses_node_and_edge_types() -> None:
+    attention = HGTCavAttention(16, heads=2, dim_head=8, dropout=0.0)
+    assert attention.relation_att.shape == (4, 2, 8, 8)
+    x = torch.randn(1, 2, 4, 4, 16)
+    mask = torch.ones(1, 4, 4, 2, dtype=torch.bool)
+    vehicle, infra = torch.zeros(1, 2, 3), torch.zeros(1, 2, 3)
+    infra[0, 1, 2] = 1.0
+    assert attention.node_types(infra).tolist() == [[0, 1]]
+    assert not torch.allclose(attention(x, mask, vehicle), attention(x, mask, infra))
+    homogeneous = HGTCavAttention(16, heads=2, num_types=1, dim_head=8)
+    assert homogeneous.node_types(infra).tolist() == [[0, 0]]
+
+
+def test_temporal_encoding_and_split_attention_shapes() -> None:
+    rte = RelTemporalEncoding(16, RTE_ratio=2)
+    assert rte.index(torch.tensor([0.0, 1.0, 2.4, 1000.0])).tolist() == [0, 2, 5, 99]
+    assert rte(torch.tensor([[0.0, 3.0]])).shape == (1, 2, 16)
+    assert "table" not in dict(rte.named_parameters())
+    split = SplitAttn(16, 3)
+    branches = [torch.randn(2, 3, 4, 4, 16) for _ in range(3)]
+    assert split(branches).shape == (2, 3, 4, 4, 16)
+    with pytest.raises(ValueError, match="expected 3 branches"):
+        split(branches[:2])
+
+
+def test_window_sizes_must_divide_the_map() -> None:
+    attention = PyramidWindowAttention(16, [2, 2, 1], [8, 8, 16], 0.0, [4, 8, 16])
+    assert attention(torch.randn(1, 1, 16, 32, 16)).shape == (1, 1, 16, 32, 16)
+    with pytest.raises(ValueError, match=r"divisible by every window size \[4, 8, 16\].*H=8, W=32"):
+        attention(torch.randn(1, 1, 8, 32, 16))
+    fusion = V2XTransformer({"encoder": encoder_args(windows=(4,))})
+    with pytest.raises(ValueError, match="largest window being 4"):
+        fusion(torch.randn(1, 2, 6, 8, 19), torch.ones(1, 2), torch.eye(4).repeat(1, 2, 1, 1))
+    with pytest.raises(ValueError, match="same length"):
+        PyramidWindowAttention(16, [2, 2], [8], 0.0, [4, 8])
+    with pytest.raises(ValueError, match="fusion_method"):
+        PyramidWindowAttention(16, [2], [8], 0.0, [4], fusion_method="max")
+
+
+def test_bad_fusion_inputs_and_configs() -> None:
+    fusion = V2XTransformer({"encoder": encoder_args()})
+    x, mask, scm = fusion_inputs()
+    no_ego = mask.clone()
+    no_ego[0, 0] = 0
+    with pytest.raises(ValueError, match="ego"):
+        fusion(x, no_ego, scm)
+    with pytest.raises(ValueError, match="16\\+3"):
+        fusion(x[..., :-1], mask, scm)
+    with pytest.raises(ValueError, match="spatial_correction_matrix"):
+        fusion(x, mask, scm[:, :2])
+    bad = encoder_args()
+    bad["pwindow_att_config"]["dim"] = 32
+    with pytest.raises(ValueError, match="must be equal"):
+        V2XTransformer({"encoder": bad})
+    with pytest.raises(ValueError, match="must equal the feature channels"):
+        PointPillarTransformer({**model_args(), "transformer": {"encoder": encoder_args(dim=32)}})
+
+
+# --------------------------------------------------------------------------------------
+# the model on synthetic voxels
+# --------------------------------------------------------------------------------------
+
+
+def test_regroup_pads_and_masks() -> None:
+    features = torch.arange(4.0).view(4, 1, 1, 1)
+    grouped, mask = regroup(features, torch.tensor([1, 3]), 3)
+    assert grouped.shape == (2, 3, 1, 1, 1)
+    assert grouped.flatten().tolist() == [0, 0, 0, 1, 2, 3]
+    assert mask.tolist() == [[True, False, False], [True, True, True]]
+    with pytest.raises(ValueError, match="max_cav=3"):
+        regroup(torch.zeros(4, 1, 1, 1), [4], 3)
+    with pytest.raises(ValueError, match="adds up"):
+        regroup(features, [1, 2], 3)
+
+
+@pytest.mark.parametrize("record_len", [[1], [3, 1], [1, 2, 3]])
+def test_model_forward_backward(record_len: list[int]) -> None:
+    model = PointPillarTransformer(model_args(max_cav=3))
+    batch = synthetic_batch(record_len)
+    batch["prior_encoding"] = torch.zeros(len(record_len), 3, 3)
+    batch["spatial_correction_matrix"] = torch.eye(4).repeat(len(record_len), 3, 1, 1)
+    out = model(batch)
+    assert set(out) == {"psm", "rm"}
+    assert out["psm"].shape == (len(record_len), 2, 8, 8) and out["rm"].shape == (len(record_len), 14, 8, 8)
+    (out["psm"].mean() + out["rm"].mean()).backward()
+    for name in ("pillar_vfe", "shrink_conv", "fusion_net", "cls_head"):
+        grads = [p.grad for n, p in model.named_parameters() if n.startswith(name)]
+        assert grads and all(g is not None for g in grads), name
+    with pytest.raises(ValueError, match="max_cav=3"):
+        model(synthetic_batch([4]))
+
+
+def test_missing_prior_and_correction_default_with_one_warning() -> None:
+    model = PointPillarTransformer(model_args(max_cav=3)).eval()
+    batch = synthetic_batch([2, 1])
+    with torch.no_grad():
+        with pytest.warns(V2XInputsWarning) as record:
+            defaulted = model(batch)
+        messages = " ".join(str(w.message) for w in record)
+        assert "'prior_encoding'" in messages and "'spatial_correction_matrix'" in messages
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", V2XInputsWarning)
+            model(batch)  # only once per model
+        prior, correction = model.prior_and_correction(batch, 2, torch.device("cpu"))
+        assert torch.equal(prior, torch.zeros(2, 3, 3)) and torch.equal(correction, torch.eye(4).repeat(2, 3, 1, 1))
+        explicit = model({**batch, "prior_encoding": torch.zeros(2, 3, 3),
+                          "spatial_correction_matrix": torch.eye(4, dtype=torch.float64).repeat(2, 3, 1, 1)})
+        assert torch.equal(explicit["psm"], defaulted["psm"]) and torch.equal(explicit["rm"], defaulted["rm"])
+        # fewer than max_cav entries are padded; the number of padding agents does not matter
+        short = model({**batch, "prior_encoding": torch.zeros(2, 2, 3)})
+        assert torch.equal(short["psm"], defaulted["psm"])
+        model.max_cav = 5  # (other tensor shapes: equal up to summation order)
+        torch.testing.assert_close(model(batch)["psm"], defaulted["psm"], rtol=1e-5, atol=1e-6)
+        with pytest.raises(ValueError, match="prior_encoding must be"):
+            model({**batch, "prior_encoding": torch.zeros(2, 6, 3)})
+
+
+def test_compression_number_and_backbone_fix() -> None:
+    model = PointPillarTransformer({**model_args(compression=2), "backbone_fix": True})
+    assert model.compression and model.naive_compressor.encoder[0].out_channels == 8
+    frozen = ("pillar_vfe", "backbone", "shrink_conv", "naive_compressor", "cls_head", "reg_head")
+    for name, parameter in model.named_parameters():
+        assert parameter.requires_grad == (not name.startswith(frozen)), name
+    with pytest.raises(ValueError, match="build_model"):
+        PointPillarTransformer(model_args(compression="revqom"))
+
+
+# --------------------------------------------------------------------------------------
+# hypes files, builder, OpenCOOD dataset batch and loss
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("opv2v")
+    write_tiny_opv2v(root, "train", scenarios=1, frames=1, cavs=2, seed=3)
+    return root
+
+
+def v2xvit_hypes(root: Path, **revqom) -> dict:
+    """tiny_hypes('point_pillar_fcooper') turned into OpenCOOD main's V2X-ViT layout (small)."""
+    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", root))
+    hypes["name"] = "point_pillar_transformer_tiny"
+    hypes["fusion"]["args"]["cur_ego_pose_flag"] = False
+    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4  # 128 pillars -> 32 x 32 features
+    args = hypes["model"]["args"]
+    hypes["model"]["core_method"] = "point_pillar_transformer"
+    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [32], "input_dim": 384}
+    encoder = encoder_args(dim=32, windows=(4, 8, 16))
+    encoder["sttf"]["voxel_size"] = list(args["voxel_size"])
+    args["transformer"] = {"encoder": encoder}
+    if revqom:
+        args["compression"] = "revqom"
+        args["revqom"] = dict(revqom)
+    return hypes
+
+
+def first_batch(hypes: dict) -> dict:
+    from opencood.data_utils.datasets import build_dataset
+
+    np.random.seed(0)
+    dataset = build_dataset(hypes, visualize=False, train=True)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
+                                         collate_fn=dataset.collate_batch_train)
+    return next(iter(loader))
+
+
+def test_main_format_hypes_build_through_the_builder(root: Path) -> None:
+    import opencood.models
+
+    hypes = v2xvit_hypes(root)
+    model = build_model(hypes)
+    assert resolve_model("point_pillar_transformer") == "revqom_plugin"
+    assert isinstance(model, PointPillarTransformer)
+    assert opencood.models.point_pillar_transformer.PointPillarTransformer is PointPillarTransformer
+    assert model.compression is False and not codec_slots(model)
+
+
+def test_revqom_codec_in_the_naive_compressor_slot(root: Path) -> None:
+    hypes = v2xvit_hypes(root, codebook_size=16, num_stages=2, channel_reduction_ratio=8)
+    model = build_model(hypes)
+    (slot,) = codec_slots(model)
+    assert model.naive_compressor is slot and model.compression is True
+    assert slot.codec.channels == 32 and slot.codec.reduced_channels == 4
+    criterion = ReVQomLoss(create_opencood_loss(hypes))
+    assert type(criterion.task_loss).__name__ == "PointPillarLoss"
+    batch = first_batch(hypes)["ego"]
+    assert "prior_encoding" not in batch and "spatial_correction_matrix" not in batch  # opencoodx's collate
+    model.train()
+    with pytest.warns(V2XInputsWarning):
+        output = model(batch)
+    assert {"psm", "rm", "revqom_losses"} <= set(output)
+    assert output["psm"].shape == (1, 2, 32, 32) and output["rm"].shape == (1, 14, 32, 32)
+    record = slot.last
+    assert record.num_agents == int(batch["record_len"].sum()) == 2, "every agent, ego included, is coded"
+    assert (record.channels, record.height, record.width) == (32, 32, 32)
+    loss = criterion(output, batch["label_dict"])
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert float(slot.codec.encoder[0].weight.grad.abs().sum()) > 0
+    fusion_grads = [p.grad for p in model.fusion_net.parameters()]
+    assert all(g is not None for g in fusion_grads)
+    model.eval()
+    with torch.no_grad():
+        model(batch)
+    assert slot.last.message_bytes is not None and len(slot.last.message_bytes) == 2
+
+
+@pytest.mark.parametrize("name", ["point_pillar_transformer", "point_pillar_transformer_revqom"])
+def test_shipped_hypes_load_and_build(name: str) -> None:
+    hypes = load_hypes(REPO / "hypes_yaml" / f"{name}.yaml")
+    args = hypes["model"]["args"]
+    assert hypes["model"]["core_method"] == "point_pillar_transformer"
+    assert args["transformer"]["encoder"]["pwindow_att_config"]["window_size"] == [4, 8, 16]
+    assert "wild_setting" in hypes and hypes["fusion"]["args"]["cur_ego_pose_flag"] is False
+    # 704 x 192 pillars at stride 4: 176 x 48, divisible by the largest window
+    assert list(args["point_pillar_scatter"]["grid_size"]) == [704, 192, 1]
+    model = build_model(hypes)
+    assert isinstance(model, PointPillarTransformer)
+    assert model.fusion_net.encoder.dim == 256 and len(model.fusion_net.encoder.layers) == 3
+    if name.endswith("revqom"):
+        (slot,) = codec_slots(model)
+        assert slot.codec.channels == 256 and slot.codec.bits_per_pixel == 18
+        assert args["revqom"]["ema_alpha"] == 0.8
+    else:
+        assert not codec_slots(model) and model.compression is False
