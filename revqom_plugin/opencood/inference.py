@@ -24,6 +24,7 @@ from tqdm import tqdm
 from .bandwidth import BandwidthMeter
 from .builder import build_model
 from .checkpoint import load_strict, resolve_checkpoint
+from .datasets import build_dataset
 from .compat import apply_compat_shims
 from .config import settings_from_hypes, uses_revqom
 from .hypes import load_hypes, save_hypes
@@ -98,7 +99,6 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "") -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``."""
     apply_compat_shims()
-    from opencood.data_utils.datasets import build_dataset
 
     model_path = Path(model_dir)
     hypes = load_hypes(model_path / "config.yaml")

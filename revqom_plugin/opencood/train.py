@@ -24,6 +24,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
+from .datasets import build_dataset
 from .compat import apply_compat_shims, create_opencood_loss, setup_lr_scheduler
 from .builder import build_model, resolved_hypes
 from .checkpoint import TRAIN_STATE_NAME, init_from_baseline, latest_checkpoint, load_strict
@@ -88,7 +89,6 @@ def _output_dir(args: argparse.Namespace, hypes: dict) -> Path:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     apply_compat_shims()
-    from opencood.data_utils.datasets import build_dataset
     from opencood.tools import train_utils
     from tensorboardX import SummaryWriter
 
