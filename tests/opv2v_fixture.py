@@ -294,3 +294,24 @@ def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
     assert post["anchor_args"]["W"] == post["anchor_args"]["H"] == grid
     assert (grid // stride) % 4 == 0, "final feature map must be divisible by 4"
     return hypes
+
+
+def tiny_where2comm_hypes(root: Path, multi_scale: bool, revqom: bool) -> dict:
+    """tiny_hypes('point_pillar_fcooper') turned into main's point_pillar_where2comm layout."""
+    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", root))
+    hypes["name"] = "point_pillar_where2comm_tiny"
+    hypes["model"]["core_method"] = "point_pillar_where2comm"
+    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4
+    args = hypes["model"]["args"]
+    args["head_dim"] = 256
+    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [256], "input_dim": 384}
+    backbone = args["base_bev_backbone"]
+    args["where2comm_fusion"] = {
+        "fully": False, "voxel_size": list(args["voxel_size"]), "downsample_rate": 4, "in_channels": 256,
+        "multi_scale": multi_scale, "layer_nums": list(backbone["layer_nums"]),
+        "num_filters": list(backbone["num_filters"]),
+        "communication": {"round": 1, "threshold": 0.01, "gaussian_smooth": {"k_size": 5, "c_sigma": 1.0}}}
+    if revqom:
+        args["compression"] = "revqom"
+        args["revqom"] = {"codebook_size": 16, "num_stages": 2}
+    return hypes

@@ -7,7 +7,6 @@ without the ReVQom codec in the naive_compressor slot.
 
 from __future__ import annotations
 
-import copy
 import math
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from revqom_plugin.opencood.models.fuse_modules.where2comm_attn import (  # noqa
 from revqom_plugin.opencood.models.point_pillar_where2comm import PointPillarWhere2comm  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from opv2v_fixture import tiny_hypes, tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 GRID = 32  # pillars per side of the synthetic inputs
@@ -310,27 +309,6 @@ def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def where2comm_hypes(root: Path, multi_scale: bool, revqom: bool) -> dict:
-    """tiny_hypes('point_pillar_fcooper') turned into main's point_pillar_where2comm layout."""
-    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", root))
-    hypes["name"] = "point_pillar_where2comm_tiny"
-    hypes["model"]["core_method"] = "point_pillar_where2comm"
-    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4
-    args = hypes["model"]["args"]
-    args["head_dim"] = 256
-    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [256], "input_dim": 384}
-    backbone = args["base_bev_backbone"]
-    args["where2comm_fusion"] = {
-        "fully": False, "voxel_size": list(args["voxel_size"]), "downsample_rate": 4, "in_channels": 256,
-        "multi_scale": multi_scale, "layer_nums": list(backbone["layer_nums"]),
-        "num_filters": list(backbone["num_filters"]),
-        "communication": {"round": 1, "threshold": 0.01, "gaussian_smooth": {"k_size": 5, "c_sigma": 1.0}}}
-    if revqom:
-        args["compression"] = "revqom"
-        args["revqom"] = {"codebook_size": 16, "num_stages": 2}
-    return hypes
-
-
 def first_batch(hypes: dict) -> dict:
     from opencood.data_utils.datasets import build_dataset
 
@@ -343,11 +321,11 @@ def first_batch(hypes: dict) -> dict:
 
 @pytest.fixture(scope="module")
 def batch(root: Path) -> dict:
-    return first_batch(where2comm_hypes(root, multi_scale=False, revqom=False))
+    return first_batch(tiny_where2comm_hypes(root, multi_scale=False, revqom=False))
 
 
 def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(root: Path, batch: dict) -> None:
-    hypes = where2comm_hypes(root, multi_scale=False, revqom=True)
+    hypes = tiny_where2comm_hypes(root, multi_scale=False, revqom=True)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert isinstance(model.naive_compressor, CodecSlot) and model.naive_compressor is slot and model.compression
@@ -375,7 +353,7 @@ def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(root: Pa
 
 
 def test_multi_scale_forward_loss_backward_on_opencood_batches(root: Path, batch: dict) -> None:
-    hypes = where2comm_hypes(root, multi_scale=True, revqom=False)
+    hypes = tiny_where2comm_hypes(root, multi_scale=True, revqom=False)
     model = build_model(hypes).train()
     out = model(batch["ego"])
     assert out["psm"].shape[-2:] == batch["ego"]["label_dict"]["pos_equal_one"].shape[1:3]

@@ -20,7 +20,7 @@ from revqom_plugin.opencood import compare, inference, train  # noqa: E402
 from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
 from revqom_plugin.opencood.hypes import save_hypes  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from opv2v_fixture import tiny_hypes, tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
 
 FAST = ["--epochs", "1", "--max_batches", "2", "--num_workers", "0", "--device", "cpu"]
 
@@ -39,9 +39,14 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     revqom["name"] = "tiny_fcooper_revqom"
     revqom["model"]["args"]["compression"] = "revqom"
     revqom["model"]["args"]["revqom"] = {"codebook_size": 16, "num_stages": 3}
-    paths = {"base": base, "raw": base / "raw.yaml", "revqom": base / "revqom.yaml"}
+    where2comm = tiny_where2comm_hypes(root, multi_scale=False, revqom=True)
+    where2comm["train_params"]["batch_size"] = 1
+    where2comm["model"]["args"]["where2comm_fusion"]["communication"]["threshold"] = 0.5
+    paths = {"base": base, "raw": base / "raw.yaml", "revqom": base / "revqom.yaml",
+             "where2comm": base / "where2comm_revqom.yaml"}
     save_hypes(raw, paths["raw"])
     save_hypes(revqom, paths["revqom"])
+    save_hypes(where2comm, paths["where2comm"])
     return paths
 
 
@@ -96,6 +101,20 @@ def test_train_init_from_resume_infer_compare(files: dict[str, Path], capsys: py
     table = (out / "compare.md").read_text()
     assert "ReVQom (K=16, n_q=3)" in table and table.count("\n") == 4
     assert (out / "rate_accuracy.png").stat().st_size > 1000
+
+
+def test_where2comm_with_revqom_is_counted_both_ways(files: dict[str, Path]) -> None:
+    model_dir = files["base"] / "where2comm_revqom"
+    assert train.main(["--hypes_yaml", str(files["where2comm"]), "--out", str(model_dir), *FAST,
+                       "--no_validation"]) == 0
+    summary = inference.evaluate(str(model_dir), num_workers=0, device_name="cpu")
+    assert summary["codec"] == "revqom" and summary["K"] == 16
+    pixels = summary["raw_bytes_per_agent_frame"] * 8 / (32 * 256)  # H * W of one map
+    selected = summary["where2comm_selected_raw_bytes_per_agent_frame"] * 8 / (32 * 256)
+    assert 0 <= selected <= pixels
+    dense = 38 + math.ceil(pixels * 2 * 4 / 8)
+    assert summary["dense_message_bytes_per_agent_frame"] == dense
+    assert summary["bytes_per_agent_frame"] == pytest.approx((selected * 8 + pixels + 38 * 8) / 8)
 
 
 def test_ddp_two_cpu_ranks_keep_identical_codebooks(files: dict[str, Path]) -> None:
