@@ -33,7 +33,7 @@ from revqom_plugin.opencood.models.fuse_modules.where2comm_attn import (  # noqa
 from revqom_plugin.opencood.models.point_pillar_where2comm import PointPillarWhere2comm  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
+from opv2v_fixture import tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 GRID = 32  # pillars per side of the synthetic inputs

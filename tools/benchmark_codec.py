@@ -121,7 +121,7 @@ def benchmark(ours: ResidualVQ, theirs: torch.nn.Module, z: torch.Tensor, repeat
         "train step": (in_mode(ours, True, our_train), in_mode(theirs, True, their_train)),
     }
     samples: dict[str, dict[str, list[float]]] = {op: {"ours": [], "theirs": []} for op in ops}
-    for op, (ours_fn, theirs_fn) in ops.items():  # warm-up
+    for ours_fn, theirs_fn in ops.values():  # warm-up
         ours_fn()
         theirs_fn()
     for _ in range(repeats):

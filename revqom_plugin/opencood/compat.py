@@ -68,7 +68,6 @@ import importlib.machinery
 import importlib.util
 import inspect
 import math
-import os
 import re
 import sys
 import threading
