@@ -197,3 +197,14 @@ def test_bad_inputs_raise_value_error() -> None:
         rvq.decode(torch.zeros(1, 2, 2, 2))
     with pytest.raises(ValueError, match="do not fit"):
         rvq.load_codebooks_(torch.zeros(2, 8, 5))
+
+
+def test_no_revival_when_the_batch_is_coded_exactly() -> None:
+    rvq = ResidualVQ(dim=2, codebook_size=4, num_stages=1, kmeans_init=False, dead_code_threshold=1.0)
+    with torch.no_grad():
+        rvq.codebooks[0] = torch.tensor([[0.0, 0.0], [50.0, 50.0], [60.0, 60.0], [70.0, 70.0]])
+        rvq.ema_sums.copy_(rvq.codebooks)
+    rvq.train()
+    rvq(torch.zeros(1, 2, 4, 4))  # every pixel sits exactly on code 0
+    assert len({tuple(c.tolist()) for c in rvq.codebooks[0]}) == 4, "dead codes were duplicated onto code 0"
+    assert bool((rvq.ema_counts[0, 1:] < 1.0).all())  # still dead, revived once something is miscoded

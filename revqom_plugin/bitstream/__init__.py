@@ -1,20 +1,34 @@
 """Bytes on the wire: index-only messages, codebook fingerprints and codebook files.
 
-Pure numpy (no torch), so a receiver can validate messages without a model.
+Pure numpy (no torch), so a receiver can validate messages without a model. Entropy
+coding (format version 2) uses ``constriction``, imported on first use.
 """
 
-from .codebook_file import CodebookFile, load_codebooks, save_codebooks
+from .codebook_file import (
+    CodebookFile,
+    codebook_file_bytes,
+    load_codebooks,
+    load_codebooks_bytes,
+    save_codebooks,
+)
+from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
 from .errors import (
+    BudgetExceededError,
     CodebookFileError,
     CodebookMismatchError,
     CorruptMessageError,
+    EntropyTablesRequiredError,
     InconsistentMessageError,
     MessageError,
     MessageTooLargeError,
     TruncatedMessageError,
     UnsupportedVersionError,
 )
-from .fingerprint import FINGERPRINT_BYTES, codebook_fingerprint
+from .fingerprint import (
+    FINGERPRINT_BYTES,
+    codebook_fingerprint,
+    codebook_set_fingerprint,
+)
 from .message import (
     FORMAT_VERSION,
     HEADER_BYTES,
@@ -26,13 +40,94 @@ from .message import (
     encode_message,
     message_size,
 )
+from .message_v2 import (
+    DEFAULT_MAX_SYMBOLS,
+    FLAG_CONTEXT,
+    FLAG_ENTROPY,
+    FLAG_TILED,
+    FORMAT_VERSION_2,
+    HEADER_BYTES_V2,
+    OVERHEAD_BYTES_V2,
+    TILE_HEADER_BYTES,
+    TILE_OVERHEAD_BYTES,
+    MessageV2,
+    decode_message_v2,
+    encode_message_v2,
+)
 from .packing import pack_indices, packed_size, unpack_indices
+from .registry import CodebookRegistry, RegistryEntry
+from .tables import (
+    EntropyTables,
+    fit_tables,
+    order0_entropy_bits,
+    quantize_probabilities,
+)
+from .tiles import (
+    Assembly,
+    TileAssembler,
+    assemble_tiles,
+    encode_frame,
+    encode_packet,
+    encode_tiles,
+    tile_grid,
+)
 
 __all__ = [
-    "CodebookFile", "CodebookFileError", "CodebookMismatchError", "CorruptMessageError",
-    "FINGERPRINT_BYTES", "FORMAT_VERSION", "HEADER_BYTES", "InconsistentMessageError", "MAGIC",
-    "Message", "MessageError", "MessageTooLargeError", "OVERHEAD_BYTES", "TruncatedMessageError",
-    "UnsupportedVersionError", "bits_for_codebook_size", "codebook_fingerprint", "decode_message",
-    "encode_message", "load_codebooks", "message_size", "pack_indices", "packed_size",
-    "save_codebooks", "unpack_indices",
+    "DEFAULT_MAX_SYMBOLS",
+    "FINGERPRINT_BYTES",
+    "FINGERPRINT_PREFIX_BYTES",
+    "FLAG_CONTEXT",
+    "FLAG_ENTROPY",
+    "FLAG_TILED",
+    "FORMAT_VERSION",
+    "FORMAT_VERSION_2",
+    "HEADER_BYTES",
+    "HEADER_BYTES_V2",
+    "MAGIC",
+    "OVERHEAD_BYTES",
+    "OVERHEAD_BYTES_V2",
+    "TILE_HEADER_BYTES",
+    "TILE_OVERHEAD_BYTES",
+    "Assembly",
+    "BudgetExceededError",
+    "CodebookFile",
+    "CodebookFileError",
+    "CodebookMismatchError",
+    "CodebookRegistry",
+    "CodebookSet",
+    "CorruptMessageError",
+    "EntropyTables",
+    "EntropyTablesRequiredError",
+    "InconsistentMessageError",
+    "Message",
+    "MessageError",
+    "MessageTooLargeError",
+    "MessageV2",
+    "RegistryEntry",
+    "TileAssembler",
+    "TruncatedMessageError",
+    "UnsupportedVersionError",
+    "assemble_tiles",
+    "bits_for_codebook_size",
+    "codebook_file_bytes",
+    "codebook_fingerprint",
+    "codebook_set_fingerprint",
+    "decode_message",
+    "decode_message_v2",
+    "encode_frame",
+    "encode_message",
+    "encode_message_v2",
+    "encode_packet",
+    "encode_tiles",
+    "fit_tables",
+    "load_codebooks",
+    "load_codebooks_bytes",
+    "message_size",
+    "order0_entropy_bits",
+    "pack_indices",
+    "packed_size",
+    "quantize_probabilities",
+    "save_codebooks",
+    "tile_grid",
+    "unpack_indices",
 ]

@@ -1,20 +1,36 @@
-"""Codebook files for deployment: safetensors (no pickle) with the fingerprint in the metadata."""
+"""Codebook files for deployment: safetensors (no pickle) with the fingerprint in the metadata.
+
+Version 1 holds the codebooks only. Version 2 adds entropy tables (tensors
+``entropy_freqs`` and, with a context model, ``context_keys`` and ``context_freqs``), and
+its fingerprint covers codebooks and tables. Files without tables are still written as
+version 1, byte for byte as before.
+"""
 
 from __future__ import annotations
 
+import json
 import os
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
-from safetensors import SafetensorError, safe_open
-from safetensors.numpy import save_file
+from safetensors.numpy import load as load_safetensors
+from safetensors.numpy import save as save_safetensors
 
+from .codebook_set import CodebookSet
+from .entropy import coder_canary
 from .errors import CodebookFileError, CodebookMismatchError
-from .fingerprint import codebook_fingerprint
+from .fingerprint import FINGERPRINT_BYTES
+from .tables import EntropyTables
 
 FILE_FORMAT = "revqom-codebooks"
 FILE_VERSION = "1"
+FILE_VERSION_TABLES = "2"
+DEFAULT_MAX_FILE_BYTES = 256 * 1024 * 1024
 _TENSOR_NAME = "codebooks"
+_TABLE_TENSORS = ("entropy_freqs", "context_keys", "context_freqs")
+_RESERVED_KEYS = ("format", "format_version", "fingerprint", "num_stages", "codebook_size", "dim",
+                  "entropy_precision", "context_rows", "entropy_canary")
 
 
 @dataclass
@@ -23,13 +39,15 @@ class CodebookFile:
 
     Attributes:
         codebooks: [n_q, K, dim] float32.
-        fingerprint: 16 bytes, checked against the codewords on load.
+        fingerprint: 16 bytes, checked against the codewords (and tables) on load.
         metadata: every string entry stored with the file (including format keys).
+        tables: the entropy tables (version 2 files), else None.
     """
 
     codebooks: np.ndarray
     fingerprint: bytes
     metadata: dict[str, str] = field(default_factory=dict)
+    tables: EntropyTables | None = None
 
     @property
     def num_stages(self) -> int:
@@ -43,53 +61,166 @@ class CodebookFile:
     def dim(self) -> int:
         return int(self.codebooks.shape[2])
 
+    @property
+    def codebook_set(self) -> CodebookSet:
+        return CodebookSet(self.codebooks, self.tables)
 
-def save_codebooks(path: str | os.PathLike, codebooks: np.ndarray, metadata: dict[str, str] | None = None) -> bytes:
-    """Write ``codebooks`` [n_q, K, dim] to a safetensors file; returns the fingerprint.
 
-    ``metadata`` (string keys and values) is stored alongside, e.g. a model name.
-    """
+def codebook_file_bytes(
+    codebooks: np.ndarray | CodebookSet,
+    metadata: dict[str, str] | None = None,
+    tables: EntropyTables | None = None,
+) -> tuple[bytes, bytes]:
+    """(safetensors bytes, fingerprint) of a codebook file; see :func:`save_codebooks`."""
+    if isinstance(codebooks, CodebookSet):
+        if tables is not None and not tables.equals(codebooks.tables):
+            raise ValueError("tables given twice (in the CodebookSet and as an argument) and they differ")
+        tables = codebooks.tables
+        codebooks = codebooks.codebooks
     array = np.ascontiguousarray(codebooks, dtype="<f4")
-    fingerprint = codebook_fingerprint(array)
+    code_set = CodebookSet(array, tables)
     entries = {str(k): str(v) for k, v in (metadata or {}).items()}
     entries.update(
         format=FILE_FORMAT,
-        format_version=FILE_VERSION,
-        fingerprint=fingerprint.hex(),
+        format_version=FILE_VERSION if tables is None else FILE_VERSION_TABLES,
+        fingerprint=code_set.fingerprint.hex(),
         num_stages=str(array.shape[0]),
         codebook_size=str(array.shape[1]),
         dim=str(array.shape[2]),
     )
-    save_file({_TENSOR_NAME: array}, os.fspath(path), metadata=entries)
+    tensors = {_TENSOR_NAME: array}
+    if tables is not None:
+        entries.update(entropy_precision=str(tables.precision), context_rows=str(tables.num_context_rows),
+                       entropy_canary=coder_canary(tables))
+        tensors["entropy_freqs"] = tables.freqs.astype("<u4")
+        if tables.has_context:
+            tensors["context_keys"] = tables.context_keys.astype("<i4")
+            tensors["context_freqs"] = tables.context_freqs.astype("<u4")
+    return save_safetensors(tensors, metadata=entries), code_set.fingerprint
+
+
+def save_codebooks(
+    path: str | os.PathLike,
+    codebooks: np.ndarray | CodebookSet,
+    metadata: dict[str, str] | None = None,
+    tables: EntropyTables | None = None,
+) -> bytes:
+    """Write ``codebooks`` [n_q, K, dim] (or a :class:`CodebookSet`) to a safetensors file.
+
+    ``metadata`` (string keys and values) is stored alongside, e.g. a model name. With
+    ``tables`` (or a set that has them) the file is format version 2. Returns the fingerprint.
+    """
+    data, fingerprint = codebook_file_bytes(codebooks, metadata, tables)
+    with open(os.fspath(path), "wb") as handle:
+        handle.write(data)
     return fingerprint
 
 
-def load_codebooks(path: str | os.PathLike) -> CodebookFile:
-    """Read and verify a codebook file.
+def _header_metadata(data: bytes) -> dict[str, str]:
+    """The ``__metadata__`` of a safetensors buffer that safetensors already validated."""
+    (length,) = struct.unpack_from("<Q", data)
+    header = json.loads(data[8 : 8 + length].decode("utf-8"))
+    metadata = header.get("__metadata__") or {}
+    if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
+        raise CodebookFileError("metadata must be a mapping of strings")
+    return dict(metadata)
 
-    Raises:
-        CodebookFileError: unreadable, not a codebook file, or missing entries.
-        CodebookMismatchError: the stored fingerprint does not match the stored codewords.
-    """
+
+def load_codebooks_bytes(data: bytes, name: str = "codebook file") -> CodebookFile:
+    """Parse and verify the bytes of a codebook file (see :func:`load_codebooks`)."""
     try:
-        with safe_open(os.fspath(path), framework="numpy") as handle:
-            metadata = dict(handle.metadata() or {})
-            if _TENSOR_NAME not in handle.keys():
-                raise CodebookFileError(f"{path}: no '{_TENSOR_NAME}' tensor")
-            array = handle.get_tensor(_TENSOR_NAME)
-    except (SafetensorError, OSError) as error:
-        raise CodebookFileError(f"{path}: cannot read codebook file ({error})") from error
+        tensors = load_safetensors(bytes(data))
+        metadata = _header_metadata(bytes(data))
+    except CodebookFileError:
+        raise
+    except Exception as error:  # safetensors raises its own error type (and others on odd input)
+        raise CodebookFileError(f"{name}: cannot read codebook file ({error})") from error
+    if _TENSOR_NAME not in tensors:
+        raise CodebookFileError(f"{name}: no '{_TENSOR_NAME}' tensor")
     if metadata.get("format") != FILE_FORMAT:
-        raise CodebookFileError(f"{path}: not a {FILE_FORMAT} file (format={metadata.get('format')!r})")
-    if metadata.get("format_version") != FILE_VERSION:
-        raise CodebookFileError(f"{path}: unsupported format_version {metadata.get('format_version')!r}")
-    if array.ndim != 3 or array.dtype != np.float32:
-        raise CodebookFileError(f"{path}: codebooks must be float32 [n_q, K, dim], got {array.dtype} {array.shape}")
+        raise CodebookFileError(f"{name}: not a {FILE_FORMAT} file (format={metadata.get('format')!r})")
+    version = metadata.get("format_version")
+    if version not in (FILE_VERSION, FILE_VERSION_TABLES):
+        raise CodebookFileError(f"{name}: unsupported format_version {version!r}")
+    array = tensors[_TENSOR_NAME]
+    if array.ndim != 3 or array.dtype != np.float32 or 0 in array.shape:
+        raise CodebookFileError(f"{name}: codebooks must be float32 [n_q, K, dim], got {array.dtype} {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise CodebookFileError(f"{name}: codebooks contain NaN or infinite values")
     try:
         stored = bytes.fromhex(metadata["fingerprint"])
     except (KeyError, ValueError) as error:
-        raise CodebookFileError(f"{path}: missing or malformed fingerprint") from error
-    actual = codebook_fingerprint(array)
+        raise CodebookFileError(f"{name}: missing or malformed fingerprint") from error
+    if len(stored) != FINGERPRINT_BYTES:
+        raise CodebookFileError(f"{name}: the fingerprint must be {FINGERPRINT_BYTES} bytes")
+    tables = None
+    if version == FILE_VERSION_TABLES:
+        tables = _read_tables(tensors, metadata, array.shape, name)
+    elif any(key in tensors for key in _TABLE_TENSORS):
+        raise CodebookFileError(f"{name}: entropy tables in a format_version 1 file")
+    try:
+        actual = CodebookSet(array, tables).fingerprint
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: {error}") from error
     if stored != actual:
-        raise CodebookMismatchError(expected=actual, received=stored, what=f"codebook file {path}")
-    return CodebookFile(codebooks=array, fingerprint=actual, metadata=metadata)
+        raise CodebookMismatchError(expected=actual, received=stored, what=f"codebook file {name}")
+    return CodebookFile(codebooks=array, fingerprint=actual, metadata=metadata, tables=tables)
+
+
+def _read_tables(tensors: dict[str, np.ndarray], metadata: dict[str, str], shape: tuple, name: str) -> EntropyTables:
+    unknown = set(tensors) - {_TENSOR_NAME, *_TABLE_TENSORS}
+    if unknown:
+        raise CodebookFileError(f"{name}: unknown tensors {sorted(unknown)}")
+    if "entropy_freqs" not in tensors:
+        raise CodebookFileError(f"{name}: format_version 2 without 'entropy_freqs'")
+    freqs = tensors["entropy_freqs"]
+    keys, rows = tensors.get("context_keys"), tensors.get("context_freqs")
+    if freqs.dtype != np.uint32 or (keys is not None and keys.dtype != np.int32) or (
+        rows is not None and rows.dtype != np.uint32
+    ):
+        raise CodebookFileError(f"{name}: entropy_freqs and context_freqs must be uint32, context_keys int32")
+    if freqs.shape != tuple(shape[:2]):
+        raise CodebookFileError(f"{name}: entropy_freqs {freqs.shape} do not fit codebooks {tuple(shape)}")
+    try:
+        precision = int(metadata.get("entropy_precision", ""))
+        context_rows = int(metadata.get("context_rows", ""))
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: missing or malformed entropy_precision / context_rows") from error
+    if context_rows != (0 if keys is None else len(keys)):
+        raise CodebookFileError(f"{name}: context_rows = {context_rows} does not match the context tensors")
+    try:
+        tables = EntropyTables(freqs, precision, keys, rows)
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: invalid entropy tables ({error})") from error
+    if metadata.get("entropy_canary") != coder_canary(tables):
+        raise CodebookFileError(
+            f"{name}: entropy_canary does not match: the file is damaged, or this machine's constriction "
+            "codes differently from the writer's (use the same constriction version on both sides)"
+        )
+    return tables
+
+
+def load_codebooks(path: str | os.PathLike, max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> CodebookFile:
+    """Read and verify a codebook file (format version 1 or 2).
+
+    Raises:
+        CodebookFileError: unreadable, larger than ``max_bytes``, not a codebook file,
+            missing entries, invalid tables.
+        CodebookMismatchError: the stored fingerprint does not match the stored codewords
+            and tables.
+    """
+    try:
+        size = os.stat(os.fspath(path)).st_size
+        if size > max_bytes:
+            raise CodebookFileError(f"{path}: {size} bytes exceed the limit of {max_bytes}")
+        with open(os.fspath(path), "rb") as handle:
+            data = handle.read(max_bytes + 1)
+    except OSError as error:
+        raise CodebookFileError(f"{path}: cannot read codebook file ({error})") from error
+    if len(data) > max_bytes:
+        raise CodebookFileError(f"{path}: larger than the limit of {max_bytes} bytes")
+    return load_codebooks_bytes(data, name=str(path))
+
+
+def reserved_metadata_keys() -> tuple[str, ...]:
+    return _RESERVED_KEYS

@@ -43,3 +43,11 @@ class CodebookMismatchError(MessageError):
 
 class CodebookFileError(ValueError):
     """A codebook file is unreadable, malformed or lacks required entries."""
+
+
+class EntropyTablesRequiredError(MessageError):
+    """An entropy-coded message cannot be decoded without the sender's codebooks and tables."""
+
+
+class BudgetExceededError(ValueError):
+    """Sender side: not even the smallest message (one stage) fits the byte budget."""

@@ -29,3 +29,31 @@ def codebook_fingerprint(codebooks: np.ndarray) -> bytes:
     digest.update(struct.pack("<III", codebook_size, num_stages, dim))
     digest.update(array.tobytes())
     return digest.digest()[:FINGERPRINT_BYTES]
+
+
+_DOMAIN_V2 = b"revqom-codebooks-v2"
+
+
+def codebook_set_fingerprint(codebooks: np.ndarray, tables: object | None = None) -> bytes:
+    """Identity of codebooks plus entropy tables.
+
+    Without tables this is exactly :func:`codebook_fingerprint` (version 1). With tables:
+    the first 16 bytes of SHA-256 over ``revqom-codebooks-v2``, ``K, n_q, dim`` (three
+    little-endian uint32), the float32 codewords, then ``tables.canonical_bytes()``
+    (precision, has-context flag and context row count R as uint32, the order-0
+    frequencies [n_q, K] uint32, then, with a context model, the context keys [R, 3]
+    int32 and frequencies [R, K] uint32, all little-endian).
+    Any change of a codeword bit or of one frequency changes it.
+    """
+    if tables is None:
+        return codebook_fingerprint(codebooks)
+    array = np.ascontiguousarray(codebooks, dtype="<f4")
+    if array.ndim != 3:
+        raise ValueError(f"codebooks must have shape [n_q, K, dim], got {array.shape}")
+    num_stages, codebook_size, dim = array.shape
+    digest = hashlib.sha256()
+    digest.update(_DOMAIN_V2)
+    digest.update(struct.pack("<III", codebook_size, num_stages, dim))
+    digest.update(array.tobytes())
+    digest.update(tables.canonical_bytes())  # type: ignore[attr-defined]
+    return digest.digest()[:FINGERPRINT_BYTES]

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .codebook_set import resolve_codebooks
 from .errors import (
     CorruptMessageError,
     InconsistentMessageError,
@@ -34,6 +35,12 @@ from .errors import (
     UnsupportedVersionError,
 )
 from .fingerprint import FINGERPRINT_BYTES
+from .message_v2 import (
+    DEFAULT_MAX_SYMBOLS,
+    MessageV2,
+    decode_message_v2,
+    encode_message_v2,
+)
 from .packing import MAX_BITS, pack_indices, packed_size, unpack_indices
 
 MAGIC = b"RVQM"
@@ -91,8 +98,16 @@ def message_size(num_stages: int, height: int, width: int, codebook_size: int) -
     return OVERHEAD_BYTES + packed_size(num_stages * height * width, bits_for_codebook_size(codebook_size))
 
 
-def encode_message(message: Message) -> bytes:
-    """Serialize a :class:`Message`. Raises ``ValueError`` on fields the format cannot hold."""
+def encode_message(message: Message, codebooks: object | None = None) -> bytes:
+    """Serialize a :class:`Message` (version 1) or a :class:`~.message_v2.MessageV2`.
+
+    ``codebooks`` (a :class:`~.codebook_set.CodebookSet` with tables) is needed only to
+    entropy-code a version-2 message. Raises ``ValueError`` on fields the format cannot hold.
+    """
+    if not isinstance(message, Message):
+        if isinstance(message, MessageV2):
+            return encode_message_v2(message, codebooks)  # type: ignore[arg-type]
+        raise TypeError(f"cannot encode {type(message).__name__}")
     bits = bits_for_codebook_size(message.codebook_size)
     indices = np.asarray(message.indices)
     if indices.ndim != 3:
@@ -115,8 +130,13 @@ def encode_message(message: Message) -> bytes:
     return body + _CRC.pack(zlib.crc32(body))
 
 
-def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> Message:
-    """Parse and validate one message.
+def decode_message(
+    data: bytes,
+    max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+    codebooks: object | None = None,
+    max_symbols: int | None = None,
+):
+    """Parse and validate one message of format version 1 or 2.
 
     Every check runs before anything is allocated from declared sizes, and any defect
     raises a :class:`MessageError` subclass; nothing else escapes.
@@ -124,10 +144,22 @@ def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> M
     Args:
         data: the received bytes (bytes, bytearray or memoryview).
         max_bytes: messages longer than this are refused unread.
+        codebooks: a :class:`~.codebook_set.CodebookSet` or a
+            :class:`~.registry.CodebookRegistry`. When given, the fingerprint must be
+            known (:class:`CodebookMismatchError`) and K, n_q, dim must match; version 2
+            entropy-coded payloads cannot be decoded without it.
+        max_symbols: version 2 only: limit on the declared number of symbols
+            (default :data:`~.message_v2.DEFAULT_MAX_SYMBOLS`).
+
+    Returns:
+        :class:`Message` for version 1, :class:`~.message_v2.MessageV2` for version 2.
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise MessageError(f"a message must be bytes, got {type(data).__name__}")
     data = bytes(data)
+    if len(data) > len(MAGIC) and data[: len(MAGIC)] == MAGIC and data[len(MAGIC)] == 2:
+        limit = DEFAULT_MAX_SYMBOLS if max_symbols is None else max_symbols
+        return decode_message_v2(data, max_bytes=max_bytes, codebooks=codebooks, max_symbols=limit)
     if len(data) >= len(MAGIC) and data[: len(MAGIC)] != MAGIC:
         raise CorruptMessageError("not a ReVQom message (bad magic)")
     if len(data) < OVERHEAD_BYTES:
@@ -136,7 +168,7 @@ def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> M
         raise MessageTooLargeError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
     _, version, flags, bits, num_stages, dim, height, width, fingerprint, payload_len = _HEADER.unpack_from(data)
     if version != FORMAT_VERSION:
-        raise UnsupportedVersionError(f"format version {version} is not supported (this decoder reads {FORMAT_VERSION})")
+        raise UnsupportedVersionError(f"format version {version} is not supported (this decoder reads 1 and 2)")
     expected_len = OVERHEAD_BYTES + payload_len
     if len(data) < expected_len:
         raise TruncatedMessageError(f"message declares {expected_len} bytes but has {len(data)}")
@@ -161,6 +193,8 @@ def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> M
     values, padding_clean = unpack_indices(data[HEADER_BYTES : HEADER_BYTES + payload_len], count, bits)
     if not padding_clean:
         raise CorruptMessageError("non-zero padding bits after the last index")
+    if codebooks is not None:
+        resolve_codebooks(codebooks, fingerprint, (1 << bits, num_stages, dim))
     return Message(
         codebook_size=1 << bits,
         dim=dim,

@@ -23,11 +23,14 @@ class QuantizerOutput:
             ``decode(indices)``, its gradient w.r.t. the input is the identity.
         indices: [N, n_q, H, W] int64 code indices.
         commit_loss: scalar, unweighted ``mean((sg[z_q] - z)^2)``.
+        active_stages: stages summed into ``quantized`` (``n_q``, or fewer for a batch
+            trained with quantizer dropout). ``indices`` always holds all ``n_q`` stages.
     """
 
     quantized: torch.Tensor
     indices: torch.Tensor
     commit_loss: torch.Tensor
+    active_stages: int = 0
 
 
 def _distributed_world_size() -> int:
@@ -55,10 +58,19 @@ class ResidualVQ(nn.Module):
             vectors of one training batch (all ranks together) it receives, falls below
             this value. Dead codes are re-seeded on residuals drawn with probability
             proportional to their quantization error, so they land on poorly coded
-            (foreground) pixels, not on the 96-98 % background. 0 disables revival.
+            (foreground) pixels, not on the 96-98 % background; only residuals with a
+            non-zero error are candidates, so a batch coded exactly revives nothing.
+            0 disables revival.
         sync_distributed: all-reduce EMA statistics and broadcast k-means and revival
             choices from rank 0 when ``torch.distributed`` is initialised, so codebooks
             stay bit-identical on every rank.
+        quantizer_dropout: probability that a training batch uses only a random prefix
+            of the stages (SoundStream / EnCodec): ``n`` drawn uniformly in
+            ``dropout_min_stages..n_q``; the output sums stages ``0..n-1``, and only those
+            stages get EMA updates and revivals. Every prefix then decodes to a usable
+            feature (variable bitrate from one model). 0 (default) disables it. Under
+            ``torch.distributed`` rank 0's draw is broadcast, so all ranks agree.
+        dropout_min_stages: the smallest prefix drawn by quantizer dropout (default 1).
 
     Buffers:
         codebooks: [n_q, K, D] float32, the codewords.
@@ -83,6 +95,8 @@ class ResidualVQ(nn.Module):
         kmeans_iters: int = 10,
         dead_code_threshold: float = 1.0,
         sync_distributed: bool = True,
+        quantizer_dropout: float = 0.0,
+        dropout_min_stages: int = 1,
     ) -> None:
         super().__init__()
         if dim < 1:
@@ -95,6 +109,10 @@ class ResidualVQ(nn.Module):
             raise ValueError(f"ema_alpha must be in (0, 1], got {ema_alpha}")
         if dead_code_threshold < 0:
             raise ValueError(f"dead_code_threshold must be >= 0, got {dead_code_threshold}")
+        if not 0.0 <= quantizer_dropout <= 1.0:
+            raise ValueError(f"quantizer_dropout must be in [0, 1], got {quantizer_dropout}")
+        if not 1 <= dropout_min_stages <= num_stages:
+            raise ValueError(f"dropout_min_stages must be in 1..{num_stages}, got {dropout_min_stages}")
         self.dim = dim
         self.codebook_size = codebook_size
         self.num_stages = num_stages
@@ -104,6 +122,9 @@ class ResidualVQ(nn.Module):
         self.kmeans_iters = kmeans_iters
         self.dead_code_threshold = dead_code_threshold
         self.sync_distributed = sync_distributed
+        self.quantizer_dropout = quantizer_dropout
+        self.dropout_min_stages = dropout_min_stages
+        self.last_active_stages = num_stages
         codebooks = torch.randn(num_stages, codebook_size, dim)
         self.register_buffer("codebooks", codebooks)
         self.register_buffer("ema_counts", torch.ones(num_stages, codebook_size))
@@ -124,6 +145,7 @@ class ResidualVQ(nn.Module):
         return (
             f"dim={self.dim}, codebook_size={self.codebook_size}, num_stages={self.num_stages}, "
             f"ema_alpha={self.ema_alpha}, dead_code_threshold={self.dead_code_threshold}"
+            + (f", quantizer_dropout={self.quantizer_dropout}" if self.quantizer_dropout else "")
         )
 
     # ----------------------------------------------------------------- layout helpers
@@ -145,58 +167,99 @@ class ResidualVQ(nn.Module):
         return flat_indices.view(self.num_stages, n, h, w).permute(1, 0, 2, 3).contiguous()
 
     def _lookup_sum(self, flat_indices: torch.Tensor) -> torch.Tensor:
-        """Sum of looked-up codewords, stage 0 first: [n_q, M] -> [M, D] fp32."""
+        """Sum of looked-up codewords, stage 0 first: [s, M] (s <= n_q) -> [M, D] fp32."""
         total = torch.zeros(flat_indices.shape[1], self.dim, device=self.codebooks.device)
-        for stage in range(self.num_stages):
+        for stage in range(flat_indices.shape[0]):
             total += F.embedding(flat_indices[stage], self.codebooks[stage])
         return total
 
     # -------------------------------------------------------------------- inference
     @torch.no_grad()
-    def encode(self, z: torch.Tensor) -> torch.Tensor:
+    def encode(self, z: torch.Tensor, num_stages: int | None = None) -> torch.Tensor:
         """Greedy nearest-codeword search on the running residual.
 
         Keeps one residual buffer (updated in place), never an N x K one-hot.
 
         Args:
             z: [N, D, H, W] (any float dtype; distances are fp32).
+            num_stages: encode only the first ``num_stages`` stages (default all); the
+                result equals the first stages of the full encoding.
 
         Returns:
-            [N, n_q, H, W] int64 indices.
+            [N, num_stages, H, W] int64 indices.
         """
         n, _, h, w = self._check_shape(z)
+        stages = self._stage_count(num_stages)
         with torch.autocast(device_type=z.device.type, enabled=False):
             residual = self._flatten(z)
-            indices = torch.empty(n, self.num_stages, h * w, dtype=torch.long, device=z.device)
-            for stage in range(self.num_stages):
+            indices = torch.empty(n, stages, h * w, dtype=torch.long, device=z.device)
+            for stage in range(stages):
                 codebook = self.codebooks[stage]
                 stage_indices = nearest_codeword(residual, codebook)
                 indices[:, stage] = stage_indices.view(n, h * w)
-                if stage + 1 < self.num_stages:
+                if stage + 1 < stages:
                     residual -= F.embedding(stage_indices, codebook)
-        return indices.view(n, self.num_stages, h, w)
+        return indices.view(n, stages, h, w)
+
+    def _stage_count(self, num_stages: int | None) -> int:
+        if num_stages is None:
+            return self.num_stages
+        if not 1 <= int(num_stages) <= self.num_stages:
+            raise ValueError(f"num_stages must be in 1..{self.num_stages}, got {num_stages}")
+        return int(num_stages)
 
     @torch.no_grad()
     def decode(self, indices: torch.Tensor) -> torch.Tensor:
         """Sum of the looked-up codewords.
 
         Args:
-            indices: [N, n_q, H, W] integer codes in ``[0, K)``.
+            indices: [N, s, H, W] integer codes in ``[0, K)`` of the first ``s`` stages,
+                ``1 <= s <= n_q`` (a prefix decodes to the coarser reconstruction).
 
         Returns:
             [N, D, H, W] float32.
         """
-        if indices.dim() != 4 or indices.shape[1] != self.num_stages:
+        if indices.dim() != 4 or not 1 <= indices.shape[1] <= self.num_stages:
             raise ValueError(
-                f"expected indices of shape [N, {self.num_stages}, H, W], got {tuple(indices.shape)}"
+                f"expected indices of shape [N, s, H, W] with 1 <= s <= {self.num_stages}, got {tuple(indices.shape)}"
             )
         if indices.dtype.is_floating_point or indices.dtype == torch.bool:
             raise ValueError(f"indices must be an integer tensor, got {indices.dtype}")
         if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
             raise ValueError(f"indices out of range [0, {self.codebook_size})")
-        n, _, h, w = indices.shape
-        flat = indices.long().permute(1, 0, 2, 3).reshape(self.num_stages, -1)
+        n, stages, h, w = indices.shape
+        flat = indices.long().permute(1, 0, 2, 3).reshape(stages, -1)
         return self._lookup_sum(flat).view(n, h, w, self.dim).permute(0, 3, 1, 2)
+
+    @torch.no_grad()
+    def decode_partial(self, indices: torch.Tensor, stage_counts: torch.Tensor) -> torch.Tensor:
+        """Sum of the codewords of each pixel's received stages.
+
+        Args:
+            indices: [N, s, H, W] integer codes (``s <= n_q``); entries at or beyond a
+                pixel's stage count are ignored (they may be -1).
+            stage_counts: [N, H, W] stages to use per pixel (0 gives a zero vector).
+
+        Returns:
+            [N, D, H, W] float32; where ``stage_counts == s`` it equals :meth:`decode`
+            bit for bit.
+        """
+        if indices.dim() != 4 or not 1 <= indices.shape[1] <= self.num_stages:
+            raise ValueError(f"expected indices [N, s, H, W] with 1 <= s <= {self.num_stages}, got {tuple(indices.shape)}")
+        n, stages, h, w = indices.shape
+        if tuple(stage_counts.shape) != (n, h, w):
+            raise ValueError(f"stage_counts must have shape {(n, h, w)}, got {tuple(stage_counts.shape)}")
+        device = self.codebooks.device
+        counts = stage_counts.to(device).reshape(-1)
+        flat = indices.long().to(device).permute(1, 0, 2, 3).reshape(stages, -1)
+        total = torch.zeros(flat.shape[1], self.dim, device=device)
+        for stage in range(stages):
+            use = counts > stage
+            codes = torch.where(use, flat[stage], torch.zeros_like(flat[stage]))
+            if bool(use.any()) and (int(codes.min()) < 0 or int(codes.max()) >= self.codebook_size):
+                raise ValueError(f"indices out of range [0, {self.codebook_size})")
+            total += torch.where(use[:, None], F.embedding(codes, self.codebooks[stage]), torch.zeros((), device=device))
+        return total.view(n, h, w, self.dim).permute(0, 3, 1, 2)
 
     def _check_shape(self, z: torch.Tensor) -> tuple[int, int, int, int]:
         if z.dim() != 4 or z.shape[1] != self.dim:
@@ -213,31 +276,48 @@ class ResidualVQ(nn.Module):
         every stage sees a detached residual); the output is straight-through.
         """
         n, _, h, w = self._check_shape(z)
+        active = self._draw_active_stages() if self.training else self.num_stages
+        self.last_active_stages = active
         with torch.autocast(device_type=z.device.type, enabled=False):
             flat = self._flatten(z)
             if self.training and not bool(self.initialized):
                 self._kmeans_init(flat)
-            flat_indices, quantized_flat, residuals = self._quantize_for_training(flat)
+            flat_indices, quantized_flat, residuals = self._quantize_for_training(flat, active)
             if self.training:
-                self._ema_update(flat_indices, residuals)
-                self._revive_dead_codes(residuals)
+                self._ema_update(flat_indices, residuals, active)
+                self._revive_dead_codes(residuals, active)
         quantized = quantized_flat.view(n, h, w, self.dim).permute(0, 3, 1, 2).to(z.dtype)
         commit_loss = F.mse_loss(z, quantized.detach())
-        # z - z.detach() is exactly zero, so the value equals decode(indices) bit for bit.
+        # z - z.detach() is exactly zero, so the value equals decode(indices[:, :active]) bit for bit.
         straight_through = quantized + (z - z.detach())
-        return QuantizerOutput(straight_through, self._indices_layout(flat_indices, n, h, w), commit_loss)
+        return QuantizerOutput(straight_through, self._indices_layout(flat_indices, n, h, w), commit_loss, active)
+
+    def _draw_active_stages(self) -> int:
+        """Stages used by this training batch: n_q, or a random prefix under quantizer dropout."""
+        if self.quantizer_dropout <= 0 or self.num_stages == 1:
+            return self.num_stages
+        draw = torch.zeros((), dtype=torch.long)
+        if float(torch.rand(())) < self.quantizer_dropout:
+            draw.fill_(int(torch.randint(self.dropout_min_stages, self.num_stages + 1, ())))
+        else:
+            draw.fill_(self.num_stages)
+        if self.sync_distributed and _distributed_world_size() > 1:
+            draw = draw.to(self.codebooks.device)
+            dist.broadcast(draw, src=0)
+        return int(draw)
 
     @torch.no_grad()
     def _quantize_for_training(
-        self, flat: torch.Tensor
+        self, flat: torch.Tensor, active: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """Greedy RVQ keeping every residual.
 
         Returns:
-            indices [n_q, M]; the quantized sum [M, D], accumulated exactly as
-            :meth:`_lookup_sum` does; residuals, n_q + 1 tensors [M, D]: the input of
-            each stage, then what the last stage left.
+            indices [n_q, M]; the quantized sum [M, D] of the first ``active`` stages
+            (default all), accumulated exactly as :meth:`_lookup_sum` does; residuals,
+            n_q + 1 tensors [M, D]: the input of each stage, then what the last stage left.
         """
+        active = self.num_stages if active is None else active
         indices = torch.empty(self.num_stages, flat.shape[0], dtype=torch.long, device=flat.device)
         total = torch.zeros_like(flat)
         residuals = [flat]
@@ -245,7 +325,8 @@ class ResidualVQ(nn.Module):
             codebook = self.codebooks[stage]
             indices[stage] = nearest_codeword(residuals[-1], codebook)
             codewords = F.embedding(indices[stage], codebook)
-            total += codewords
+            if stage < active:
+                total += codewords
             residuals.append(residuals[-1] - codewords)
         return indices, total, residuals
 
@@ -262,7 +343,8 @@ class ResidualVQ(nn.Module):
         self.initialized.fill_(True)
 
     @torch.no_grad()
-    def _ema_update(self, flat_indices: torch.Tensor, residuals: list[torch.Tensor]) -> None:
+    def _ema_update(self, flat_indices: torch.Tensor, residuals: list[torch.Tensor], active: int | None = None) -> None:
+        active = self.num_stages if active is None else active
         hits = torch.zeros_like(self.ema_counts)
         sums = torch.zeros_like(self.ema_sums)
         for stage in range(self.num_stages):
@@ -271,33 +353,48 @@ class ResidualVQ(nn.Module):
         if self.sync_distributed and _distributed_world_size() > 1:
             dist.all_reduce(hits)
             dist.all_reduce(sums)
-        self.ema_counts.lerp_(hits, self.ema_alpha)
-        self.ema_sums.lerp_(sums, self.ema_alpha)
-        self._refresh_codebooks()
+        if active == self.num_stages:
+            self.ema_counts.lerp_(hits, self.ema_alpha)
+            self.ema_sums.lerp_(sums, self.ema_alpha)
+            self._refresh_codebooks()
+        else:  # quantizer dropout: stages beyond the prefix keep their state
+            self.ema_counts[:active].lerp_(hits[:active], self.ema_alpha)
+            self.ema_sums[:active].lerp_(sums[:active], self.ema_alpha)
+            self._refresh_codebooks(active)
 
-    def _refresh_codebooks(self) -> None:
-        """codebooks = ema_sums / Laplace-smoothed ema_counts."""
-        total = self.ema_counts.sum(dim=1, keepdim=True)
-        smoothed = (self.ema_counts + self.eps) / (total + self.codebook_size * self.eps) * total
-        self.codebooks.copy_(self.ema_sums / smoothed.unsqueeze(-1))
+    def _refresh_codebooks(self, active: int | None = None) -> None:
+        """codebooks = ema_sums / Laplace-smoothed ema_counts (of the first ``active`` stages)."""
+        active = self.num_stages if active is None else active
+        counts = self.ema_counts[:active]
+        total = counts.sum(dim=1, keepdim=True)
+        smoothed = (counts + self.eps) / (total + self.codebook_size * self.eps) * total
+        self.codebooks[:active].copy_(self.ema_sums[:active] / smoothed.unsqueeze(-1))
 
     @torch.no_grad()
-    def _revive_dead_codes(self, residuals: list[torch.Tensor]) -> None:
+    def _revive_dead_codes(self, residuals: list[torch.Tensor], active: int | None = None) -> None:
         if self.dead_code_threshold <= 0:
             return
+        active = self.num_stages if active is None else active
         dead = self.ema_counts < self.dead_code_threshold
+        dead[active:] = False
         if not bool(dead.any()):
             return
-        for stage in range(self.num_stages):
+        revived = torch.zeros(dead.shape, dtype=torch.uint8, device=dead.device)  # uint8: gloo-safe
+        for stage in range(active):
             dead_codes = dead[stage].nonzero().flatten()
-            if dead_codes.numel() == 0:
-                continue
             error = residuals[stage + 1].square().sum(dim=1)
-            chosen = sample_by_weight(error, dead_codes.numel())
-            self.codebooks[stage, dead_codes] = residuals[stage][chosen]
-        self._broadcast_from_rank0(self.codebooks)
-        self.ema_counts[dead] = self.dead_code_threshold
-        self.ema_sums[dead] = self.codebooks[dead] * self.dead_code_threshold
+            # Only poorly coded vectors are candidates: when the batch is coded exactly
+            # (e.g. all background), reviving would only duplicate existing codes.
+            count = min(dead_codes.numel(), int((error > 0).sum()))
+            if count == 0:
+                continue
+            chosen = sample_by_weight(error, count)
+            self.codebooks[stage, dead_codes[:count]] = residuals[stage][chosen]
+            revived[stage, dead_codes[:count]] = 1
+        self._broadcast_from_rank0(self.codebooks, revived)
+        revived = revived.bool()
+        self.ema_counts[revived] = self.dead_code_threshold
+        self.ema_sums[revived] = self.codebooks[revived] * self.dead_code_threshold
 
     def _broadcast_from_rank0(self, *tensors: torch.Tensor) -> None:
         if self.sync_distributed and _distributed_world_size() > 1:

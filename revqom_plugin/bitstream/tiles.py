@@ -1,0 +1,426 @@
+"""Sender and receiver of version-2 messages: stage prefixes, byte budgets, tiles, assembly.
+
+Sender:
+
+* :func:`encode_frame` - one whole-map message with the largest stage prefix that fits
+  ``max_bytes``;
+* :func:`encode_tiles` - independently decodable packets, one per spatial tile (or per
+  tile and stage group), each with its own header and CRC, so a lost packet costs only
+  its pixels; under a budget, stage 0 of every tile first (tiles with the most
+  foreground first), then stage 1, and so on.
+
+Receiver: :class:`TileAssembler` (or :func:`assemble_tiles`) takes whatever arrived, in
+any order, and returns an :class:`Assembly`: indices [n_q, H, W] (-1 where missing), the
+number of stages received at each pixel, and the validity mask [H, W] (stage 0 arrived).
+Bad, foreign, duplicate or overlapping packets are counted and ignored; nothing raises.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
+from .errors import BudgetExceededError, MessageError
+from .message_v2 import (
+    DEFAULT_MAX_MESSAGE_BYTES,
+    DEFAULT_MAX_SYMBOLS,
+    MessageV2,
+    decode_message_v2,
+    encode_message_v2,
+)
+
+CODINGS = ("fixed", "entropy", "context", "auto")
+
+
+def _codings(coding: str, codebooks: CodebookSet) -> list[tuple[bool, bool]]:
+    """(entropy_coded, context_model) candidates for a coding name."""
+    tables = codebooks.tables
+    if coding == "fixed":
+        return [(False, False)]
+    if coding == "entropy":
+        if tables is None:
+            raise ValueError("coding='entropy' needs codebooks with entropy tables")
+        return [(True, False)]
+    if coding == "context":
+        if tables is None or not tables.has_context:
+            raise ValueError("coding='context' needs entropy tables with a context model")
+        return [(True, True)]
+    if coding == "auto":
+        candidates = [(False, False)]
+        if tables is not None:
+            candidates.append((True, False))
+            if tables.has_context:
+                candidates.append((True, True))
+        return candidates
+    raise ValueError(f"coding must be one of {CODINGS}, got {coding!r}")
+
+
+def encode_packet(
+    indices: np.ndarray,
+    codebooks: CodebookSet,
+    *,
+    coding: str = "auto",
+    stage_start: int = 0,
+    height: int | None = None,
+    width: int | None = None,
+    row: int = 0,
+    col: int = 0,
+    tiled: bool = False,
+    frame_id: int = 0,
+    agent_id: int = 0,
+) -> bytes:
+    """One version-2 message for indices [ns, th, tw] of stages ``stage_start..``.
+
+    ``coding``: ``"fixed"`` (bit-packed), ``"entropy"`` (order-0 ANS), ``"context"``
+    (context-model ANS) or ``"auto"`` (the smallest of those the tables allow).
+    """
+    indices = np.asarray(indices)
+    if indices.ndim != 3 or 0 in indices.shape:
+        raise ValueError(f"indices must have shape [ns, th, tw] with no zero size, got {indices.shape}")
+    if indices.dtype.kind not in "ui" or indices.min() < 0 or indices.max() >= codebooks.codebook_size:
+        raise ValueError(f"indices must be integers, none out of range [0, {codebooks.codebook_size})")
+    fingerprint = codebooks.fingerprint[:FINGERPRINT_PREFIX_BYTES] if tiled else codebooks.fingerprint
+    candidates = _codings(coding, codebooks)
+    if len(candidates) > 1:
+        candidates = _likely_smallest(indices, codebooks, stage_start, candidates)
+    best: bytes | None = None
+    for entropy, context in candidates:
+        message = MessageV2(
+            codebook_size=codebooks.codebook_size, dim=codebooks.dim, fingerprint=fingerprint,
+            indices=indices, total_stages=codebooks.num_stages, stage_start=stage_start,
+            height=height or indices.shape[1], width=width or indices.shape[2], row=row, col=col,
+            frame_id=frame_id, agent_id=agent_id, entropy_coded=entropy, context_model=context, tiled=tiled,
+        )
+        data = encode_message_v2(message, codebooks)
+        if best is None or len(data) < len(best):
+            best = data
+    assert best is not None
+    return best
+
+
+def _likely_smallest(
+    indices: np.ndarray, codebooks: CodebookSet, stage_start: int, candidates: list[tuple[bool, bool]]
+) -> list[tuple[bool, bool]]:
+    """The candidates that may give the smallest payload, from ideal code lengths.
+
+    An ANS payload is within ~1 % + 2 words of the ideal code length (and never below it
+    by more than the coder's 64-bit initial state), so a coding whose estimate exceeds the
+    best estimate by more than 2 % + 128 bits cannot win and is not encoded. With
+    ``"auto"`` this costs one table lookup per symbol and coding instead of one encode.
+    """
+    tables = codebooks.tables
+    if (True, True) in candidates and (True, False) in candidates:
+        stages = tables.context_keys[:, 0]  # type: ignore[union-attr]
+        if not np.any((stages >= stage_start) & (stages < stage_start + indices.shape[0])):
+            # no context row for these stages: the context model is order-0, same bytes
+            candidates = [c for c in candidates if c != (True, True)]
+    estimates = []
+    for entropy, context in candidates:
+        if not entropy:
+            bits = float(indices.size * (codebooks.codebook_size.bit_length() - 1))
+        else:
+            bits = tables.code_length_bits(indices, stage_start, context)  # type: ignore[union-attr]
+        estimates.append(bits)
+    best = min(estimates)
+    return [c for c, bits in zip(candidates, estimates) if bits <= best * 1.02 + 128]
+
+
+def _check_indices(indices: np.ndarray, codebooks: CodebookSet, num_stages: int | None) -> tuple[np.ndarray, int]:
+    if hasattr(indices, "detach"):
+        indices = indices.detach().cpu().numpy()  # type: ignore[union-attr]
+    indices = np.asarray(indices)
+    if indices.ndim != 3 or 0 in indices.shape:
+        raise ValueError(f"indices must have shape [n_q, H, W], got {indices.shape}")
+    available = min(indices.shape[0], codebooks.num_stages)
+    stages = available if num_stages is None else int(num_stages)
+    if not 1 <= stages <= available:
+        raise ValueError(f"num_stages must be in 1..{available}, got {num_stages}")
+    return indices, stages
+
+
+def encode_frame(
+    indices: np.ndarray,
+    codebooks: CodebookSet,
+    *,
+    coding: str = "auto",
+    num_stages: int | None = None,
+    max_bytes: int | None = None,
+    frame_id: int = 0,
+    agent_id: int = 0,
+) -> bytes:
+    """One whole-map message for indices [n_q, H, W]: stages ``0..k-1``.
+
+    ``k`` is ``num_stages`` (default: all), or, with ``max_bytes``, the largest prefix up
+    to it whose message (header and CRC included) fits.
+
+    Raises:
+        BudgetExceededError: not even stage 0 alone fits ``max_bytes``.
+    """
+    indices, stages = _check_indices(indices, codebooks, num_stages)
+    for count in range(stages, 0, -1):
+        data = encode_packet(indices[:count], codebooks, coding=coding, frame_id=frame_id, agent_id=agent_id)
+        if max_bytes is None or len(data) <= max_bytes:
+            return data
+    raise BudgetExceededError(f"one stage needs {len(data)} bytes, more than the budget of {max_bytes}")
+
+
+def tile_grid(height: int, width: int, tile_size: int | tuple[int, int]) -> list[tuple[int, int, int, int]]:
+    """(row, col, tile_h, tile_w) of the tiles of an H x W map, row-major; edge tiles are smaller."""
+    tile_h, tile_w = (tile_size, tile_size) if isinstance(tile_size, int) else tile_size
+    if tile_h < 1 or tile_w < 1:
+        raise ValueError(f"tile size must be >= 1, got {tile_size}")
+    return [
+        (r, c, min(tile_h, height - r), min(tile_w, width - c))
+        for r in range(0, height, tile_h)
+        for c in range(0, width, tile_w)
+    ]
+
+
+def _priority(indices: np.ndarray, tiles: list[tuple[int, int, int, int]], codebooks: CodebookSet) -> list[int]:
+    """Tile order for a budget: most pixels whose stage-0 code is not the background code first."""
+    if codebooks.tables is not None:
+        background = int(codebooks.tables.freqs[0].argmax())
+    else:
+        background = int(np.bincount(indices[0].ravel(), minlength=codebooks.codebook_size).argmax())
+    content = [int((indices[0, r : r + h, c : c + w] != background).sum()) for r, c, h, w in tiles]
+    return sorted(range(len(tiles)), key=lambda t: (-content[t], t))
+
+
+def encode_tiles(
+    indices: np.ndarray,
+    codebooks: CodebookSet,
+    *,
+    tile_size: int | tuple[int, int] = 32,
+    coding: str = "auto",
+    num_stages: int | None = None,
+    stages_per_packet: int | None = None,
+    max_bytes: int | None = None,
+    frame_id: int = 0,
+    agent_id: int = 0,
+) -> list[bytes]:
+    """Tiled packets for indices [n_q, H, W], each independently decodable.
+
+    Args:
+        tile_size: tile height and width (an int for square tiles).
+        coding: as in :func:`encode_packet`, chosen per packet with ``"auto"``.
+        num_stages: stages ``0..num_stages-1`` (default all).
+        stages_per_packet: None: one packet per tile with all its stages; g: one packet
+            per tile and group of g consecutive stages (a lost packet then costs only
+            those stages; the context model's ``prev`` does not cross packets).
+        max_bytes: total budget of the frame's packets (headers and CRCs included).
+            Packets are added stage by stage (stage 0 of every tile first), tiles with
+            the most non-background stage-0 codes first, each only if it fits and its
+            tile's lower stages are in. The result may be empty.
+
+    Returns:
+        The packets, in tile order (row-major), then stage order.
+    """
+    indices, stages = _check_indices(indices, codebooks, num_stages)
+    height, width = indices.shape[1:]
+    tiles = tile_grid(height, width, tile_size)
+
+    def packet(tile: int, start: int, stop: int) -> bytes:
+        r, c, h, w = tiles[tile]
+        return encode_packet(
+            indices[start:stop, r : r + h, c : c + w], codebooks, coding=coding, stage_start=start,
+            height=height, width=width, row=r, col=c, tiled=True, frame_id=frame_id, agent_id=agent_id,
+        )
+
+    if stages_per_packet is None:
+        if max_bytes is None:
+            return [packet(t, 0, stages) for t in range(len(tiles))]
+        sizes: dict[tuple[int, int], bytes] = {}
+        level = [0] * len(tiles)
+        used = 0
+        order = _priority(indices, tiles, codebooks)
+        for count in range(1, stages + 1):
+            for t in order:
+                if level[t] != count - 1:
+                    continue
+                data = sizes.setdefault((t, count), packet(t, 0, count))
+                delta = len(data) - (len(sizes[(t, count - 1)]) if count > 1 else 0)
+                if used + delta <= max_bytes:
+                    level[t] = count
+                    used += delta
+        return [sizes[(t, level[t])] for t in range(len(tiles)) if level[t]]
+
+    if stages_per_packet < 1:
+        raise ValueError(f"stages_per_packet must be >= 1, got {stages_per_packet}")
+    groups = [(s, min(stages, s + stages_per_packet)) for s in range(0, stages, stages_per_packet)]
+    if max_bytes is None:
+        return [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
+    chosen: dict[tuple[int, int], bytes] = {}
+    used = 0
+    order = _priority(indices, tiles, codebooks)
+    for g, (start, stop) in enumerate(groups):
+        for t in order:
+            if g and (t, g - 1) not in chosen:
+                continue
+            data = packet(t, start, stop)
+            if used + len(data) <= max_bytes:
+                chosen[(t, g)] = data
+                used += len(data)
+    return [chosen[key] for key in sorted(chosen)]
+
+
+# ------------------------------------------------------------------------ receiver
+@dataclass
+class Assembly:
+    """What arrived of one agent's frame.
+
+    Attributes:
+        indices: [n_q, H, W] int64 codes, -1 where not received.
+        stage_counts: [H, W] number of consecutive stages from stage 0 received per pixel.
+        valid: [H, W] bool, ``stage_counts > 0`` (use the pixel).
+        codebooks: the codebook set of the packets (None when a registry was given and
+            no packet was accepted).
+        frame_id, agent_id: of the accepted packets (None if none).
+        accepted: packets used.
+        duplicates: packets identical to data already received (ignored).
+        rejected: one reason per refused packet (decode errors, foreign frame, overlap).
+        received_bytes: bytes of the accepted packets.
+    """
+
+    indices: np.ndarray
+    stage_counts: np.ndarray
+    valid: np.ndarray
+    codebooks: CodebookSet | None = None
+    frame_id: int | None = None
+    agent_id: int | None = None
+    accepted: int = 0
+    duplicates: int = 0
+    rejected: list[str] = field(default_factory=list)
+    received_bytes: int = 0
+
+    @property
+    def valid_fraction(self) -> float:
+        return float(self.valid.mean()) if self.valid.size else 0.0
+
+    def prefix_indices(self) -> np.ndarray:
+        """[n_q, H, W] with every entry beyond a pixel's stage count set to -1."""
+        stages = np.arange(self.indices.shape[0])[:, None, None]
+        return np.where(stages < self.stage_counts[None], self.indices, -1)
+
+    def decode_sum(self) -> np.ndarray:
+        """[dim, H, W] sum of the received prefix of codewords (zeros where invalid)."""
+        if self.codebooks is None:
+            raise ValueError("no packet was accepted, so the codebooks are unknown")
+        return self.codebooks.decode_sum(self.indices, self.stage_counts)
+
+
+class TileAssembler:
+    """Collects the packets of one agent's frame and assembles them.
+
+    Args:
+        codebooks: a :class:`CodebookSet` or a registry (``resolve(fingerprint)``).
+        height, width: the receiver's BEV grid; packets for another size are refused.
+        frame_id, agent_id: accept only these (default: those of the first accepted packet).
+        max_bytes, max_symbols: limits passed to the decoder.
+    """
+
+    def __init__(
+        self,
+        codebooks: object,
+        height: int,
+        width: int,
+        *,
+        frame_id: int | None = None,
+        agent_id: int | None = None,
+        max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+        max_symbols: int = DEFAULT_MAX_SYMBOLS,
+    ) -> None:
+        if not (1 <= height <= 0xFFFF and 1 <= width <= 0xFFFF):
+            raise ValueError(f"height and width must be in 1..65535, got {height} x {width}")
+        self.source = codebooks
+        self.height, self.width = int(height), int(width)
+        self.frame_id, self.agent_id = frame_id, agent_id
+        self.max_bytes, self.max_symbols = max_bytes, max_symbols
+        self.codebooks: CodebookSet | None = codebooks if isinstance(codebooks, CodebookSet) else None
+        self._indices: np.ndarray | None = None
+        self._have: np.ndarray | None = None
+        self.accepted = 0
+        self.duplicates = 0
+        self.rejected: list[str] = []
+        self.received_bytes = 0
+
+    def add(self, data: bytes) -> bool:
+        """Offer one packet; True if its indices were used. Never raises for bad data."""
+        try:
+            message = decode_message_v2(
+                data, max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
+                max_symbols=self.max_symbols,
+            )
+        except MessageError as error:
+            self.rejected.append(f"{type(error).__name__}: {error}")
+            return False
+        if (message.height, message.width) != (self.height, self.width):
+            self.rejected.append(f"map {message.height}x{message.width} is not {self.height}x{self.width}")
+            return False
+        if self.frame_id is not None and message.frame_id != self.frame_id:
+            self.rejected.append(f"frame {message.frame_id} is not frame {self.frame_id}")
+            return False
+        if self.agent_id is not None and message.agent_id != self.agent_id:
+            self.rejected.append(f"agent {message.agent_id} is not agent {self.agent_id}")
+            return False
+        if self.codebooks is None:
+            self.codebooks = self.source.resolve(message.fingerprint)  # type: ignore[attr-defined]
+        if self._indices is None:
+            stages = self.codebooks.num_stages
+            self._indices = np.full((stages, self.height, self.width), -1, dtype=np.int64)
+            self._have = np.zeros((stages, self.height, self.width), dtype=bool)
+        region = (
+            slice(message.stage_start, message.stage_stop),
+            slice(message.row, message.row + message.tile_height),
+            slice(message.col, message.col + message.tile_width),
+        )
+        have = self._have[region]  # type: ignore[index]
+        if have.any():
+            if have.all() and np.array_equal(self._indices[region], message.indices):
+                self.duplicates += 1
+            else:
+                self.rejected.append("overlaps data already received")
+            return False
+        self._indices[region] = message.indices
+        self._have[region] = True  # type: ignore[index]
+        self.frame_id, self.agent_id = message.frame_id, message.agent_id
+        self.accepted += 1
+        self.received_bytes += len(data)
+        return True
+
+    def result(self) -> Assembly:
+        stages = self.codebooks.num_stages if self.codebooks is not None else 0
+        if self._indices is None:
+            indices = np.full((stages, self.height, self.width), -1, dtype=np.int64)
+            counts = np.zeros((self.height, self.width), dtype=np.int64)
+        else:
+            indices = self._indices.copy()
+            running = np.ones((self.height, self.width), dtype=bool)
+            counts = np.zeros((self.height, self.width), dtype=np.int64)
+            for stage in range(stages):
+                running &= self._have[stage]  # type: ignore[index]
+                counts += running
+        return Assembly(
+            indices=indices, stage_counts=counts, valid=counts > 0,
+            codebooks=self.codebooks,
+            frame_id=self.frame_id if self.accepted else None,
+            agent_id=self.agent_id if self.accepted else None,
+            accepted=self.accepted, duplicates=self.duplicates, rejected=list(self.rejected),
+            received_bytes=self.received_bytes,
+        )
+
+
+def assemble_tiles(
+    packets: Iterable[bytes],
+    codebooks: object,
+    height: int,
+    width: int,
+    **options: object,
+) -> Assembly:
+    """Assemble whatever packets arrived (any order, any subset, any garbage)."""
+    assembler = TileAssembler(codebooks, height, width, **options)  # type: ignore[arg-type]
+    for data in packets:
+        assembler.add(data)
+    return assembler.result()
