@@ -1,0 +1,71 @@
+"""``revqom-make-data``: write the synthetic OPV2V-format dataset.
+
+    python -m revqom_plugin.sim.cli --preset small --out data/synthetic_opv2v
+
+Skips the work when ``<out>/data_protocol.yaml`` already records the same generator
+version and parameters (``--force`` regenerates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+from .presets import PRESETS, make_preset
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="revqom-make-data", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--preset", choices=PRESETS, default="small",
+                   help="ci: 3/2/2 frames in seconds; small: 200/50/50 frames; full: 2000/500/500")
+    p.add_argument("--out", default="data/synthetic_opv2v", help="dataset root")
+    p.add_argument("--seed", type=int, default=0, help="base seed (splits and scenarios derive theirs)")
+    p.add_argument("--force", action="store_true", help="regenerate even if the dataset is up to date")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="processes (one scenario each at a time)")
+    p.add_argument("--channels", type=int, help="LiDAR beams (default of the preset: 32)")
+    p.add_argument("--azimuth-steps", type=int, help="rays per beam per turn (horizontal resolution)")
+    p.add_argument("--rsu-negative-id", action="store_true",
+                   help="name the RSU folder -1 (V2XSet); opencoodx 0.1.19 then takes the RSU as ego")
+    p.add_argument("--no-rsu", action="store_true", help="no roadside unit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    cfg = make_preset(args.preset, seed=args.seed)
+    if args.channels:
+        cfg.lidar.channels = args.channels
+    if args.azimuth_steps:
+        cfg.lidar.azimuth_steps = args.azimuth_steps
+    cfg.rsu_negative_id = bool(args.rsu_negative_id)
+    cfg.traffic.rsu = not args.no_rsu
+
+    from .dataset import generate_dataset
+
+    try:
+        proto = generate_dataset(cfg, args.out, force=args.force, workers=args.workers,
+                                 progress=not args.no_progress)
+    except FileExistsError as e:
+        print(f"revqom-make-data: {e}", file=sys.stderr)
+        return 2
+    if proto.get("cached"):
+        print(f"{args.out}: up to date (preset {args.preset}, seed {args.seed}, generator "
+              f"{proto['generator_version']}); nothing regenerated, use --force to regenerate")
+        return 0
+    print(f"{args.out}: wrote preset {args.preset} (seed {args.seed}) in {proto['run']['seconds']} s "
+          f"with {proto['run']['workers']} worker(s)")
+    for name, s in proto["splits"].items():
+        v = s["visibility"]["opv2v_range"]
+        print(f"  {name}: {s['scenarios']} scenarios x {s['frames_per_scenario']} frames = {s['frames']} frames, "
+              f"{s['scans']} scans; GT/frame {v['gt_per_frame_mean']} (max {v['gt_per_frame_max']}); "
+              f"< 5 ego points {v['share_ego_below_5']:.1%}, after fusion {v['share_fused_below_5']:.1%}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

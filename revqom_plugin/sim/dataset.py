@@ -1,0 +1,154 @@
+"""Generate a whole dataset (all splits), with caching through ``data_protocol.yaml``.
+
+``data_protocol.yaml`` records the generator version, every parameter and seed, the
+layout conventions and visibility statistics. A later call with the same parameters
+finds it and returns without regenerating; ``force=True`` regenerates.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .presets import GENERATOR_VERSION, SimConfig, SplitConfig
+from .writer import EGO_ID, MOVING_ID, PARKED_ID, RSU_ID, VISIBILITY_RANGES, generate_scenario
+
+PROTOCOL = "data_protocol.yaml"
+
+LAYOUT = {
+    "files": "<split>/<scenario>/<agent id>/<6-digit timestamp>.{pcd,yaml} "
+             "(+ _object_ids.npy: int16 global vehicle id per point, -1 elsewhere)",
+    "frames": "x forward, z up; lidar_pose [x, y, z, roll, yaw, pitch] in metres / degrees, "
+              "OpenCOOD x_to_world convention; points in the sensor frame",
+    "ego": "the first string-sorted agent folder: CAV 1000",
+    "ids": {"ego": EGO_ID, "cavs": "1001-1003", "moving": f"{MOVING_ID}+", "parked": f"{PARKED_ID}+",
+            "rsu": f"{RSU_ID} (or -1 with rsu_negative_id)"},
+    "labels": "vehicles within label_radius of the agent with >= 1 point from some agent; "
+              "vehicles[id].num_lidar_hits (this scan) and num_lidar_hits_per_agent",
+    "intensity": "colors[:, 0] of the PCD (8-bit)",
+    "seeding": "split seeds in config.splits; scenario i of a split draws from numpy "
+               "SeedSequence([split.seed, i, crc32(split name)]), spawned into town / traffic / sensor "
+               "streams: every scenario builds its own town, so splits share neither seeds nor layouts",
+}
+
+
+def _requested(cfg: SimConfig) -> dict[str, Any]:
+    return {"generator_version": GENERATOR_VERSION, "config": cfg.to_dict()}
+
+
+def load_protocol(out: Path | str) -> dict[str, Any] | None:
+    path = Path(out) / PROTOCOL
+    if not path.is_file():
+        return None
+    with open(path, encoding="utf-8") as f:
+        return yaml.safe_load(f)
+
+
+def is_up_to_date(cfg: SimConfig, out: Path | str) -> bool:
+    """True when ``out`` holds a complete dataset generated with exactly ``cfg``."""
+    proto = load_protocol(out)
+    if not proto or not proto.get("complete"):
+        return False
+    req = _requested(cfg)
+    return proto.get("generator_version") == req["generator_version"] and proto.get("config") == req["config"]
+
+
+def _run_task(args: tuple[dict[str, Any], dict[str, Any], int, str]) -> dict[str, Any]:
+    cfg_d, split_d, index, split_dir = args
+    cfg = SimConfig.from_dict(cfg_d)
+    return generate_scenario(cfg, SplitConfig(**split_d), index, Path(split_dir))
+
+
+def _merge_stats(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in ("opv2v_range", "square_51m"):
+        tot = {"gt": 0, "ego_below": 0, "fused_below": 0, "recovered": 0, "frames": 0, "max_gt": 0}
+        for s in summaries:
+            v = s["visibility"][key]
+            for k in ("gt", "ego_below", "fused_below", "recovered", "frames"):
+                tot[k] += v[k]
+            tot["max_gt"] = max(tot["max_gt"], v["max_gt"])
+        n = max(1, tot["gt"])
+        out[key] = {"gt_vehicles": tot["gt"], "gt_per_frame_mean": round(tot["gt"] / max(1, tot["frames"]), 2),
+                    "gt_per_frame_max": tot["max_gt"],
+                    "share_ego_below_5": round(tot["ego_below"] / n, 4),
+                    "share_fused_below_5": round(tot["fused_below"] / n, 4),
+                    "share_recovered_by_fusion": round(tot["recovered"] / n, 4)}
+    return out
+
+
+def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, workers: int = 1,
+                     progress: bool = True) -> dict[str, Any]:
+    """Write every split of ``cfg`` under ``out``; returns the protocol (``cached`` says
+    whether an up-to-date dataset was found and nothing was written)."""
+    out = Path(out)
+    if not force and is_up_to_date(cfg, out):
+        proto = load_protocol(out)
+        proto["cached"] = True
+        return proto
+    out.mkdir(parents=True, exist_ok=True)
+    had_protocol = (out / PROTOCOL).is_file()
+    for split in cfg.splits:
+        d = out / split.name
+        if d.exists():
+            if not (had_protocol or force):
+                raise FileExistsError(f"{d} exists but {out / PROTOCOL} does not: not ours? use force=True "
+                                      "(--force) to overwrite")
+            shutil.rmtree(d)
+    (out / PROTOCOL).unlink(missing_ok=True)  # an interrupted run never looks complete
+
+    tasks = [(split, i) for split in cfg.splits for i in range(split.scenarios)]
+    total = sum(s.scenarios * s.frames for s in cfg.splits)
+    start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="frame", desc="revqom-make-data", file=sys.stderr)
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    workers = max(1, min(int(workers), len(tasks)))
+    if workers == 1:
+        for split, i in tasks:
+            results[(split.name, i)] = generate_scenario(
+                cfg, split, i, out / split.name, on_frame=(lambda: bar.update(1)) if bar else None)
+    else:
+        ctx = mp.get_context("fork" if "open3d" not in sys.modules and hasattr(os, "fork") else "spawn")
+        args = [(cfg.to_dict(), vars(split).copy(), i, str(out / split.name)) for split, i in tasks]
+        with ctx.Pool(workers) as pool:
+            for res, (split, i) in zip(pool.imap(_run_task, args), tasks, strict=True):
+                results[(split.name, i)] = res
+                if bar:
+                    bar.update(split.frames)
+    if bar:
+        bar.close()
+    elapsed = time.perf_counter() - start
+
+    splits = {}
+    for split in cfg.splits:
+        summaries = [results[(split.name, i)] for i in range(split.scenarios)]
+        splits[split.name] = {
+            "seed": split.seed, "scenarios": split.scenarios, "frames_per_scenario": split.frames,
+            "frames": split.scenarios * split.frames,
+            "scans": sum(len(s["agents"]) * s["frames"] for s in summaries),
+            "scenario_list": [{k: v for k, v in s.items() if k != "visibility"} for s in summaries],
+            "visibility": _merge_stats(summaries),
+        }
+    proto = {
+        **_requested(cfg),
+        "complete": True,
+        "layout": LAYOUT,
+        "visibility_ranges": {k: list(v) for k, v in VISIBILITY_RANGES.items()},
+        "splits": splits,
+        "run": {"seconds": round(elapsed, 1), "workers": workers},
+    }
+    with open(out / PROTOCOL, "w", encoding="utf-8") as f:
+        yaml.safe_dump(proto, f, sort_keys=False, default_flow_style=None)
+    proto["cached"] = False
+    return proto
