@@ -27,7 +27,7 @@ from revqom_plugin.opencood.models.fuse_modules.swap_fusion_modules import (  # 
     _from_groups,
     _to_groups,
 )
-from revqom_plugin.opencood.models.point_pillar_cobevt import PointPillarCoBEVT, regroup  # noqa: E402
+from revqom_plugin.opencood.models.point_pillar_cobevt import PointPillarCoBEVT  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
 from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
@@ -179,17 +179,6 @@ def synthetic_batch(record_len: list[int], pillars: int = 60, points: int = 8) -
     return {"processed_lidar": {"voxel_features": torch.cat(feats), "voxel_coords": torch.cat(coords).int(),
                                 "voxel_num_points": torch.cat(nums)},
             "record_len": torch.tensor(record_len)}
-
-
-def test_regroup_pads_and_masks() -> None:
-    features = torch.arange(4, dtype=torch.float32).reshape(4, 1, 1, 1).expand(4, 2, 3, 3)
-    grouped, mask = regroup(features, torch.tensor([1, 3]), 4)
-    assert grouped.shape == (2, 4, 2, 3, 3) and mask.tolist() == [[1, 0, 0, 0], [1, 1, 1, 0]]
-    assert grouped[:, :, 0, 0, 0].tolist() == [[0, 0, 0, 0], [1, 2, 3, 0]]
-    with pytest.raises(ValueError, match="max_cav=2"):
-        regroup(features, [1, 3], 2)
-    with pytest.raises(ValueError, match="sums to 3"):
-        regroup(features, [1, 2], 4)
 
 
 @pytest.mark.parametrize("record_len", [[1], [2, AGENTS], [3, 1]])

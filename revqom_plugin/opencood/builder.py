@@ -23,6 +23,7 @@ from torch import nn
 
 from .compat import create_opencood_model
 from .models import resolve_model
+from .models.pillar_base import feature_channels
 from .config import (
     BLOCK_KEY,
     COMPRESSION_KEY,
@@ -100,20 +101,13 @@ def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
     return model
 
 
-def _single_scale_channels(args: dict) -> int:
-    """Channels entering the compressor: shrink_header's output, else the upsampled concat."""
-    if "shrink_header" in args:
-        return int(args["shrink_header"]["dim"][-1])
-    return int(sum(args["base_bev_backbone"]["num_upsample_filter"]))
-
-
 def _attach_naive_compressor_slot(model: nn.Module, args: dict, make_slot: SlotFactory) -> None:
     if not hasattr(model, "compression"):
         raise RevqomConfigError(
             f"{type(model).__name__} has no compression slot (no `self.compression` flag); "
             f"models with ReVQom support: those using OpenCOOD's naive_compressor and {sorted(_ATTACHERS)}"
         )
-    channels = _single_scale_channels(args)
+    channels = feature_channels(args)
     model.naive_compressor = make_slot(channels, f"{type(model).__name__} (naive_compressor slot)")
     model.compression = True
 

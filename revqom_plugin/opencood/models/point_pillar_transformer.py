@@ -24,14 +24,14 @@ with a :class:`V2XInputsWarning` once per model.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .fuse_modules.v2xvit_basic import PRIOR_CHANNELS, V2XTransformer
+from .pillar_base import PillarAgentModel, regroup
 
 __all__ = ["PointPillarTransformer", "V2XInputsWarning", "regroup"]
 
@@ -40,42 +40,7 @@ class V2XInputsWarning(UserWarning):
     """A batch lacks ``prior_encoding`` or ``spatial_correction_matrix``; defaults are used."""
 
 
-def regroup(features: torch.Tensor, record_len: torch.Tensor | Sequence[int],
-            max_cav: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Split the stacked agents of a batch into samples, zero-padded to ``max_cav``.
-
-    Args:
-        features: [sum(record_len), C, H, W], the agents of sample 0 first (ego first).
-        record_len: [B] agents per sample.
-        max_cav: L.
-
-    Returns:
-        ([B, L, C, H, W] features, [B, L] bool mask, True for real agents).
-
-    Raises:
-        ValueError: a sample has no agent or more than ``max_cav``, or the counts do not
-            add up to the number of feature maps.
-    """
-    counts = [int(n) for n in (record_len.tolist() if torch.is_tensor(record_len) else record_len)]
-    if any(n < 1 or n > max_cav for n in counts):
-        raise ValueError(f"record_len {counts}: every sample needs 1..max_cav={max_cav} agents")
-    if sum(counts) != features.shape[0]:
-        raise ValueError(f"record_len {counts} adds up to {sum(counts)} agents but there are "
-                         f"{features.shape[0]} feature maps")
-    parts = torch.split(features, counts)
-    padded = [F.pad(part, (0, 0, 0, 0, 0, 0, 0, max_cav - n)) for part, n in zip(parts, counts)]
-    lengths = torch.tensor(counts, device=features.device)
-    mask = torch.arange(max_cav, device=features.device)[None, :] < lengths[:, None]
-    return torch.stack(padded, dim=0), mask
-
-
-def _feature_channels(args: Mapping[str, Any]) -> int:
-    if "shrink_header" in args:
-        return int(args["shrink_header"]["dim"][-1])
-    return int(sum(args["base_bev_backbone"]["num_upsample_filter"]))
-
-
-class PointPillarTransformer(nn.Module):
+class PointPillarTransformer(PillarAgentModel):
     """V2X-ViT (PointPillars backbone, V2X-ViT fusion, anchor heads).
 
     Args:
@@ -89,33 +54,7 @@ class PointPillarTransformer(nn.Module):
 
     def __init__(self, args: Mapping[str, Any]) -> None:
         super().__init__()
-        from revqom_plugin.opencood.compat import apply_compat_shims
-
-        apply_compat_shims()
-        from opencood.models.sub_modules.base_bev_backbone import BaseBEVBackbone
-        from opencood.models.sub_modules.downsample_conv import DownsampleConv
-        from opencood.models.sub_modules.naive_compress import NaiveCompressor
-        from opencood.models.sub_modules.pillar_vfe import PillarVFE
-        from opencood.models.sub_modules.point_pillar_scatter import PointPillarScatter
-
-        self.max_cav = int(args["max_cav"])
-        self.pillar_vfe = PillarVFE(args["pillar_vfe"], num_point_features=4, voxel_size=args["voxel_size"],
-                                    point_cloud_range=args["lidar_range"])
-        self.scatter = PointPillarScatter(args["point_pillar_scatter"])
-        self.backbone = BaseBEVBackbone(args["base_bev_backbone"], int(args["point_pillar_scatter"]["num_features"]))
-        self.shrink_flag = "shrink_header" in args
-        if self.shrink_flag:
-            self.shrink_conv = DownsampleConv(args["shrink_header"])
-        channels = _feature_channels(args)
-
-        ratio = args.get("compression", 0)
-        if isinstance(ratio, str):
-            raise ValueError(f"compression: {ratio!r} is not a number; models with `compression: revqom` "
-                             f"are built by revqom_plugin.opencood.builder.build_model")
-        self.compression = False
-        if ratio and ratio > 0:
-            self.compression = True
-            self.naive_compressor = NaiveCompressor(channels, int(ratio))
+        channels = self.build_agent_layers(args)
 
         self.fusion_net = V2XTransformer(args["transformer"])
         if self.fusion_net.encoder.dim != channels:
@@ -128,17 +67,6 @@ class PointPillarTransformer(nn.Module):
 
         if args.get("backbone_fix", False):
             self.backbone_fix()
-
-    def backbone_fix(self) -> None:
-        """Freeze everything but the fusion (OpenCOOD: fine-tuning on time delay)."""
-        frozen = [self.pillar_vfe, self.scatter, self.backbone, self.cls_head, self.reg_head]
-        if self.compression:
-            frozen.append(self.naive_compressor)
-        if self.shrink_flag:
-            frozen.append(self.shrink_conv)
-        for module in frozen:
-            for parameter in module.parameters():
-                parameter.requires_grad = False
 
     def _warn_once(self, key: str, default: str) -> None:
         if key not in self._warned:
@@ -184,17 +112,9 @@ class PointPillarTransformer(nn.Module):
         return value
 
     def forward(self, data_dict: Mapping[str, Any]) -> dict[str, torch.Tensor]:
-        lidar = data_dict["processed_lidar"]
+        _, features = self.agent_features(data_dict)  # [N, C, H, W], all agents
+        features = self.compress(features)
         record_len = data_dict["record_len"]
-        batch_dict = {"voxel_features": lidar["voxel_features"], "voxel_coords": lidar["voxel_coords"],
-                      "voxel_num_points": lidar["voxel_num_points"], "record_len": record_len}
-        batch_dict = self.backbone(self.scatter(self.pillar_vfe(batch_dict)))
-        features = batch_dict["spatial_features_2d"]  # [N, C, H, W], all agents
-        if self.shrink_flag:
-            features = self.shrink_conv(features)
-        if self.compression:
-            features = self.naive_compressor(features)
-
         regrouped, mask = regroup(features, record_len, self.max_cav)  # [B, L, C, H, W], [B, L]
         b, l, _, h, w = regrouped.shape
         prior, correction = self.prior_and_correction(data_dict, b, features.device)

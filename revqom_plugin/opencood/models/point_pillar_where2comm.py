@@ -26,20 +26,11 @@ import warnings
 
 from torch import nn
 
-from revqom_plugin.opencood.compat import apply_compat_shims
-
-apply_compat_shims()
-
-from opencood.models.sub_modules.base_bev_backbone import BaseBEVBackbone  # noqa: E402
-from opencood.models.sub_modules.downsample_conv import DownsampleConv  # noqa: E402
-from opencood.models.sub_modules.naive_compress import NaiveCompressor  # noqa: E402
-from opencood.models.sub_modules.pillar_vfe import PillarVFE  # noqa: E402
-from opencood.models.sub_modules.point_pillar_scatter import PointPillarScatter  # noqa: E402
-
-from .fuse_modules.where2comm_attn import Where2comm  # noqa: E402
+from .fuse_modules.where2comm_attn import Where2comm
+from .pillar_base import PillarAgentModel
 
 
-class PointPillarWhere2comm(nn.Module):
+class PointPillarWhere2comm(PillarAgentModel):
     """PointPillar + Where2comm (``model.core_method: point_pillar_where2comm``).
 
     Args (``model.args``): ``voxel_size``, ``lidar_range``, ``anchor_number``, ``max_cav``,
@@ -52,26 +43,7 @@ class PointPillarWhere2comm(nn.Module):
 
     def __init__(self, args: dict) -> None:
         super().__init__()
-        self.max_cav = args["max_cav"]
-        self.pillar_vfe = PillarVFE(args["pillar_vfe"], num_point_features=4, voxel_size=args["voxel_size"],
-                                    point_cloud_range=args["lidar_range"])
-        self.scatter = PointPillarScatter(args["point_pillar_scatter"])
-        self.backbone = BaseBEVBackbone(args["base_bev_backbone"], 64)
-
-        self.shrink_flag = "shrink_header" in args
-        if self.shrink_flag:
-            self.shrink_conv = DownsampleConv(args["shrink_header"])
-            default_dim = int(args["shrink_header"]["dim"][-1])
-        else:
-            default_dim = int(self.backbone.num_bev_features)
-
-        compression = args.get("compression", 0)
-        if isinstance(compression, str):
-            raise ValueError(f"compression: {compression!r} is not a NaiveCompressor ratio; "
-                             "build models with `compression: revqom` through revqom_plugin.opencood.builder.build_model")
-        self.compression = bool(compression)
-        if self.compression:
-            self.naive_compressor = NaiveCompressor(256, compression)
+        default_dim = self.build_agent_layers(args)
 
         fusion_args = args["where2comm_fusion"]
         self.fusion_net = Where2comm(fusion_args)
@@ -85,30 +57,10 @@ class PointPillarWhere2comm(nn.Module):
         if args.get("backbone_fix", False):
             self.backbone_fix()
 
-    def backbone_fix(self) -> None:
-        """Freeze everything but the fusion (as main: VFE, scatter, backbone, compressor, shrink, heads)."""
-        modules = [self.pillar_vfe, self.scatter, self.backbone, self.cls_head, self.reg_head]
-        if self.compression:
-            modules.append(self.naive_compressor)
-        if self.shrink_flag:
-            modules.append(self.shrink_conv)
-        for module in modules:
-            for parameter in module.parameters():
-                parameter.requires_grad = False
-
     def forward(self, data_dict: dict) -> dict:
         """``data_dict``: OpenCOOD's ``batch['ego']``; returns ``psm``, ``rm``, ``com``, ``comm_masks``."""
-        lidar = data_dict["processed_lidar"]
         record_len = data_dict["record_len"]
-        batch_dict = {"voxel_features": lidar["voxel_features"], "voxel_coords": lidar["voxel_coords"],
-                      "voxel_num_points": lidar["voxel_num_points"], "record_len": record_len}
-        batch_dict = self.pillar_vfe(batch_dict)
-        batch_dict = self.scatter(batch_dict)  # spatial_features [N, 64, H0, W0]
-        batch_dict = self.backbone(batch_dict)  # spatial_features_2d [N, 384, H0/2, W0/2]
-
-        features = batch_dict["spatial_features_2d"]
-        if self.shrink_flag:
-            features = self.shrink_conv(features)
+        batch_dict, features = self.agent_features(data_dict)  # features [N, C, h, w]
         psm_single = self.cls_head(features)
 
         if self.multi_scale:
@@ -122,8 +74,7 @@ class PointPillarWhere2comm(nn.Module):
             if self.shrink_flag:
                 fused = self.shrink_conv(fused)
         else:
-            if self.compression:
-                features = self.naive_compressor(features)  # every agent, the ego too
+            features = self.compress(features)  # every agent, the ego too
             fused, rate = self.fusion_net(features, psm_single, record_len, data_dict.get("pairwise_t_matrix"))
 
         return {"psm": self.cls_head(fused), "rm": self.reg_head(fused), "com": rate,
