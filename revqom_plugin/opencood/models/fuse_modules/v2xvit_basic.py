@@ -33,6 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .swap_fusion_modules import FeedForward
+
 from .hmsa import HGTCavAttention
 from .mswin import PyramidWindowAttention, check_window_divisible
 
@@ -63,18 +65,6 @@ class PreNorm(nn.Module):
 
     def forward(self, x: torch.Tensor, **kwargs: Any) -> torch.Tensor:
         return self.fn(self.norm(x), **kwargs)
-
-
-class FeedForward(nn.Module):
-    """Per-pixel MLP ``dim -> hidden -> dim`` with GELU and dropout; [..., dim] -> [..., dim]."""
-
-    def __init__(self, dim: int, hidden_dim: int, dropout: float = 0.0) -> None:
-        super().__init__()
-        self.net = nn.Sequential(nn.Linear(dim, hidden_dim), nn.GELU(), nn.Dropout(dropout),
-                                 nn.Linear(hidden_dim, dim), nn.Dropout(dropout))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
 
 
 # --------------------------------------------------------------------------------------
