@@ -56,7 +56,8 @@ def nearest_codeword(vectors: torch.Tensor, codebook: torch.Tensor) -> torch.Ten
         return torch.from_numpy(out_np)
     out = torch.empty(num_vectors, dtype=torch.long, device=vectors.device)
     for start in starts:
-        out[start : start + rows] = torch.addmm(bias, vectors[start : start + rows], codebook_t).argmax(dim=1)
+        # max(dim).indices: the first maximal index, as argmax, and faster than argmax on CPU
+        out[start : start + rows] = torch.addmm(bias, vectors[start : start + rows], codebook_t).max(dim=1).indices
     return out
 
 

@@ -286,8 +286,10 @@ class ResidualVQ(nn.Module):
             if self.training:
                 self._ema_update(flat_indices, residuals, active)
                 self._revive_dead_codes(residuals, active)
+        # Same memory layout as decode(), so downstream convs round identically on both paths.
         quantized = quantized_flat.view(n, h, w, self.dim).permute(0, 3, 1, 2).to(z.dtype)
-        commit_loss = F.mse_loss(z, quantized.detach())
+        # The loss runs on a contiguous copy: a strided MSE (and its backward) is several times slower.
+        commit_loss = F.mse_loss(z, quantized.detach().contiguous(memory_format=torch.contiguous_format))
         # z - z.detach() is exactly zero, so the value equals decode(indices[:, :active]) bit for bit.
         straight_through = quantized + (z - z.detach())
         return QuantizerOutput(straight_through, self._indices_layout(flat_indices, n, h, w), commit_loss, active)
