@@ -4,7 +4,11 @@
 
 Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` and prints a one-line table.
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
-OpenCOOD's frame-ordered variant is alongside (``ap30_per_frame`` ...).
+OpenCOOD's frame-ordered variant is alongside (``ap30_per_frame`` ...). On data whose
+yamls carry ``num_lidar_hits_per_agent`` (the synthetic data) AP is also split into
+objects the ego sees and objects only collaborators see (``ap30_ego_visible``,
+``ap30_collab_only`` ..., ``num_gt_ego_visible``, ``num_gt_collab_only``; see
+:mod:`.visibility` and :class:`.metrics.SplitDetectionStats`).
 """
 
 from __future__ import annotations
@@ -24,13 +28,14 @@ from tqdm import tqdm
 from .bandwidth import BandwidthMeter
 from .builder import build_model
 from .checkpoint import load_strict, resolve_checkpoint
-from .datasets import build_dataset
 from .compat import apply_compat_shims
 from .config import settings_from_hypes, uses_revqom
+from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
-from .metrics import DetectionStats
+from .metrics import DetectionStats, SplitDetectionStats
 from .slots import measuring_slots
 from .train import to_device
+from .visibility import frame_visibility_labels
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -118,6 +123,7 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     communication = _CommunicationRate()
     model.register_forward_hook(communication)
     stats, meter = DetectionStats(), BandwidthMeter()
+    split: SplitDetectionStats | None = SplitDetectionStats()
     total = len(loader) if max_frames is None else min(max_frames, len(loader))
     start = time.perf_counter()
     with torch.no_grad():
@@ -127,10 +133,18 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
             batch = to_device(batch, device)
             pred_box, pred_score, gt_box = infer(batch, model, dataset)
             stats.add_frame(pred_box, pred_score, gt_box)
+            if split is not None:
+                labels = frame_visibility_labels(dataset, i, batch, gt_box)
+                if labels is None:
+                    split = None  # the data carries no hit counts (not the synthetic data)
+                else:
+                    split.add_frame(pred_box, pred_score, gt_box, labels)
             records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
             meter.add_frame(records, ego_rows=(0,), **communication.pop())
     seconds = time.perf_counter() - start
     summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
+    if split is not None and split.num_frames:
+        summary.update(split.summary())
     summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"])
     if description["codec"] in {"none", "late"}:

@@ -6,6 +6,10 @@ frame order. Here matching is OpenCOOD's ``caluclate_tp_fp`` (greedy, BEV polygo
 scores are recorded alongside, and the reported AP sorts all detections globally by
 score before OpenCOOD's ``voc_ap`` (VOC all-point interpolation). The per-frame variant
 (OpenCOOD's number) is computed on a copy.
+
+:class:`SplitDetectionStats` gives AP per visibility subset (objects the ego sees /
+objects only collaborators see, :func:`visibility_label`), the other subset's GT boxes
+being "don't care" (:func:`match_with_dont_care`).
 """
 
 from __future__ import annotations
@@ -61,4 +65,137 @@ class DetectionStats:
             key = f"ap{round(iou * 100)}"
             out[key] = self.average_precision(iou, global_sort=True)
             out[f"{key}_per_frame"] = self.average_precision(iou, global_sort=False)
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# Evaluation split by visibility: objects the ego sees vs. objects only collaborators see
+# ---------------------------------------------------------------------------------------
+
+EGO_VISIBLE = "ego_visible"
+COLLAB_ONLY = "collab_only"
+UNSEEN = "unseen"
+SUBSETS = (EGO_VISIBLE, COLLAB_ONLY)
+#: default: an object is ego-visible when the ego's own scan has at least this many points on it
+MIN_EGO_HITS = 1
+
+
+def visibility_label(hits_per_agent: dict[int, int] | None, ego_id: int, min_ego_hits: int = MIN_EGO_HITS) -> str:
+    """Subset of one GT object from its LiDAR hit counts per agent id.
+
+    ``ego_visible``: the ego's scan has >= ``min_ego_hits`` points on it.
+    ``collab_only``: fewer than ``min_ego_hits`` ego points (0 with the default of 1), but
+    >= 1 point in the scan of some other agent.
+    ``unseen``: neither (or no hit counts known): "don't care" in both subsets.
+    """
+    if not hits_per_agent:
+        return UNSEEN
+    hits = {int(k): int(v) for k, v in hits_per_agent.items()}
+    if hits.get(int(ego_id), 0) >= min_ego_hits:
+        return EGO_VISIBLE
+    if any(v >= 1 for k, v in hits.items() if k != int(ego_id)):
+        return COLLAB_ONLY
+    return UNSEEN
+
+
+def match_with_dont_care(pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor,
+                         care: np.ndarray, iou_thresh: float) -> tuple[list[int], list[int], list[float]]:
+    """Greedy matching as OpenCOOD's ``caluclate_tp_fp``, with "don't care" GT boxes.
+
+    Detections in descending score order each take the remaining GT box (care or not)
+    of highest BEV polygon IoU (OpenCOOD's ``convert_format`` / ``compute_iou``). At
+    IoU >= ``iou_thresh`` the GT box is consumed; the detection is a TP when the box
+    is cared for and is ignored (neither TP nor FP) when it is "don't care". Below the
+    threshold it is a FP. Returns per kept detection ``tp``, ``fp`` and ``score``.
+    """
+    from opencood.utils import common_utils
+
+    tp: list[int] = []
+    fp: list[int] = []
+    scores: list[float] = []
+    if pred_box is None or pred_score is None or len(pred_box) == 0:
+        return tp, fp, scores
+    det = common_utils.torch_tensor_to_numpy(pred_box)
+    det_score = common_utils.torch_tensor_to_numpy(pred_score).ravel()
+    gt = common_utils.torch_tensor_to_numpy(gt_box)
+    order = np.argsort(-det_score, kind="stable")
+    det_polygons = list(common_utils.convert_format(det))
+    gt_polygons = list(common_utils.convert_format(gt)) if len(gt) else []
+    gt_care = [bool(c) for c in np.asarray(care, dtype=bool).ravel()]
+    if len(gt_care) != len(gt_polygons):
+        raise ValueError(f"{len(gt_care)} care flags for {len(gt_polygons)} GT boxes")
+    for i in order:
+        ious = common_utils.compute_iou(det_polygons[i], gt_polygons) if gt_polygons else np.zeros(0)
+        if len(gt_polygons) == 0 or np.max(ious) < iou_thresh:
+            tp.append(0)
+            fp.append(1)
+            scores.append(float(det_score[i]))
+            continue
+        j = int(np.argmax(ious))
+        gt_polygons.pop(j)
+        if gt_care.pop(j):
+            tp.append(1)
+            fp.append(0)
+            scores.append(float(det_score[i]))
+    return tp, fp, scores
+
+
+def _voc_ap_global(tp: list[int], fp: list[int], scores: list[float], num_gt: int) -> float:
+    from opencood.utils.eval_utils import voc_ap
+
+    if num_gt == 0:
+        return math.nan
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    tp_c = np.cumsum(np.asarray(tp, dtype=np.float64)[order])
+    fp_c = np.cumsum(np.asarray(fp, dtype=np.float64)[order])
+    recall = (tp_c / num_gt).tolist()
+    precision = (tp_c / np.maximum(tp_c + fp_c, 1e-12)).tolist()
+    return float(voc_ap(recall, precision)[0])
+
+
+class SplitDetectionStats:
+    """AP per visibility subset (``ego_visible`` / ``collab_only``), other GT boxes "don't care".
+
+    For subset S, the GT boxes labelled S count (recall denominator), every other GT box
+    of the frame is "don't care" (:func:`match_with_dont_care`); detections are sorted
+    globally by score and AP is OpenCOOD's ``voc_ap``, as :class:`DetectionStats`.
+    """
+
+    def __init__(self, iou_thresholds: tuple[float, ...] = IOU_THRESHOLDS, subsets: tuple[str, ...] = SUBSETS) -> None:
+        self.iou_thresholds = iou_thresholds
+        self.subsets = subsets
+        self.stat = {s: {iou: {"tp": [], "fp": [], "score": []} for iou in iou_thresholds} for s in subsets}
+        self.num_gt = {s: 0 for s in subsets}
+        self.num_frames = 0
+
+    def add_frame(self, pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor,
+                  labels: list[str]) -> None:
+        """One frame: predictions as :meth:`DetectionStats.add_frame`, one subset label per GT box."""
+        if len(labels) != len(gt_box):
+            raise ValueError(f"{len(labels)} labels for {len(gt_box)} GT boxes")
+        labels_arr = np.asarray(labels, dtype=object)
+        for subset in self.subsets:
+            care = labels_arr == subset
+            self.num_gt[subset] += int(care.sum())
+            for iou in self.iou_thresholds:
+                tp, fp, scores = match_with_dont_care(pred_box, pred_score, gt_box, care, iou)
+                entry = self.stat[subset][iou]
+                entry["tp"] += tp
+                entry["fp"] += fp
+                entry["score"] += scores
+        self.num_frames += 1
+
+    def average_precision(self, subset: str, iou: float) -> float:
+        """AP of ``subset`` at ``iou`` (global score sort); NaN without GT in the subset."""
+        entry = self.stat[subset][iou]
+        return _voc_ap_global(entry["tp"], entry["fp"], entry["score"], self.num_gt[subset])
+
+    def summary(self) -> dict[str, float | int]:
+        """``ap30_ego_visible`` ... ``ap70_collab_only`` and ``num_gt_ego_visible`` / ``num_gt_collab_only``."""
+        out: dict[str, float | int] = {}
+        for subset in self.subsets:
+            for iou in self.iou_thresholds:
+                out[f"ap{round(iou * 100)}_{subset}"] = self.average_precision(subset, iou)
+        for subset in self.subsets:
+            out[f"num_gt_{subset}"] = self.num_gt[subset]
         return out
