@@ -92,3 +92,14 @@ def test_bandwidth_counts_collaborators_messages_raw_and_selected_pixels() -> No
     assert multi.summary()["bytes_per_agent_frame"] == 136
     assert multi.summary()["bits_per_pixel"] == pytest.approx(136 * 8 / 64)
     assert BandwidthMeter().summary()["bytes_per_agent_frame"] == 0.0
+
+
+def test_compare_table_adds_split_columns_only_when_evaluated() -> None:
+    from revqom_plugin.opencood.compare import markdown_table
+
+    base = {"method": "m", "K": 64, "bits_per_pixel": 18.0, "bytes_per_agent_frame": 100.0,
+            "ap30": 0.5, "ap50": 0.4, "ap70": 0.1, "compression_ratio": 455.0}
+    plain = markdown_table([base])
+    assert "ego-visible" not in plain and "| m | 64 | 18.0 | 100 | 0.500 | 0.400 | 0.100 | 455x |" in plain
+    split = markdown_table([base | {"ap50_ego_visible": 0.6, "ap50_collab_only": 0.25}])
+    assert "AP@0.5 collab-only" in split and "| 0.600 | 0.250 | 455x |" in split

@@ -35,19 +35,28 @@ def _fmt(value: Any, spec: str) -> str:
 
 
 def markdown_table(summaries: list[dict[str, Any]]) -> str:
-    """Method, K, bpp, AP@0.3/0.5/0.7, compression; sorted by measured bits."""
-    lines = [
-        "| Method | K | bpp | bytes/agent/frame | AP@0.3 | AP@0.5 | AP@0.7 | Compr. |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    """Method, K, bpp, AP@0.3/0.5/0.7, compression; sorted by measured bits.
+
+    When the evaluations carry the visibility split (synthetic data), AP@0.5 on
+    ego-visible and on collaboration-only objects are added.
+    """
+    split = any("ap50_ego_visible" in s for s in summaries)
+    header = "| Method | K | bpp | bytes/agent/frame | AP@0.3 | AP@0.5 | AP@0.7 |"
+    rule = "|---|---|---|---|---|---|---|"
+    if split:
+        header += " AP@0.5 ego-visible | AP@0.5 collab-only |"
+        rule += "---|---|"
+    lines = [header + " Compr. |", rule + "---|"]
     for s in sorted(summaries, key=lambda s: -s.get("bytes_per_agent_frame", 0.0)):
         ratio = s.get("compression_ratio")
-        lines.append(
+        row = (
             f"| {s['method']} | {s.get('K') or '-'} | {_fmt(s.get('bits_per_pixel'), '.1f')} | "
             f"{_fmt(s.get('bytes_per_agent_frame'), '.0f')} | {_fmt(s.get('ap30'), '.3f')} | "
-            f"{_fmt(s.get('ap50'), '.3f')} | {_fmt(s.get('ap70'), '.3f')} | "
-            f"{'-' if ratio is None else f'{ratio:.0f}x'} |"
+            f"{_fmt(s.get('ap50'), '.3f')} | {_fmt(s.get('ap70'), '.3f')} |"
         )
+        if split:
+            row += f" {_fmt(s.get('ap50_ego_visible'), '.3f')} | {_fmt(s.get('ap50_collab_only'), '.3f')} |"
+        lines.append(row + f" {'-' if ratio is None else f'{ratio:.0f}x'} |")
     return "\n".join(lines) + "\n"
 
 
