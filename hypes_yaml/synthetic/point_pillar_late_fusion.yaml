@@ -1,0 +1,100 @@
+# Late fusion: PointPillars trained on every agent's own scan and labels
+# (LateFusionDataset); at test time each agent's boxes are moved to the ego frame and
+# merged by NMS. Boxes sent are not counted yet (0 bytes in eval_summary.json). Same
+# pillar grid and backbone as point_pillar_cobevt.yaml, output at stride 2.
+name: synthetic_point_pillar_late_fusion
+root_dir: 'data/synthetic_opv2v/train'
+validate_dir: 'data/synthetic_opv2v/validate'
+
+yaml_parser: "load_point_pillar_params"
+train_params:
+  batch_size: &batch_size 2
+  epoches: &epoches 3
+  eval_freq: 1
+  save_freq: 1
+  max_cav: &max_cav 3
+  num_workers: 0
+
+fusion:
+  core_method: 'LateFusionDataset'
+  args:
+    proj_first: true
+
+preprocess:
+  core_method: 'SpVoxelPreprocessor'
+  args:
+    voxel_size: &voxel_size [0.75, 0.75, 4]
+    max_points_per_voxel: 16
+    max_voxel_train: 16000
+    max_voxel_test: 24000
+  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+
+data_augment:
+  - NAME: random_world_flip
+    ALONG_AXIS_LIST: [ 'x' ]
+
+  - NAME: random_world_rotation
+    WORLD_ROT_ANGLE: [ -0.78539816, 0.78539816 ]
+
+  - NAME: random_world_scaling
+    WORLD_SCALE_RANGE: [ 0.95, 1.05 ]
+
+postprocess:
+  core_method: 'VoxelPostprocessor'
+  gt_range: *cav_lidar
+  anchor_args:
+    cav_lidar_range: *cav_lidar
+    l: 3.9
+    w: 1.6
+    h: 1.56
+    r: [0, 90]
+    feature_stride: 2 # no shrink_header: the backbone's H/2 x W/2 map
+    num: &achor_num 2
+  target_args:
+    pos_threshold: 0.6
+    neg_threshold: 0.45
+    score_threshold: 0.20
+  order: 'hwl'
+  max_num: 100
+  nms_thresh: 0.15
+
+model:
+  core_method: point_pillar
+  args:
+    voxel_size: *voxel_size
+    lidar_range: *cav_lidar
+    anchor_number: *achor_num
+    pillar_vfe:
+      use_norm: true
+      with_distance: false
+      use_absolute_xyz: true
+      num_filters: [64]
+    point_pillar_scatter:
+      num_features: 64
+
+    base_bev_backbone:
+      layer_nums: [1, 1, 1]
+      layer_strides: [2, 2, 2]
+      num_filters: [32, 64, 128]
+      upsample_strides: [1, 2, 4]
+      num_upsample_filter: [128, 128, 128] # 384 channels: opencoodx hard-codes 128 * 3 in its heads
+
+    anchor_num: *achor_num
+
+loss:
+  core_method: point_pillar_loss
+  args:
+    cls_weight: 1.0
+    reg: 2.0
+
+optimizer:
+  core_method: Adam
+  lr: 0.002
+  args:
+    eps: 1e-10
+    weight_decay: 1e-4
+
+lr_scheduler:
+  core_method: multistep
+  gamma: 0.1
+  step_size: [2]

@@ -1,0 +1,62 @@
+"""Every hypes_yaml/synthetic/ file loads and builds; the ReVQom files have the K and bpp they are named for."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("opencood")
+
+from revqom_plugin.opencood.builder import build_model  # noqa: E402
+from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.config import settings_from_hypes, uses_revqom  # noqa: E402
+from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
+
+SYNTHETIC = Path(__file__).resolve().parents[1] / "hypes_yaml" / "synthetic"
+FILES = sorted(SYNTHETIC.glob("*.yaml"))
+EXPECTED = {
+    "point_pillar_cobevt", "point_pillar_fcooper", "point_pillar_intermediate", "point_pillar_where2comm",
+    "point_pillar_no_collaboration", "point_pillar_late_fusion",
+    *(f"point_pillar_cobevt_revqom_k{k}" for k in (4, 16, 64, 256, 1024)),
+}
+
+
+def test_all_expected_files_exist() -> None:
+    assert {f.stem for f in FILES} == EXPECTED
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.stem)
+def test_loads_and_builds(path: Path) -> None:
+    apply_compat_shims()
+    hypes = load_hypes(path)
+    assert hypes["name"] == f"synthetic_{path.stem}"
+    assert hypes["root_dir"] == "data/synthetic_opv2v/train"
+    assert hypes["validate_dir"] == "data/synthetic_opv2v/validate"
+    # one grid for every file: 128 x 128 pillars of 0.75 m over +-48 m
+    anchors = hypes["postprocess"]["anchor_args"]
+    assert anchors["W"] == anchors["H"] == 128
+    assert hypes["preprocess"]["cav_lidar_range"] == [-48, -48, -3, 48, 48, 1]
+    model = build_model(hypes)
+    assert sum(p.numel() for p in model.parameters()) > 0
+    args = hypes["model"]["args"]
+    if "shrink_header" in args:
+        assert args["shrink_header"]["dim"][-1] == 256  # raw = 32 x 256 = 8192 bpp
+        assert anchors["feature_stride"] == 4 and (128 // 4) % 4 == 0
+    if path.stem == "point_pillar_no_collaboration":
+        assert hypes["train_params"]["max_cav"] == 1
+        assert hypes["fusion"]["core_method"] == "EarlyFusionDataset"
+    if "revqom" in path.stem:
+        assert uses_revqom(hypes)
+        settings = settings_from_hypes(hypes)
+        k = int(path.stem.rsplit("_k", 1)[1])
+        assert settings.codebook_size == k
+        assert settings.num_stages == 3 and settings.channel_reduction_ratio == 16
+        assert settings.ema_alpha == pytest.approx(0.8)
+        bits = settings.num_stages * math.log2(k)
+        assert {4: 6, 16: 12, 64: 18, 256: 24, 1024: 30}[k] == bits
+        codec = model.naive_compressor.codec
+        assert codec.channels == 256
+    else:
+        assert not uses_revqom(hypes)
