@@ -28,7 +28,8 @@ def load_summaries(model_dirs: list[str]) -> list[dict[str, Any]]:
     return summaries
 
 
-def _fmt(value: Any, spec: str) -> str:
+def format_value(value: Any, spec: str) -> str:
+    """``format(value, spec)``, or "-" for None and NaN."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     return format(value, spec)
@@ -50,12 +51,12 @@ def markdown_table(summaries: list[dict[str, Any]]) -> str:
     for s in sorted(summaries, key=lambda s: -s.get("bytes_per_agent_frame", 0.0)):
         ratio = s.get("compression_ratio")
         row = (
-            f"| {s['method']} | {s.get('K') or '-'} | {_fmt(s.get('bits_per_pixel'), '.1f')} | "
-            f"{_fmt(s.get('bytes_per_agent_frame'), '.0f')} | {_fmt(s.get('ap30'), '.3f')} | "
-            f"{_fmt(s.get('ap50'), '.3f')} | {_fmt(s.get('ap70'), '.3f')} |"
+            f"| {s['method']} | {s.get('K') or '-'} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
+            f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {format_value(s.get('ap30'), '.3f')} | "
+            f"{format_value(s.get('ap50'), '.3f')} | {format_value(s.get('ap70'), '.3f')} |"
         )
         if split:
-            row += f" {_fmt(s.get('ap50_ego_visible'), '.3f')} | {_fmt(s.get('ap50_collab_only'), '.3f')} |"
+            row += f" {format_value(s.get('ap50_ego_visible'), '.3f')} | {format_value(s.get('ap50_collab_only'), '.3f')} |"
         lines.append(row + f" {'-' if ratio is None else f'{ratio:.0f}x'} |")
     return "\n".join(lines) + "\n"
 

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from .compare import format_value
 from .hypes import load_hypes, save_hypes
 
 #: hypes_yaml/synthetic/ of the repository (the demo runs from a checkout)
@@ -109,12 +109,6 @@ def train_model(hypes_path: Path, model_dir: Path, epochs: int, quick: bool, dev
     return True
 
 
-def _fmt(value: Any, spec: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return format(value, spec)
-
-
 def split_table(summaries: list[dict[str, Any]]) -> str:
     """AP on ego-visible and collaboration-only objects, for the summaries that report them ('' if none)."""
     rows = [s for s in summaries if any(k in s for k in SPLIT_KEYS)]
@@ -124,8 +118,8 @@ def split_table(summaries: list[dict[str, Any]]) -> str:
         f"AP@0.{k[2]} {'ego-visible' if 'ego' in k else 'collab-only'}" for k in SPLIT_KEYS) + " |"
     lines = [header, "|" + "---|" * (2 + len(SPLIT_KEYS))]
     for s in rows:
-        cells = " | ".join(_fmt(s.get(k), ".3f") for k in SPLIT_KEYS)
-        lines.append(f"| {s['method']} | {_fmt(s.get('bits_per_pixel'), '.1f')} | {cells} |")
+        cells = " | ".join(format_value(s.get(k), ".3f") for k in SPLIT_KEYS)
+        lines.append(f"| {s['method']} | {format_value(s.get('bits_per_pixel'), '.1f')} | {cells} |")
     return "\n".join(lines) + "\n"
 
 
@@ -194,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
                                      num_workers=0, device_name=args.device)
         timings["eval_seconds"][name] = time.perf_counter() - t
         summaries.append({**summary, "method": labels[name], "model_dir": str(model_dir)})
-        print(f"[demo] {labels[name]}: AP@0.5 {_fmt(summary.get('ap50'), '.3f')}, "
-              f"{_fmt(summary.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
+        print(f"[demo] {labels[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "
+              f"{format_value(summary.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
 
     t = time.perf_counter()
     timings["figures"] = [str(path) for path in _figures(model_dirs, out, data / "test")]

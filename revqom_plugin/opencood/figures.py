@@ -72,12 +72,7 @@ def codebook_assignment_figure(indices_vehicle: np.ndarray | torch.Tensor, indic
             handles.append(Patch(color="white", label=f"others: {rest:.1f}%"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
     fig.suptitle(f"Codebook assignment (K={num_codes})")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _bev_outline(corners: np.ndarray) -> np.ndarray:
@@ -132,12 +127,7 @@ def bev_detection_figure(points: np.ndarray | torch.Tensor, gt_corners: np.ndarr
                        Line2D([], [], color="blue", marker="^", linestyle="", label="ego")],
               loc="upper right", fontsize=9)
     ax.set_title(title or "BEV detections")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def frame_points_in_ego_frame(dataset: Any, idx: int, agent_folders: list[str] | None = None) -> np.ndarray:
@@ -253,3 +243,15 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
     for path in written:
         print(f"figures: wrote {path}")
     return written
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
