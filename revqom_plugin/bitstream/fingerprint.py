@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -20,15 +21,20 @@ def codebook_fingerprint(codebooks: np.ndarray) -> bytes:
     Returns:
         16 bytes. Any change of a single codeword bit, of K, n_q or dim changes it.
     """
+    return _digest(_DOMAIN, codebooks).digest()[:FINGERPRINT_BYTES]
+
+
+def _digest(domain: bytes, codebooks: np.ndarray) -> Any:
+    """SHA-256 state after ``domain``, ``K, n_q, dim`` (uint32 LE) and the float32 LE codewords."""
     array = np.ascontiguousarray(codebooks, dtype="<f4")
     if array.ndim != 3:
         raise ValueError(f"codebooks must have shape [n_q, K, dim], got {array.shape}")
     num_stages, codebook_size, dim = array.shape
     digest = hashlib.sha256()
-    digest.update(_DOMAIN)
+    digest.update(domain)
     digest.update(struct.pack("<III", codebook_size, num_stages, dim))
     digest.update(array.tobytes())
-    return digest.digest()[:FINGERPRINT_BYTES]
+    return digest
 
 
 _DOMAIN_V2 = b"revqom-codebooks-v2"
@@ -47,13 +53,6 @@ def codebook_set_fingerprint(codebooks: np.ndarray, tables: object | None = None
     """
     if tables is None:
         return codebook_fingerprint(codebooks)
-    array = np.ascontiguousarray(codebooks, dtype="<f4")
-    if array.ndim != 3:
-        raise ValueError(f"codebooks must have shape [n_q, K, dim], got {array.shape}")
-    num_stages, codebook_size, dim = array.shape
-    digest = hashlib.sha256()
-    digest.update(_DOMAIN_V2)
-    digest.update(struct.pack("<III", codebook_size, num_stages, dim))
-    digest.update(array.tobytes())
+    digest = _digest(_DOMAIN_V2, codebooks)
     digest.update(tables.canonical_bytes())  # type: ignore[attr-defined]
     return digest.digest()[:FINGERPRINT_BYTES]
