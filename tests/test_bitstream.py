@@ -1,12 +1,13 @@
 """Wire format v1: packing, header checks, and fuzzing of the decoder."""
 
 import struct
-import zlib
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
 
 from revqom_plugin.bitstream import (
     HEADER_BYTES,
@@ -34,11 +35,6 @@ FINGERPRINT = bytes(range(16))
 def make_message(k: int = 64, n_q: int = 3, h: int = 5, w: int = 7, seed: int = 0) -> bytes:
     indices = np.random.default_rng(seed).integers(0, k, size=(n_q, h, w))
     return encode_message(Message(k, 16, FINGERPRINT, indices))
-
-
-def refix_crc(data: bytearray) -> bytes:
-    body = bytes(data[:-4])
-    return body + struct.pack("<I", zlib.crc32(body))
 
 
 def assert_rejected_or_canonical(data: bytes) -> None:
@@ -168,26 +164,7 @@ def mutations() -> st.SearchStrategy[bytes]:
     def mutate(draw: st.DrawFn) -> bytes:
         data = bytearray(draw(base))
         for _ in range(draw(st.integers(1, 4))):
-            kind = draw(st.sampled_from(["flip", "truncate", "insert", "overwrite", "header", "extend"]))
-            if kind == "flip" and data:
-                pos = draw(st.integers(0, len(data) - 1))
-                data[pos] ^= 1 << draw(st.integers(0, 7))
-            elif kind == "truncate":
-                data = data[: draw(st.integers(0, len(data)))]
-            elif kind == "insert":
-                pos = draw(st.integers(0, len(data)))
-                data[pos:pos] = draw(st.binary(min_size=1, max_size=8))
-            elif kind == "overwrite" and data:
-                pos = draw(st.integers(0, len(data) - 1))
-                chunk = draw(st.binary(min_size=1, max_size=8))
-                data[pos : pos + len(chunk)] = chunk
-            elif kind == "header" and len(data) >= OVERHEAD_BYTES:
-                # Adversarial: edit a header byte and fix the CRC so only field checks remain.
-                pos = draw(st.integers(4, HEADER_BYTES - 1))
-                data[pos] = draw(st.integers(0, 255))
-                data = bytearray(refix_crc(data))
-            elif kind == "extend":
-                data += draw(st.binary(min_size=1, max_size=64))
+            data = apply_common_mutation(draw, data, draw(st.sampled_from(COMMON_KINDS)), HEADER_BYTES, 64)
         return bytes(data)
 
     return mutate()

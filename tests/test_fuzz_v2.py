@@ -8,13 +8,14 @@ checked, and a message that decodes re-encodes to exactly the same bytes.
 import json
 import struct
 import time
-import zlib
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from safetensors.numpy import save as save_safetensors
+
+from byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
 
 from revqom_plugin.bitstream import (
     HEADER_BYTES_V2,
@@ -70,11 +71,6 @@ def _valid_messages() -> list[tuple[bytes, CodebookSet]]:
 VALID = _valid_messages()
 
 
-def refix_crc(data: bytearray) -> bytes:
-    body = bytes(data[:-4])
-    return body + struct.pack("<I", zlib.crc32(body))
-
-
 # header fields (offset, struct format) a forger may set, CRC recomputed
 FIELDS = [(6, "B"), (7, "B"), (8, "B"), (9, "B"), (10, "H"), (12, "H"), (14, "H"), (16, "H"), (18, "H"),
           (20, "H"), (22, "H"), (24, "I"), (28, "H")]
@@ -85,23 +81,9 @@ def mutated_messages(draw: st.DrawFn) -> tuple[bytes, CodebookSet]:
     data, code_set = draw(st.sampled_from(VALID))
     data = bytearray(data)
     for _ in range(draw(st.integers(1, 4))):
-        kind = draw(st.sampled_from(["flip", "truncate", "insert", "overwrite", "header", "field", "extend", "payload"]))
-        if kind == "flip" and data:
-            pos = draw(st.integers(0, len(data) - 1))
-            data[pos] ^= 1 << draw(st.integers(0, 7))
-        elif kind == "truncate":
-            data = data[: draw(st.integers(0, len(data)))]
-        elif kind == "insert":
-            pos = draw(st.integers(0, len(data)))
-            data[pos:pos] = draw(st.binary(min_size=1, max_size=8))
-        elif kind == "overwrite" and data:
-            pos = draw(st.integers(0, len(data) - 1))
-            chunk = draw(st.binary(min_size=1, max_size=8))
-            data[pos : pos + len(chunk)] = chunk
-        elif kind == "header" and len(data) >= TILE_HEADER_BYTES + 4:
-            pos = draw(st.integers(4, TILE_HEADER_BYTES - 1))
-            data[pos] = draw(st.integers(0, 255))
-            data = bytearray(refix_crc(data))
+        kind = draw(st.sampled_from([*COMMON_KINDS, "field", "payload"]))
+        if kind in COMMON_KINDS:
+            data = apply_common_mutation(draw, data, kind, TILE_HEADER_BYTES, 32)
         elif kind == "field" and len(data) >= TILE_HEADER_BYTES + 4:
             offset, fmt = draw(st.sampled_from(FIELDS))
             limit = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF}[fmt]
@@ -115,8 +97,6 @@ def mutated_messages(draw: st.DrawFn) -> tuple[bytes, CodebookSet]:
             data = data[:header] + bytearray(words) + bytearray(4)
             struct.pack_into("<I", data, header - 4, len(words))
             data = bytearray(refix_crc(data))
-        elif kind == "extend":
-            data += draw(st.binary(min_size=1, max_size=32))
     return bytes(data), code_set
 
 
