@@ -1,8 +1,13 @@
 """`revqom-infer`: AP@0.3/0.5/0.7 and measured communication of a trained model dir.
 
     revqom-infer --model_dir DIR [--epoch N] [--max_frames N] [--dataset_dir DIR]
+    revqom-infer --model_dir DIR --coding entropy --table_frames 20 [--num_stages S]
+                 [--tile_loss P --tile_size T --loss_seed N] --tag NAME
 
-Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` and prints a one-line table.
+Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` (with ``--tag``:
+``eval_<tag>.yaml``, ``eval_summary_<tag>.json``) and prints a one-line table.
+The channel options send the collaborators' messages through a
+:class:`~.channel.WireChannel` (stage prefix, entropy coding, tile packet loss).
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
 OpenCOOD's frame-ordered variant is alongside (``ap30_per_frame`` ...). On data whose
 yamls carry ``num_lidar_hits_per_agent`` (the synthetic data) AP is also split into
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -27,13 +33,14 @@ from tqdm import tqdm
 
 from .bandwidth import BandwidthMeter
 from .builder import build_model
+from .channel import WireChannel, WireStatistics, fit_tables_on_split
 from .checkpoint import load_strict, resolve_checkpoint
 from .compat import apply_compat_shims
 from .config import settings_from_hypes, uses_revqom
 from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
 from .metrics import DetectionStats, SplitDetectionStats
-from .slots import measuring_slots
+from .slots import codec_slots, measuring_slots
 from .train import to_device
 from .visibility import frame_visibility_labels
 
@@ -46,7 +53,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max_frames", type=int, help="evaluate only the first N frames")
     parser.add_argument("--num_workers", type=int, default=2)
     parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
+    wire = parser.add_argument_group("channel (collaborators' messages; ReVQom models)")
+    wire.add_argument("--coding", default="fixed", choices=["fixed", "entropy", "context", "auto"],
+                      help="version-2 message coding (all but fixed need --table_frames)")
+    wire.add_argument("--num_stages", type=int, help="stage prefix each collaborator sends (default: all)")
+    wire.add_argument("--tile_loss", type=float, help="probability of losing each tile packet, in [0, 1)")
+    wire.add_argument("--tile_size", type=int, default=8, help="tile edge in feature-map pixels (with --tile_loss)")
+    wire.add_argument("--loss_seed", type=int, default=0, help="seed of the loss pattern")
+    wire.add_argument("--table_frames", type=int, default=0,
+                      help="fit the entropy tables on this many training-split frames first")
+    wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
     return parser.parse_args(argv)
+
+
+def channel_from_args(args: argparse.Namespace) -> WireChannel | None:
+    """The channel the options ask for; None when none of coding/num_stages/tile_loss is given."""
+    if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None:
+        return None
+    return WireChannel(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
+                       tile_size=args.tile_size, seed=args.loss_seed)
 
 
 def method_description(hypes: dict) -> dict[str, Any]:
@@ -101,19 +126,48 @@ def _inference_fn(hypes: dict):
 
 
 def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None = None,
-             max_frames: int | None = None, num_workers: int = 2, device_name: str = "") -> dict[str, Any]:
-    """Run inference over a split; returns the summary written to ``eval_summary.json``."""
+             max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
+             channel: WireChannel | None = None, table_frames: int = 0, tag: str = "") -> dict[str, Any]:
+    """Run inference over a split; returns the summary written to ``eval_summary.json``.
+
+    Args:
+        channel: send the collaborators' messages through it (ReVQom models only).
+        table_frames: first fit the codecs' entropy tables on this many frames of the
+            training split (``root_dir``); required (> 0) when ``channel.coding`` is not
+            ``fixed``. The context model is fitted too for ``context`` and ``auto``.
+        tag: write ``eval_<tag>.yaml`` and ``eval_summary_<tag>.json`` instead.
+    """
     apply_compat_shims()
 
+    if tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", tag):
+        raise ValueError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
+    if table_frames < 0:
+        raise ValueError(f"table_frames must be >= 0, got {table_frames}")
+    if channel is not None and channel.coding != "fixed" and table_frames == 0:
+        raise ValueError(f"coding={channel.coding!r} needs entropy tables: pass table_frames > 0 "
+                         "(frames of the training split to fit them on)")
     model_path = Path(model_dir)
     hypes = load_hypes(model_path / "config.yaml")
     if dataset_dir:
         hypes["validate_dir"] = dataset_dir
+    revqom = uses_revqom(hypes)
+    if (channel is not None or table_frames) and not revqom:
+        raise ValueError("a channel and entropy tables need a ReVQom model (compression: revqom)")
+    n_q = settings_from_hypes(hypes).num_stages if revqom else None
+    if channel is not None and channel.num_stages is not None and channel.num_stages > n_q:
+        raise ValueError(f"channel.num_stages = {channel.num_stages} exceeds the model's n_q = {n_q}")
     device = torch.device("cuda" if torch.cuda.is_available() and device_name != "cpu" else "cpu")
     checkpoint = resolve_checkpoint(str(model_path / f"net_epoch{epoch}.pth") if epoch else str(model_path))
     model = build_model(hypes, probe_raw=True)
     load_strict(model, checkpoint)
     model.to(device).eval()
+    slots = codec_slots(model)
+    used_table_frames = 0
+    if table_frames:
+        context = channel is not None and channel.coding in {"context", "auto"}
+        used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers)
+    for slot in slots:
+        slot.channel = channel
 
     dataset = build_dataset(hypes, visualize=False, train=False)
     loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
@@ -122,7 +176,7 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     description = method_description(hypes)
     communication = _CommunicationRate()
     model.register_forward_hook(communication)
-    stats, meter = DetectionStats(), BandwidthMeter()
+    stats, meter, wire = DetectionStats(), BandwidthMeter(), WireStatistics()
     split: SplitDetectionStats | None = SplitDetectionStats()
     total = len(loader) if max_frames is None else min(max_frames, len(loader))
     start = time.perf_counter()
@@ -141,6 +195,7 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
                     split.add_frame(pred_box, pred_score, gt_box, labels)
             records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
             meter.add_frame(records, ego_rows=(0,), **communication.pop())
+            wire.add_frame(slots, ego_rows=(0,))
     seconds = time.perf_counter() - start
     summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
     if split is not None and split.num_frames:
@@ -149,8 +204,13 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
                    seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"])
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
-    save_hypes(summary, model_path / "eval.yaml")
-    (model_path / "eval_summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True))
+    if revqom:
+        summary.update(wire.summary(slots, channel))
+    if table_frames:
+        summary["table_frames"] = used_table_frames
+    suffix = f"_{tag}" if tag else ""
+    save_hypes(summary, model_path / f"eval{suffix}.yaml")
+    (model_path / f"eval_summary{suffix}.json").write_text(json.dumps(summary, indent=2, allow_nan=True))
     return summary
 
 
@@ -172,7 +232,8 @@ TABLE_HEADER = (
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device)
+    summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
+                       channel=channel_from_args(args), table_frames=args.table_frames, tag=args.tag)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from torch import nn
 
+from ..bitstream import encode_tiles, message_size
 from ..codec import ReVQomCodec
+from ..codec.resilience import fallback_invalid
+
+if TYPE_CHECKING:
+    from .channel import WireChannel
 
 
 @dataclass
@@ -19,9 +27,15 @@ class SlotRecord:
         channels, height, width: size of one agent's feature map at this slot.
         bits_per_pixel: fixed-rate cost per pixel per agent (32 * C for raw features).
         message_bytes: byte length of each agent's serialized message when the features
-            went through real messages (eval mode with ``wire_in_eval``), else None.
-        indices: [N, n_q, H, W] codes (None for raw features).
+            went through real messages (eval mode with ``wire_in_eval``), else None;
+            through a channel, the bytes sent (all packets, before loss).
+        indices: [N, n_q, H, W] codes (None for raw features), all stages.
         losses: weighted codec losses of this forward (training).
+        packets_sent, packets_lost: collaborators' packets through a channel (one per
+            message without tile loss).
+        encode_seconds: collaborators' features -> bytes (encoder and serialization).
+        decode_seconds: collaborators' bytes -> features (parsing, decoder, fallback).
+        valid: [N, H, W] bool, pixels that arrived (only with tile loss; row 0 all True).
     """
 
     num_agents: int
@@ -32,6 +46,11 @@ class SlotRecord:
     message_bytes: list[int] | None = None
     indices: torch.Tensor | None = None
     losses: dict[str, torch.Tensor] = field(default_factory=dict)
+    packets_sent: int = 0
+    packets_lost: int = 0
+    encode_seconds: float = 0.0
+    decode_seconds: float = 0.0
+    valid: torch.Tensor | None = None
 
 
 class CodecSlot(nn.Module):
@@ -43,6 +62,11 @@ class CodecSlot(nn.Module):
     recorded byte counts are those of the real messages.
     ``frozen`` (set by OpenCOOD's ``backbone_fix``): parameters do not train and the
     codebooks are not updated (the codec stays in eval mode).
+
+    ``channel`` (a plain attribute, not in the state dict): in evaluation with
+    ``wire_in_eval``, collaborators' messages (rows 1.., a batch of one frame) go
+    through this :class:`~.channel.WireChannel`; row 0, the ego, is decoded locally.
+    ``wire_frames`` counts those forwards (the frame id and loss seed of each).
     """
 
     def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True) -> None:
@@ -51,6 +75,8 @@ class CodecSlot(nn.Module):
         self.wire_in_eval = wire_in_eval
         self.frozen = False
         self.last: SlotRecord | None = None
+        self.channel: WireChannel | None = None
+        self.wire_frames = 0
 
     def freeze(self) -> None:
         self.frozen = True
@@ -67,6 +93,8 @@ class CodecSlot(nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         n, c, h, w = features.shape
         bits = self.codec.bits_per_pixel
+        if not self.training and self.wire_in_eval and self.channel is not None:
+            return self._through_channel(features, self.channel)
         if not self.training and self.wire_in_eval:
             indices = self.codec.encode(features)
             messages = self.codec.messages_from_indices(indices)
@@ -76,6 +104,59 @@ class CodecSlot(nn.Module):
         out = self.codec(features)
         self.last = SlotRecord(n, c, h, w, bits, None, out.indices, out.losses)
         return out.features
+
+    def _through_channel(self, features: torch.Tensor, channel: WireChannel) -> torch.Tensor:
+        """[N, C, H, W] (row 0 the ego) -> what the ego has after the channel, same shape."""
+        codec, quantizer = self.codec, self.codec.quantizer
+        n, c, h, w = features.shape
+        frame = self.wire_frames
+        self.wire_frames += 1
+        ego_indices = codec.encode(features[:1])
+        ego = codec.decode(ego_indices)
+        stages = quantizer.num_stages if channel.num_stages is None else channel.num_stages
+        bits = codec.bits_per_pixel * stages / quantizer.num_stages
+        sizes = [message_size(quantizer.num_stages, h, w, quantizer.codebook_size)]
+        if n == 1:
+            self.last = SlotRecord(n, c, h, w, bits, sizes, ego_indices)
+            return ego.to(features.dtype)
+        agents = list(range(1, n))
+        start = time.perf_counter()
+        indices = codec.encode(features[1:])
+        valid = None
+        if channel.tile_loss == 0:
+            messages = codec.messages_from_indices(indices, coding=channel.coding, num_stages=channel.num_stages,
+                                                   frame_id=frame, agent_ids=agents)
+            encoded = time.perf_counter()
+            restored = codec.decompress(messages)
+            sent, packets, lost = [len(m) for m in messages], len(messages), 0
+        else:
+            code_set = codec.codebook_set()
+            packets_per_agent = [
+                encode_tiles(agent_indices, code_set, tile_size=channel.tile_size, coding=channel.coding,
+                             num_stages=channel.num_stages, frame_id=frame, agent_id=agent)
+                for agent_indices, agent in zip(indices.cpu().numpy(), agents)
+            ]
+            encoded = time.perf_counter()
+            rng = np.random.default_rng([channel.seed, frame])
+            parts, masks, lost = [], [], 0
+            for agent_packets in packets_per_agent:
+                keep = rng.random(len(agent_packets)) >= channel.tile_loss
+                lost += int((~keep).sum())
+                part, mask, _ = codec.decompress_tiles([p for p, k in zip(agent_packets, keep) if k], h, w)
+                parts.append(part)
+                masks.append(mask)
+            valid = torch.cat([torch.ones(1, h, w, dtype=torch.bool), *masks])
+            restored = fallback_invalid(torch.cat(parts), valid[1:], ego)
+            sent = [sum(len(p) for p in agent_packets) for agent_packets in packets_per_agent]
+            packets = sum(len(agent_packets) for agent_packets in packets_per_agent)
+        if restored.is_cuda:
+            torch.cuda.synchronize(restored.device)
+        decoded = time.perf_counter()
+        self.last = SlotRecord(
+            n, c, h, w, bits, sizes + sent, torch.cat([ego_indices, indices]), packets_sent=packets,
+            packets_lost=lost, encode_seconds=encoded - start, decode_seconds=decoded - encoded, valid=valid,
+        )
+        return torch.cat([ego, restored.to(ego.dtype)]).to(features.dtype)
 
 
 class RawProbeSlot(nn.Module):
