@@ -1,9 +1,10 @@
-"""``revqom-make-data``: write the synthetic OPV2V-format dataset.
+"""``revqom-make-data``: write the synthetic OPV2V-format (or DAIR-V2X-C-format) dataset.
 
     python -m revqom_plugin.sim.cli --preset small --out data/synthetic_opv2v
+    python -m revqom_plugin.sim.cli --preset small --layout dair --out data/synthetic_dair
 
 Skips the work when ``<out>/data_protocol.yaml`` already records the same generator
-version and parameters (``--force`` regenerates).
+version and parameters, layout included (``--force`` regenerates).
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ import os
 import sys
 from typing import Sequence
 
-from .presets import PRESETS, make_preset
+from .presets import LAYOUTS, PRESETS, make_preset
+
+#: default ``--out`` per layout
+DEFAULT_OUT = {"opv2v": "data/synthetic_opv2v", "dair": "data/synthetic_dair"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -21,7 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--preset", choices=PRESETS, default="small",
                    help="ci: 3/2/2 frames in seconds; small: 200/50/50 frames; full: 2000/500/500")
-    p.add_argument("--out", default="data/synthetic_opv2v", help="dataset root")
+    p.add_argument("--layout", choices=LAYOUTS, default="opv2v",
+                   help="opv2v: <split>/<scenario>/<agent>/<timestamp>.{pcd,yaml} for OpenCOOD; dair: the "
+                        "DAIR-V2X-C cooperative layout (ego vehicle + RSU only) for IntermediateFusionDatasetDAIR")
+    p.add_argument("--out", help="dataset root (default: data/synthetic_opv2v, or data/synthetic_dair "
+                                 "with --layout dair)")
     p.add_argument("--seed", type=int, default=0, help="base seed (splits and scenarios derive theirs)")
     p.add_argument("--force", action="store_true", help="regenerate even if the dataset is up to date")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
@@ -29,15 +37,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channels", type=int, help="LiDAR beams (default of the preset: 32)")
     p.add_argument("--azimuth-steps", type=int, help="rays per beam per turn (horizontal resolution)")
     p.add_argument("--rsu-negative-id", action="store_true",
-                   help="name the RSU folder -1 (V2XSet); opencoodx 0.1.19 then takes the RSU as ego")
-    p.add_argument("--no-rsu", action="store_true", help="no roadside unit")
+                   help="name the RSU folder -1 (V2XSet); opencoodx 0.1.19 then takes the RSU as ego "
+                        "(opv2v layout only)")
+    p.add_argument("--no-rsu", action="store_true", help="no roadside unit (opv2v layout only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.layout == "dair" and (args.no_rsu or args.rsu_negative_id):
+        print("revqom-make-data: --layout dair writes the RSU as the infrastructure side: "
+              "--no-rsu / --rsu-negative-id do not apply", file=sys.stderr)
+        return 2
+    if args.out is None:
+        args.out = DEFAULT_OUT[args.layout]
     cfg = make_preset(args.preset, seed=args.seed)
+    cfg.layout = args.layout
     if args.channels:
         cfg.lidar.channels = args.channels
     if args.azimuth_steps:
@@ -54,13 +70,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"revqom-make-data: {e}", file=sys.stderr)
         return 2
     if proto.get("cached"):
-        print(f"{args.out}: up to date (preset {args.preset}, seed {args.seed}, generator "
+        print(f"{args.out}: up to date (preset {args.preset}, layout {args.layout}, seed {args.seed}, generator "
               f"{proto['generator_version']}); nothing regenerated, use --force to regenerate")
         return 0
-    print(f"{args.out}: wrote preset {args.preset} (seed {args.seed}) in {proto['run']['seconds']} s "
-          f"with {proto['run']['workers']} worker(s)")
+    print(f"{args.out}: wrote preset {args.preset} in the {args.layout} layout (seed {args.seed}) in "
+          f"{proto['run']['seconds']} s with {proto['run']['workers']} worker(s)")
     for name, s in proto["splits"].items():
-        v = s["visibility"]["opv2v_range"]
+        v = next(iter(s["visibility"].values()))  # opv2v_range / dair_range
         print(f"  {name}: {s['scenarios']} scenarios x {s['frames_per_scenario']} frames = {s['frames']} frames, "
               f"{s['scans']} scans; GT/frame {v['gt_per_frame_mean']} (max {v['gt_per_frame_max']}); "
               f"< 5 ego points {v['share_ego_below_5']:.1%}, after fusion {v['share_fused_below_5']:.1%}")

@@ -78,6 +78,21 @@ class TrafficConfig:
     box_padding: float = 0.04  # labelled half sizes exceed the mesh by this much
 
 
+#: file layouts ``revqom-make-data`` writes (``SimConfig.layout``)
+LAYOUTS = ("opv2v", "dair")
+
+
+@dataclass
+class DairConfig:
+    """The DAIR-V2X-C cooperative layout (``layout: dair``), see :mod:`revqom_plugin.sim.dair`."""
+
+    offset_share: float = 0.5  # probability that a scenario's infrastructure calib carries a system_error_offset
+    offset_max: float = 1.0  # metres: delta_x, delta_y uniform in [-offset_max, offset_max]
+    vehicle_frame_start: int = 0  # first vehicle frame id (6 digits)
+    infra_frame_start: int = 500000  # first infrastructure frame id (differs from the vehicle's)
+    infra_pcd_ascii: bool = True  # infrastructure point clouds in ascii PCD (vehicle: binary)
+
+
 @dataclass
 class SplitConfig:
     """One split: ``scenarios`` towns, ``frames`` timestamps each, its own seed."""
@@ -105,9 +120,19 @@ class SimConfig:
     rsu_negative_id: bool = False  # True: RSU folder "-1" (V2XSet); see writer docs
     write_object_ids: bool = True  # <timestamp>_object_ids.npy next to each scan
     max_gt_per_frame: int = 90  # OpenCOOD pads to max_num = 100 boxes: thin parked cars beyond
+    layout: str = "opv2v"  # "opv2v" or "dair" (DAIR-V2X-C cooperative: ego vehicle + RSU only)
+    dair: DairConfig = field(default_factory=DairConfig)  # used (and recorded) with layout "dair"
+
+    def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"unknown layout {self.layout!r}; known: {LAYOUTS}")
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(asdict(self))
+        """Plain dict of every parameter; ``dair`` only with ``layout: dair`` (it changes nothing else)."""
+        d = _plain(asdict(self))
+        if self.layout != "dair":
+            del d["dair"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "SimConfig":
@@ -119,8 +144,9 @@ class SimConfig:
             v = d[f.name]
             if f.name == "splits":
                 v = [SplitConfig(**s) for s in v]
-            elif f.name in ("lidar", "town", "traffic"):
-                sub = {"lidar": LidarConfig, "town": TownConfig, "traffic": TrafficConfig}[f.name]
+            elif f.name in ("lidar", "town", "traffic", "dair"):
+                sub = {"lidar": LidarConfig, "town": TownConfig, "traffic": TrafficConfig,
+                       "dair": DairConfig}[f.name]
                 v = sub(**{k: (tuple(x) if isinstance(x, list) else x) for k, x in v.items()})
             kw[f.name] = v
         return cls(**kw)

@@ -25,6 +25,10 @@ one point in the scan of some agent at this timestamp. ``num_lidar_hits`` counts
 scan's points on the vehicle, ``num_lidar_hits_per_agent`` maps every agent id to its
 count (the same in all agents' files). OpenCOOD reads only ``location``, ``center``,
 ``angle`` and ``extent`` of a vehicle, so the extra keys are ignored.
+
+The scene and sensor steps (:func:`build_scenario`, :func:`static_world`,
+:func:`moving_meshes`, :func:`simulate_frame`, :func:`write_thinned`) are shared with
+the DAIR-V2X-C layout of :mod:`revqom_plugin.sim.dair`.
 """
 
 from __future__ import annotations
@@ -76,6 +80,11 @@ class Scenario:
 
 def scenario_seed(split: SplitConfig, index: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([split.seed, index, zlib.crc32(split.name.encode())])
+
+
+def sensor_rng(split: SplitConfig, index: int) -> np.random.Generator:
+    """The sensor stream of a scenario (scan phases, noise, dropout)."""
+    return np.random.default_rng(scenario_seed(split, index).spawn(3)[2])
 
 
 def build_scenario(cfg: SimConfig, split: SplitConfig, index: int) -> tuple[Scenario, np.random.Generator]:
@@ -221,9 +230,11 @@ def timestamp_name(cfg: SimConfig, t: int) -> str:
     return f"{cfg.timestamp_start + cfg.timestamp_step * t:06d}"
 
 
-def _frame(cfg: SimConfig, sc: Scenario, world: World, t: int, rng: np.random.Generator,
+def simulate_frame(cfg: SimConfig, sc: Scenario, world: World, t: int, rng: np.random.Generator,
            by_id: dict[int, Track]) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
-    """Scan every agent at frame ``t``; returns yaml params and scans per agent folder."""
+    """Scan every agent of ``sc.agents`` at frame ``t`` (``world`` holds the moving vehicles
+    of ``t``; ``rng`` is the scenario's sensor stream); returns the OPV2V yaml params and
+    the scans, per agent folder. Shared by every layout."""
     town = sc.town
     poses = {a.aid: sensor_pose(a, t, town, cfg.lidar.mount_above_roof) for a in sc.agents}
     scans = {}
@@ -271,10 +282,6 @@ def _frame(cfg: SimConfig, sc: Scenario, world: World, t: int, rng: np.random.Ge
     return params_by_folder, scans_by_folder
 
 
-def _gt_count(params_by_folder: dict[str, dict[str, Any]], ego_folder: str) -> list[dict[str, Any]]:
-    return frame_visibility(params_by_folder, VISIBILITY_RANGES["opv2v_range"], ego=ego_folder)
-
-
 def _thin(sc: Scenario, rows: list[dict[str, Any]], excess: int, rng: np.random.Generator) -> int:
     """Remove ``excess`` parked vehicles among the ground truth ``rows``; returns how many."""
     parked = {tr.vid for tr in sc.tracks if tr.role == "parked"}
@@ -291,17 +298,28 @@ def generate_scenario(cfg: SimConfig, split: SplitConfig, index: int, split_dir:
     OpenCOOD pads ground truth to ``postprocess.max_num`` (100) boxes: scenarios whose
     frames would exceed ``cfg.max_gt_per_frame`` boxes in the OPV2V range lose parked
     vehicles (random, among those in the fullest frame's ground truth) and are rewritten
-    until they fit.
+    until they fit (:func:`write_thinned`).
     """
     sc, _ = build_scenario(cfg, split, index)
-    thin_rng = np.random.default_rng(scenario_seed(split, index).spawn(4)[3])
     out = Path(split_dir) / f"scenario_{index:03d}"
+    return write_thinned(cfg, sc, split, index,
+                         lambda s, cb: _write_scenario(cfg, s, out, cb, split, index), on_frame, "opv2v_range")
+
+
+def write_thinned(cfg: SimConfig, sc: Scenario, split: SplitConfig, index: int,
+                  write: Callable[[Scenario, Callable[[], None] | None], dict[str, Any]],
+                  on_frame: Callable[[], None] | None, gt_key: str) -> dict[str, Any]:
+    """Run ``write(sc, on_frame)`` (which returns a summary with ``visibility[gt_key]`` and
+    ``_worst``, the ground-truth rows of the fullest frame) and, while some frame has more
+    than ``cfg.max_gt_per_frame`` boxes, remove parked vehicles and write again (at most
+    20 times, the same files overwritten). Shared by every layout."""
+    thin_rng = np.random.default_rng(scenario_seed(split, index).spawn(4)[3])
     thinned = 0
     for attempt in range(20):
-        summary = _write_scenario(cfg, sc, out, on_frame if attempt == 0 else None, split, index)
-        if summary["visibility"]["opv2v_range"]["max_gt"] <= cfg.max_gt_per_frame:
+        summary = write(sc, on_frame if attempt == 0 else None)
+        if summary["visibility"][gt_key]["max_gt"] <= cfg.max_gt_per_frame:
             break
-        n = _thin(sc, summary.pop("_worst"), summary["visibility"]["opv2v_range"]["max_gt"]
+        n = _thin(sc, summary.pop("_worst"), summary["visibility"][gt_key]["max_gt"]
                   - cfg.max_gt_per_frame + 3, thin_rng)
         if n == 0:  # nothing parked left to remove: keep it as it is
             break
@@ -312,11 +330,33 @@ def generate_scenario(cfg: SimConfig, split: SplitConfig, index: int, split_dir:
     return summary
 
 
-def _world(sc: Scenario) -> World:
+def new_tally(keys: Any) -> dict[str, dict[str, int]]:
+    """Empty visibility counters for the ranges ``keys`` (see :func:`add_to_tally`)."""
+    return {key: {"gt": 0, "ego_below": 0, "fused_below": 0, "recovered": 0, "frames": 0, "max_gt": 0}
+            for key in keys}
+
+
+def add_to_tally(tally: dict[str, dict[str, int]], key: str, rows: list[dict[str, Any]]) -> bool:
+    """Add one frame's ground-truth rows (:func:`stats.frame_visibility`); True when this
+    frame has more boxes than every earlier one."""
+    v = tally[key]
+    v["gt"] += len(rows)
+    v["ego_below"] += sum(r["ego"] < 5 for r in rows)
+    v["fused_below"] += sum(r["fused"] < 5 for r in rows)
+    v["recovered"] += sum(r["ego"] < 5 <= r["fused"] for r in rows)
+    v["frames"] += 1
+    fuller = len(rows) > v["max_gt"]
+    v["max_gt"] = max(v["max_gt"], len(rows))
+    return fuller
+
+
+def static_world(sc: Scenario) -> World:
+    """The scenario's static scene (town and parked vehicles); see :func:`moving_meshes`."""
     return World(sc.town, [(tr.vid, tr.world_mesh(0, sc.town)) for tr in sc.tracks if tr.role == "parked"])
 
 
-def _moving(sc: Scenario, t: int) -> list[tuple[int, Any]]:
+def moving_meshes(sc: Scenario, t: int) -> list[tuple[int, Any]]:
+    """(id, world mesh) of every non-parked vehicle at frame ``t``, for ``World.set_moving``."""
     return [(tr.vid, tr.world_mesh(t, sc.town)) for tr in sc.tracks if tr.role != "parked"]
 
 
@@ -328,17 +368,16 @@ def _write_scenario(cfg: SimConfig, sc: Scenario, out: Path, on_frame: Callable[
         shutil.rmtree(out)
     for a in sc.agents:
         (out / a.folder).mkdir(parents=True, exist_ok=True)
-    world = _world(sc)
+    world = static_world(sc)
     by_id = {tr.vid: tr for tr in sc.tracks}
-    rng = np.random.default_rng(scenario_seed(split, index).spawn(3)[2])  # the sensor stream
+    rng = sensor_rng(split, index)
     points_total = 0
-    vis = {key: {"gt": 0, "ego_below": 0, "fused_below": 0, "recovered": 0, "frames": 0, "max_gt": 0}
-           for key in VISIBILITY_RANGES}
+    vis = new_tally(VISIBILITY_RANGES)
     ego_folder = sc.agents[0].folder
     worst: list[dict[str, Any]] = []
     for t in range(sc.frames):
-        world.set_moving(_moving(sc, t))
-        params_by_folder, scans = _frame(cfg, sc, world, t, rng, by_id)
+        world.set_moving(moving_meshes(sc, t))
+        params_by_folder, scans = simulate_frame(cfg, sc, world, t, rng, by_id)
         stamp = timestamp_name(cfg, t)
         for folder, params in params_by_folder.items():
             with open(out / folder / f"{stamp}.yaml", "w", encoding="utf-8") as f:
@@ -350,15 +389,8 @@ def _write_scenario(cfg: SimConfig, sc: Scenario, out: Path, on_frame: Callable[
             points_total += len(s.points)
         for key, lidar_range in VISIBILITY_RANGES.items():
             rows = frame_visibility(params_by_folder, lidar_range, ego=ego_folder)
-            v = vis[key]
-            v["gt"] += len(rows)
-            v["ego_below"] += sum(r["ego"] < 5 for r in rows)
-            v["fused_below"] += sum(r["fused"] < 5 for r in rows)
-            v["recovered"] += sum(r["ego"] < 5 <= r["fused"] for r in rows)
-            v["frames"] += 1
-            if key == "opv2v_range" and len(rows) > v["max_gt"]:
+            if add_to_tally(vis, key, rows) and key == "opv2v_range":
                 worst = rows
-            v["max_gt"] = max(v["max_gt"], len(rows))
         if on_frame is not None:
             on_frame()
     return {"scenario": out.name, "frames": sc.frames, "agents": [a.aid for a in sc.agents],
