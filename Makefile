@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.revqom-installed
 
-.PHONY: setup test demo bench clean-venv
+.PHONY: setup test demo sweep bench clean-venv
 
 setup: $(STAMP)
 
@@ -23,8 +23,14 @@ $(STAMP): pyproject.toml setup.py
 test: $(STAMP)
 	$(PY) -m pytest
 
+# The synthetic benchmark (revqom-demo): data, raw CoBEVT, ReVQom-S, Where2comm, no
+# collaboration, evaluated into results/demo/. Resumable; see docs/results.md.
 demo: $(STAMP)
-	$(PY) tools/benchmark_codec.py
+	$(VENV)/bin/revqom-demo --out results/demo
+
+# The K sweep, ablations and channel experiments on top of the demo's models (resumable).
+sweep: demo
+	$(VENV)/bin/revqom-sweep --out results/sweep --demo results/demo
 
 bench: $(STAMP)
 	$(PY) tools/benchmark_codec.py --json results/benchmark_codec.json

@@ -13,9 +13,8 @@ pytest.importorskip("opencood")
 from revqom_plugin.opencood import demo  # noqa: E402
 
 
-def test_quick_demo_writes_table_plot_and_timings(tmp_path: Path) -> None:
-    out, data = tmp_path / "demo", tmp_path / "data"
-    assert demo.main(["--quick", "--out", str(out), "--data", str(data)]) == 0
+def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, dict]) -> None:
+    out, data, timings = quick_demo
 
     text = (out / "results.md").read_text()
     table = text.split("## ")[0]  # the main table (a split-AP table may follow)
@@ -39,7 +38,6 @@ def test_quick_demo_writes_table_plot_and_timings(tmp_path: Path) -> None:
     assert (out / "rate_accuracy.png").stat().st_size > 1000
     for figure in ("codebook_assignment.png", "bev_detection.png"):
         assert (out / figure).stat().st_size > 1000, figure
-    timings = json.loads((out / "timings.json").read_text())
     assert set(timings["train_seconds"]) == {"cobevt_raw", "cobevt_revqom_k64", "where2comm", "no_collaboration"}
     assert all(v is not None and v > 0 for v in timings["train_seconds"].values())
     assert timings["total_seconds"] > 0 and timings["quick"] is True

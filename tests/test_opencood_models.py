@@ -141,11 +141,20 @@ def test_resolved_config_keeps_revqom(root: Path) -> None:
     assert stock_hypes(hypes)["model"]["args"]["compression"] == 0
 
 
+def test_quantizer_dropout_reaches_the_quantizer(root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", root))
+    hypes["model"]["args"]["revqom"]["quantizer_dropout"] = 0.5
+    (slot,) = codec_slots(build_model(hypes))
+    assert slot.codec.quantizer.quantizer_dropout == 0.5
+    assert resolved_hypes(hypes)["model"]["args"]["revqom"]["quantizer_dropout"] == 0.5
+
+
 @pytest.mark.parametrize(
     "block, key",
     [({"codebok_size": 64}, "codebok_size"), ({"codebook_size": 48}, "codebook_size"),
      ({"channel_reduction_ratio": 24}, "channel_reduction_ratio"), ({"ema_alpha": 1.5}, "ema_alpha"),
-     ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init")],
+     ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init"),
+     ({"quantizer_dropout": 1.5}, "quantizer_dropout")],
 )
 def test_bad_revqom_blocks_name_the_key(root: Path, block: dict, key: str) -> None:
     hypes = tiny_hypes("point_pillar_fcooper", root)

@@ -18,7 +18,7 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 3
+  epoches: &epoches 8
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
@@ -104,7 +104,7 @@ model:
       agent_size: *max_cav
       window_size: 4
       dim_head: 32
-      drop_out: 0.1
+      drop_out: 0.0 # dropout costs 10 % of a CPU step; no gain at this budget
       depth: 1
       mask: true
 
@@ -124,4 +124,4 @@ optimizer:
 lr_scheduler:
   core_method: multistep
   gamma: 0.1
-  step_size: [2]
+  step_size: [6]

@@ -1,6 +1,7 @@
 # CoBEVT + ReVQom, K=64, n_q=3, C_rr=16, alpha=0.8: nominal 18 bits per pixel
 # (455x below raw 8192 bpp). Same grid and backbone as point_pillar_cobevt.yaml
-# (see its header); train with --init_from the raw CoBEVT model dir.
+# (see its header); train with --init_from the raw CoBEVT model dir: one fine-tuning epoch (100 steps,
+# about 4 minutes on 2 CPU cores) at half the raw model's learning rate.
 name: synthetic_point_pillar_cobevt_revqom_k64
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -8,7 +9,7 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 3
+  epoches: &epoches 1
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
@@ -101,7 +102,7 @@ model:
       agent_size: *max_cav
       window_size: 4
       dim_head: 32
-      drop_out: 0.1
+      drop_out: 0.0 # dropout costs 10 % of a CPU step; no gain at this budget
       depth: 1
       mask: true
 
@@ -113,7 +114,7 @@ loss:
 
 optimizer:
   core_method: Adam
-  lr: 0.002
+  lr: 0.001
   args:
     eps: 1e-10
     weight_decay: 1e-4
@@ -121,4 +122,4 @@ optimizer:
 lr_scheduler:
   core_method: multistep
   gamma: 0.1
-  step_size: [2]
+  step_size: [1]

@@ -9,7 +9,7 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 3
+  epoches: &epoches 8
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
@@ -97,4 +97,4 @@ optimizer:
 lr_scheduler:
   core_method: multistep
   gamma: 0.1
-  step_size: [2]
+  step_size: [6]

@@ -1,6 +1,8 @@
 # Where2comm (single scale: fusion of the 256-channel shrink_header map, where a ReVQom
 # codec would sit), on the synthetic grid of point_pillar_cobevt.yaml. Bandwidth: the
-# selected pixels x 256 channels x 32 bits (docs/opencood.md).
+# selected pixels x 256 channels x 32 bits (docs/opencood.md). Same backbone and head as
+# CoBEVT here: revqom-demo trains it --init_from the raw CoBEVT model (every tensor but
+# the fixed Gaussian filter), then 2 epochs at lr 0.001 with Where2comm's selection.
 name: synthetic_point_pillar_where2comm
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -8,7 +10,7 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 3
+  epoches: &epoches 2
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
@@ -112,7 +114,7 @@ loss:
 
 optimizer:
   core_method: Adam
-  lr: 0.002
+  lr: 0.001
   args:
     eps: 1e-10
     weight_decay: 1e-4

@@ -65,6 +65,8 @@ def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path) -> None:
     """AP@0.3 and AP@0.5 against bytes per agent and frame (log scale)."""
     import matplotlib
 
+    from .figures import save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -87,9 +89,7 @@ def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path) -> None:
     ax.set_ylabel("average precision")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

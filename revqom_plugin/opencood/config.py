@@ -33,6 +33,9 @@ class RevqomSettings:
         dead_code_threshold: revive codes whose EMA count (vectors per batch) falls below it.
         wire_in_eval: in eval mode, features go through real serialized messages
             (compress -> bytes -> decompress) and the byte counts are recorded.
+        quantizer_dropout: probability that a training batch uses only a random stage
+            prefix (1..n_q), so that every prefix decodes to a usable feature and a sender
+            may send fewer stages (adaptive bitrate). 0 disables it (the paper).
     """
 
     channel_reduction_ratio: int = 16
@@ -45,6 +48,7 @@ class RevqomSettings:
     kmeans_init: bool = True
     dead_code_threshold: float = 1.0
     wire_in_eval: bool = True
+    quantizer_dropout: float = 0.0
 
     @classmethod
     def from_block(cls, block: Any) -> RevqomSettings:
@@ -77,6 +81,8 @@ class RevqomSettings:
             fail("channel_reduction_ratio", "must be >= 1")
         if not 0.0 < self.ema_alpha <= 1.0:
             fail("ema_alpha", "must be in (0, 1]")
+        if not 0.0 <= self.quantizer_dropout <= 1.0:
+            fail("quantizer_dropout", "must be in [0, 1]")
         for key in ("beta_commit", "lambda_ortho", "dead_code_threshold"):
             if getattr(self, key) < 0 or not math.isfinite(getattr(self, key)):
                 fail(key, "must be a finite number >= 0")
@@ -110,6 +116,7 @@ class RevqomSettings:
             groups=self.groups,
             kmeans_init=self.kmeans_init,
             dead_code_threshold=self.dead_code_threshold,
+            quantizer_dropout=self.quantizer_dropout,
         )
 
 

@@ -5,9 +5,10 @@
 Steps (each one skipped when its output is already there, so an interrupted run resumes):
 
 1. generate the synthetic OPV2V-format data (``revqom-make-data``, cached by its protocol);
-2. train CoBEVT with raw features, then CoBEVT + ReVQom-S (K=64, n_q=3, C_rr=16,
-   alpha=0.8) initialised from it (``--init_from``), Where2comm and the single-agent
-   no-collaboration baseline (``hypes_yaml/synthetic/``); a model whose final
+2. train CoBEVT with raw features (8 epochs), then CoBEVT + ReVQom-S (K=64, n_q=3,
+   C_rr=16, alpha=0.8; 1 epoch) and Where2comm (2 epochs; same backbone and head)
+   initialised from it (``--init_from``), and the single-agent no-collaboration
+   baseline (8 epochs; ``hypes_yaml/synthetic/``); a model whose final
    ``net_epochN.pth`` exists is not trained again;
 3. evaluate each on the test split (``inference.evaluate``);
 4. write ``OUT/results.md`` (paper-style table, plus ego-visible / collaboration-only AP
@@ -39,7 +40,7 @@ SYNTHETIC_HYPES = Path(__file__).resolve().parents[2] / "hypes_yaml" / "syntheti
 MODELS: list[tuple[str, str, str, str | None]] = [
     ("cobevt_raw", "point_pillar_cobevt", "CoBEVT (raw features)", None),
     ("cobevt_revqom_k64", "point_pillar_cobevt_revqom_k64", "CoBEVT + ReVQom-S (K=64, n_q=3)", "cobevt_raw"),
-    ("where2comm", "point_pillar_where2comm", "Where2comm", None),
+    ("where2comm", "point_pillar_where2comm", "Where2comm", "cobevt_raw"),
     ("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only)", None),
 ]
 
@@ -59,6 +60,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--epochs", type=int, help="epochs per model (default: the hypes file's; quick: 1)")
     parser.add_argument("--max_frames", type=int, help="evaluate only the first N test frames")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--num_workers", type=int,
+                        help="DataLoader workers for training and evaluation (default 1, so loading overlaps "
+                             "the forward pass; quick: 0)")
     return parser.parse_args(argv)
 
 
@@ -86,16 +90,19 @@ def prepare_hypes(stem: str, data: Path, out: Path) -> tuple[Path, int]:
 
 
 def train_model(hypes_path: Path, model_dir: Path, epochs: int, quick: bool, device: str,
-                init_from: Path | None) -> bool:
-    """Train unless ``net_epoch<epochs>.pth`` exists (or resume a partial run); True when it trained."""
+                init_from: Path | None, num_workers: int = 0, validate: bool = True) -> bool:
+    """Train unless ``net_epoch<epochs>.pth`` exists (or resume a partial run); True when it trained.
+    ``validate``: compute the validation loss after each epoch."""
     from . import train
 
     if (model_dir / f"net_epoch{epochs}.pth").is_file():
         print(f"[demo] {model_dir.name}: net_epoch{epochs}.pth exists, not trained again")
         return False
-    common = ["--epochs", str(epochs), "--num_workers", "0", "--device", device]
+    common = ["--epochs", str(epochs), "--num_workers", str(num_workers), "--device", device]
     if quick:
         common += ["--max_batches", "2"]
+    if not validate:
+        common.append("--no_validation")
     if list(model_dir.glob("net_epoch*.pth")):
         argv = ["--model_dir", str(model_dir), *common]  # resume a partial run
     else:
@@ -163,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = Path(args.data or ("data/synthetic_opv2v_ci" if args.quick else "data/synthetic_opv2v"))
+    workers = args.num_workers if args.num_workers is not None else (0 if args.quick else 1)
     timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "eval_seconds": {}}
 
     t = time.perf_counter()
@@ -177,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         model_dir = out / "models" / name
         t = time.perf_counter()
         trained = train_model(hypes_path, model_dir, epochs, args.quick, args.device,
-                              model_dirs[init] if init else None)
+                              model_dirs[init] if init else None, workers)
         timings["train_seconds"][name] = time.perf_counter() - t if trained else None
         model_dirs[name], labels[name] = model_dir, label
 
@@ -185,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, model_dir in model_dirs.items():
         t = time.perf_counter()
         summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=args.max_frames,
-                                     num_workers=0, device_name=args.device)
+                                     num_workers=workers, device_name=args.device)
         timings["eval_seconds"][name] = time.perf_counter() - t
         summaries.append({**summary, "method": labels[name], "model_dir": str(model_dir)})
         print(f"[demo] {labels[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "

@@ -72,7 +72,7 @@ def codebook_assignment_figure(indices_vehicle: np.ndarray | torch.Tensor, indic
             handles.append(Patch(color="white", label=f"others: {rest:.1f}%"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
     fig.suptitle(f"Codebook assignment (K={num_codes})")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _bev_outline(corners: np.ndarray) -> np.ndarray:
@@ -127,7 +127,7 @@ def bev_detection_figure(points: np.ndarray | torch.Tensor, gt_corners: np.ndarr
                        Line2D([], [], color="blue", marker="^", linestyle="", label="ego")],
               loc="upper right", fontsize=9)
     ax.set_title(title or "BEV detections")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def frame_points_in_ego_frame(dataset: Any, idx: int, agent_folders: list[str] | None = None) -> np.ndarray:
@@ -245,7 +245,7 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
     return written
 
 
-def _save(fig: Any, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path) -> Path:
     """Lay out, write (creating the folder) and close a matplotlib figure."""
     import matplotlib.pyplot as plt
 

@@ -1,0 +1,84 @@
+"""`revqom-sweep`: the run plan, and a --quick end-to-end run on top of the quick demo."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from revqom_plugin.opencood import sweep
+
+
+def test_plan_orders_groups_and_shares_the_default_variant() -> None:
+    steps = sweep.plan(sweep.GROUPS)
+    groups = [group for group, _, _ in steps]
+    assert groups[:5] == ["k_sweep"] * 5 and groups[5:8] == ["prefix", "prefix", "tile_loss"]
+    # ablations round-robin, the values farthest from the default first
+    assert groups[8:14] == ["n_q", "c_rr", "alpha"] * 2
+    assert sorted(groups[8:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3)
+    first = [variant.options for _, variant, _ in steps[8:11]]
+    assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}]
+    names = [variant.name for _, variant, _ in steps]
+    default = "revqom_k64_nq3_crr16_a0.8"
+    # K=64 in the sweep, both channel experiments and one value of each ablation: one model
+    assert names.count(default) == 6
+    assert len(set(names)) == 5 + 1 + 3 + 4 + 2  # K values, dropout model, other ablation values
+    assert "revqom_k64_nq3_crr16_a0.8_qd0.5" in names
+    assert {e.tag for e in steps[0][2]} == {"", "entropy"}
+    assert {e.tag for e in steps[2][2]} == {"", "entropy", "context"}  # context model at K=64 only
+    assert [e.tile_loss for e in steps[7][2]] == [0.0, 0.1, 0.3, 0.5]
+    assert [e.num_stages for e in steps[5][2]] == [None, 1, 2]
+
+
+def test_variant_starts_from_the_shipped_file_of_its_k() -> None:
+    assert sweep.Variant({"codebook_size": 1024}).stem == "point_pillar_cobevt_revqom_k1024"
+    assert sweep.Variant({"num_stages": 1}).stem == "point_pillar_cobevt_revqom_k64"
+    assert sweep.Variant({"ema_alpha": 0.99}).name == "revqom_k64_nq3_crr16_a0.99"
+
+
+def test_unknown_group_is_refused() -> None:
+    with pytest.raises(SystemExit):
+        sweep.parse_args(["--groups", "k_sweep,bogus"])
+
+
+def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_path: Path) -> None:
+    demo_out, data, _ = quick_demo
+    out = tmp_path / "sweep"
+    argv = ["--quick", "--out", str(out), "--demo", str(demo_out), "--data", str(data), "--groups", "channel,alpha"]
+    assert sweep.main(argv) == 0
+
+    results = json.loads((out / "summaries.json").read_text())
+    variants = results["variants"]
+    by = {(r["variant"], r["evaluation"]): r for r in variants}
+    default = "revqom_k64_nq3_crr16_a0.8"
+    # the demo's ReVQom-S is reused, not trained again
+    assert by[(default, "plain")]["model_dir"] == str(demo_out / "models" / "cobevt_revqom_k64")
+    assert not (out / "models" / default).exists()
+    for name in ("revqom_k64_nq3_crr16_a0.8_qd0.5", "revqom_k64_nq3_crr16_a0.5", "revqom_k64_nq3_crr16_a0.99"):
+        assert (out / "models" / name / "net_epoch1.pth").is_file(), name
+    dropout_config = (out / "models" / "revqom_k64_nq3_crr16_a0.8_qd0.5" / "config.yaml").read_text()
+    assert "quantizer_dropout: 0.5" in dropout_config
+
+    # stage prefixes cost fewer bytes; tile loss loses packets and never crashes
+    full = by[(default, "plain")]["bytes_per_agent_frame"]
+    one, two = by[(default, "prefix1")]["bytes_per_agent_frame"], by[(default, "prefix2")]["bytes_per_agent_frame"]
+    assert one < two < full
+    assert by[(default, "loss0")]["packets_lost"] == 0
+    assert by[(default, "loss50")]["packets_lost"] > 0
+    for key in ("ap30", "ap50", "ap70"):
+        assert all(0.0 <= r[key] <= 1.0 for r in variants if r[key] == r[key])  # NaN allowed: no detections
+
+    report = (out / "sweep.md").read_text()
+    assert "## Ablations" in report and "## Stage prefixes and tile loss" in report
+    assert "| alpha | 0.99 |" in report and "| alpha | 0.5 |" in report
+    assert "## Reference models" in report and "| Where2comm |" in report and "| CoBEVT (raw features) |" in report
+    for figure in ("ablations.png", "channel.png"):
+        assert (out / figure).stat().st_size > 1000, figure
+
+    # resumable: a second run trains and evaluates nothing again
+    checkpoint = out / "models" / "revqom_k64_nq3_crr16_a0.5" / "net_epoch1.pth"
+    summary = out / "models" / "revqom_k64_nq3_crr16_a0.5" / "eval_summary.json"
+    stamps = checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns
+    assert sweep.main(argv) == 0
+    assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
