@@ -45,5 +45,5 @@ def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, 
 
     # resumable: a second run trains nothing again
     assert demo.main(["--quick", "--out", str(out), "--data", str(data)]) == 0
-    timings = json.loads((out / "timings.json").read_text())
-    assert all(v is None for v in timings["train_seconds"].values())
+    again = json.loads((out / "timings.json").read_text())
+    assert again["trained_this_run"] == [] and again["train_seconds"] == timings["train_seconds"]

@@ -343,3 +343,25 @@ def test_cosineannealwarm_fallback_follows_the_timm_schedule() -> None:
     assert other.optimizer.param_groups[0]["lr"] == pytest.approx(2e-5)
 
 
+
+
+def test_evaluation_gt_range_scores_on_the_hypes_range(_shims: list[str]) -> None:
+    from opencood.data_utils import datasets
+    from opencood.utils import box_utils
+
+    original = list(datasets.GT_RANGE)
+    # corners of two boxes: one at x = 30 m, one at x = 100 m (inside OPV2V's range only)
+    centres = torch.tensor([[30.0, 0, -1, 1.5, 1.8, 4.5, 0], [100.0, 0, -1, 1.5, 1.8, 4.5, 0]])
+    corners = box_utils.boxes_to_corners_3d(centres, order="hwl")[None]
+    assert box_utils.get_mask_for_boxes_within_range_torch(corners[0]).tolist() == [True, True]
+    hypes = {"preprocess": {"cav_lidar_range": [-48, -48, -3, 48, 48, 1]}, "postprocess": {}}
+    with compat.evaluation_gt_range(hypes) as used:
+        assert used == [-48.0, -48.0, -3.0, 48.0, 48.0, 1.0] == datasets.GT_RANGE
+        assert box_utils.get_mask_for_boxes_within_range_torch(corners[0]).tolist() == [True, False]
+    assert datasets.GT_RANGE == original
+    with pytest.raises(RuntimeError), compat.evaluation_gt_range({"postprocess": {"gt_range": [-10, -10, -3, 10, 10, 1]}}):
+        assert datasets.GT_RANGE[0] == -10.0
+        raise RuntimeError("restored even on errors")
+    assert datasets.GT_RANGE == original
+    with pytest.raises(ValueError, match="6 numbers"), compat.evaluation_gt_range({"postprocess": {"gt_range": [1, 2]}}):
+        pass

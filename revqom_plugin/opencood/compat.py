@@ -58,6 +58,14 @@ Checked and left alone:
   ``Point2VoxelCPU`` voxeliser cannot be pickled), shims or not.
 * ``torch.load``'s ``weights_only=True`` default (torch >= 2.6) is fine for
   ``train_utils.load_saved_model``, which loads plain state dicts.
+
+Evaluation range (not a stack shim, an OpenCOOD convention worked around here):
+:func:`evaluation_gt_range`. At test time OpenCOOD's post-processor keeps ground truth
+inside the module constant ``opencood.data_utils.datasets.GT_RANGE`` ([-140, -40, -3,
+140, 40, 1] m, OPV2V's benchmark range), not inside the hypes' range, while
+``EarlyFusionDataset`` filters with ``cav_lidar_range``. On any other grid (the
+synthetic configs' +-48 m square) intermediate and late fusion would then be scored on
+boxes the model cannot see, and differently from early fusion / no collaboration.
 """
 
 from __future__ import annotations
@@ -73,7 +81,8 @@ import sys
 import threading
 import types
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -84,6 +93,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "apply_compat_shims",
+    "evaluation_gt_range",
     "create_opencood_loss",
     "create_opencood_model",
     "setup_lr_scheduler",
@@ -121,6 +131,30 @@ def apply_compat_shims() -> list[str]:
         if _shim_numpy_aliases():
             active.append("numpy_aliases")
         return active
+
+
+@contextmanager
+def evaluation_gt_range(hypes: Mapping[str, Any]) -> Iterator[list[float]]:
+    """Within the block, OpenCOOD scores against ``postprocess.gt_range`` of ``hypes``
+    (default ``preprocess.cav_lidar_range``; [x_min, y_min, z_min, x_max, y_max, z_max]
+    in metres) instead of its hard-coded ``GT_RANGE``; restored afterwards.
+
+    ``GT_RANGE`` is changed in place (the post-processor imports it on every call), so
+    the hypes' range applies to every method alike. Yields the range used.
+    """
+    from opencood.data_utils import datasets
+
+    post = hypes.get("postprocess", {})
+    wanted = [float(v) for v in post.get("gt_range") or hypes["preprocess"]["cav_lidar_range"]]
+    if len(wanted) != 6:
+        raise ValueError(f"postprocess.gt_range must have 6 numbers, got {wanted}")
+    with _LOCK:
+        saved = list(datasets.GT_RANGE)
+        datasets.GT_RANGE[:] = wanted
+        try:
+            yield wanted
+        finally:
+            datasets.GT_RANGE[:] = saved
 
 
 def create_opencood_model(hypes: Mapping[str, Any]) -> torch.nn.Module:

@@ -12,7 +12,8 @@ Steps (each one skipped when its output is already there, so an interrupted run 
    ``net_epochN.pth`` exists is not trained again;
 3. evaluate each on the test split (``inference.evaluate``);
 4. write ``OUT/results.md`` (paper-style table, plus ego-visible / collaboration-only AP
-   when the evaluation reports them), ``OUT/rate_accuracy.png``, ``OUT/timings.json``,
+   when the evaluation reports them), ``OUT/rate_accuracy.png``, ``OUT/timings.json``
+   (training times of models trained by an earlier run are kept from its timings.json),
    ``OUT/codebook_assignment.png`` and ``OUT/bev_detection.png``
    (:func:`revqom_plugin.opencood.figures.write_demo_figures`).
 
@@ -171,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     data = Path(args.data or ("data/synthetic_opv2v_ci" if args.quick else "data/synthetic_opv2v"))
     workers = args.num_workers if args.num_workers is not None else (0 if args.quick else 1)
-    timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "eval_seconds": {}}
+    previous = json.loads((out / "timings.json").read_text()) if (out / "timings.json").is_file() else {}
+    timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "trained_this_run": [], "eval_seconds": {}}
 
     t = time.perf_counter()
     generate_data(data, args.quick)
@@ -186,7 +188,11 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         trained = train_model(hypes_path, model_dir, epochs, args.quick, args.device,
                               model_dirs[init] if init else None, workers)
-        timings["train_seconds"][name] = time.perf_counter() - t if trained else None
+        if trained:
+            timings["train_seconds"][name] = time.perf_counter() - t
+            timings["trained_this_run"].append(name)
+        else:  # trained by an earlier run (its time kept) or by hand (None)
+            timings["train_seconds"][name] = previous.get("train_seconds", {}).get(name)
         model_dirs[name], labels[name] = model_dir, label
 
     summaries = []

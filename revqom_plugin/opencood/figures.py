@@ -188,7 +188,7 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
         dataset_dir: the split (e.g. ``.../test``) the frame is taken from.
     Returns the written paths.
     """
-    from .compat import apply_compat_shims
+    from .compat import apply_compat_shims, evaluation_gt_range
     from .config import settings_from_hypes, uses_revqom
     from .inference import _inference_fn
     from .slots import codec_slots
@@ -214,7 +214,7 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
     record_len = batch["ego"].get("record_len")
     if record_len is not None and int(record_len[0]) != len(agents):
         raise RuntimeError(f"frame {idx}: {int(record_len[0])} agents in the batch, expected {len(agents)}")
-    with torch.no_grad():
+    with torch.no_grad(), evaluation_gt_range(hypes):
         pred_box, _score, gt_box = _inference_fn(hypes)(batch, model, dataset)
 
     written: list[Path] = []

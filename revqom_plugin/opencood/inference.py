@@ -35,7 +35,7 @@ from .bandwidth import BandwidthMeter
 from .builder import build_model
 from .channel import WireChannel, WireStatistics, fit_tables_on_split
 from .checkpoint import load_strict, resolve_checkpoint
-from .compat import apply_compat_shims
+from .compat import apply_compat_shims, evaluation_gt_range
 from .config import settings_from_hypes, uses_revqom
 from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
@@ -169,39 +169,41 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     for slot in slots:
         slot.channel = channel
 
-    dataset = build_dataset(hypes, visualize=False, train=False)
-    loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
-                        collate_fn=dataset.collate_batch_test)
-    infer = _inference_fn(hypes)
-    description = method_description(hypes)
-    communication = _CommunicationRate()
-    model.register_forward_hook(communication)
-    stats, meter, wire = DetectionStats(), BandwidthMeter(), WireStatistics()
-    split: SplitDetectionStats | None = SplitDetectionStats()
-    total = len(loader) if max_frames is None else min(max_frames, len(loader))
-    start = time.perf_counter()
-    with torch.no_grad():
-        for i, batch in enumerate(tqdm(loader, total=total, desc="inference", leave=False)):
-            if i >= total:
-                break
-            batch = to_device(batch, device)
-            pred_box, pred_score, gt_box = infer(batch, model, dataset)
-            stats.add_frame(pred_box, pred_score, gt_box)
-            if split is not None:
-                labels = frame_visibility_labels(dataset, i, batch, gt_box)
-                if labels is None:
-                    split = None  # the data carries no hit counts (not the synthetic data)
-                else:
-                    split.add_frame(pred_box, pred_score, gt_box, labels)
-            records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
-            meter.add_frame(records, ego_rows=(0,), **communication.pop())
-            wire.add_frame(slots, ego_rows=(0,))
+    with evaluation_gt_range(hypes) as gt_range:  # every method on the hypes' range, not OPV2V's
+        dataset = build_dataset(hypes, visualize=False, train=False)
+        loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
+                            collate_fn=dataset.collate_batch_test)
+        infer = _inference_fn(hypes)
+        description = method_description(hypes)
+        communication = _CommunicationRate()
+        model.register_forward_hook(communication)
+        stats, meter, wire = DetectionStats(), BandwidthMeter(), WireStatistics()
+        split: SplitDetectionStats | None = SplitDetectionStats()
+        total = len(loader) if max_frames is None else min(max_frames, len(loader))
+        start = time.perf_counter()
+        with torch.no_grad():
+            for i, batch in enumerate(tqdm(loader, total=total, desc="inference", leave=False)):
+                if i >= total:
+                    break
+                batch = to_device(batch, device)
+                pred_box, pred_score, gt_box = infer(batch, model, dataset)
+                stats.add_frame(pred_box, pred_score, gt_box)
+                if split is not None:
+                    labels = frame_visibility_labels(dataset, i, batch, gt_box)
+                    if labels is None:
+                        split = None  # the data carries no hit counts (not the synthetic data)
+                    else:
+                        split.add_frame(pred_box, pred_score, gt_box, labels)
+                records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
+                meter.add_frame(records, ego_rows=(0,), **communication.pop())
+                wire.add_frame(slots, ego_rows=(0,))
     seconds = time.perf_counter() - start
     summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
     if split is not None and split.num_frames:
         summary.update(split.summary())
     summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,
-                   seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"])
+                   seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"],
+                   gt_range=gt_range)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     if revqom:

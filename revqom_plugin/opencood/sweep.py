@@ -146,7 +146,9 @@ def evaluate_cached(model_dir: Path, evaluation: Evaluation, test_dir: Path, arg
     path = summary_path(model_dir, evaluation.tag)
     if path.is_file():
         summary = json.loads(path.read_text())
-        if summary.get("dataset") == str(test_dir) and summary.get("num_frames") and args.max_frames is None:
+        current = "gt_range" in summary  # scored on the hypes' range (compat.evaluation_gt_range)
+        if current and summary.get("dataset") == str(test_dir) and summary.get("num_frames") \
+                and args.max_frames is None:
             return summary
     print(f"[sweep] evaluating {model_dir.name} {evaluation.tag or 'plain'}")
     channel = evaluation.channel()
