@@ -82,3 +82,18 @@ def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_
     stamps = checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns
     assert sweep.main(argv) == 0
     assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
+
+
+def test_k_sweep_table_puts_coded_sizes_beside_the_entropy() -> None:
+    base = {"group": "k_sweep", "variant": "revqom_k4_nq3_crr16_a0.8", "K": 4, "options": {}}
+    plain = {**base, "evaluation": "plain", "nominal_bits_per_pixel": 6.0, "bytes_per_agent_frame": 806.0,
+             "bits_per_pixel": 6.297, "index_entropy_bits_per_pixel": 2.917, "ap30": 0.1, "ap50": 0.05, "ap70": 0.0}
+    coded_bytes = 54 + 384  # version-2 header and CRC + payload
+    entropy = {**base, "evaluation": "entropy", "bytes_per_agent_frame": float(coded_bytes),
+               "bits_per_pixel": coded_bytes * 8 / 1024, "table_entropy_bits_per_pixel": 2.96,
+               "encode_ms_per_message": 2.0, "decode_ms_per_message": 1.5}
+    (row,) = [line for line in sweep.k_sweep_table([plain, entropy]).splitlines() if line.startswith("| 4 |")]
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[:4] == ["4", "6", "806", "438"]
+    assert cells[6] == "3.00" and cells[7] == "2.96" and cells[8] == f"{3.0 / 2.96:.3f}"  # payload vs table
+    assert cells[10] == f"{806 / 438:.1f}" and cells[15] == "3.5"

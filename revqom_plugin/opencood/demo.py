@@ -148,7 +148,9 @@ def write_results(summaries: list[dict[str, Any]], out: Path, timings: dict[str,
     splits = split_table(summaries)
     if splits:
         text += ["## Ego-visible and collaboration-only objects", "", splits]
-    text += [f"Total wall time: {timings['total_seconds']:.0f} s (details in timings.json).", ""]
+    trained = ", ".join(f"{name} {format_value(seconds, '.0f')} s" for name, seconds in timings["train_seconds"].items())
+    text += [f"Wall time of this run: {timings['total_seconds']:.0f} s. Training wall times: {trained} "
+             "(kept from an earlier run for models not trained again; details in timings.json).", ""]
     (out / "results.md").write_text("\n".join(text))
     compare.rate_accuracy_plot(summaries, out / "rate_accuracy.png")
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..bitstream import OVERHEAD_BYTES_V2
 from .compare import format_value, markdown_table, rate_accuracy_plot
 from .config import RevqomSettings
 from .demo import MODELS, prepare_hypes, train_model
@@ -288,22 +289,31 @@ def rows(results: list[dict], group: str, evaluation: str = "plain") -> list[dic
     return [r for r in results if r["group"] == group and r["evaluation"] == evaluation]
 
 
+def payload_bits_per_pixel(summary: dict) -> float | None:
+    """Entropy-coded bits per pixel without the 54 bytes of version-2 header and CRC."""
+    total, size = summary.get("bits_per_pixel"), summary.get("bytes_per_agent_frame")
+    return total * (size - OVERHEAD_BYTES_V2) / size if total and size else None
+
+
 def k_sweep_table(results: list[dict]) -> str:
     """Per K: nominal and measured fixed-rate bits, entropy-coded bits, index entropy, AP."""
     lines = ["| K | n_q log2 K | fixed-rate bytes/msg | order-0 ANS bytes/msg | context ANS bytes/msg | "
-             "coded bpp (order-0) | table entropy bpp | index entropy bpp | fixed / order-0 | "
-             "AP@0.3 | AP@0.5 | AP@0.7 | AP@0.5 collab-only | encode+decode ms/msg (order-0) | train s |",
-             "|" + "---|" * 15]
+             "coded bpp (order-0, with header) | coded payload bpp | table entropy bpp | payload / table | "
+             "index entropy bpp | fixed / order-0 | AP@0.3 | AP@0.5 | AP@0.7 | AP@0.5 collab-only | "
+             "encode+decode ms/msg (order-0) | train s |",
+             "|" + "---|" * 17]
     coded = {r["variant"]: r for r in rows(results, "k_sweep", "entropy")}
     context = {r["variant"]: r for r in rows(results, "k_sweep", "context")}
     for r in rows(results, "k_sweep"):
         e, c = coded.get(r["variant"], {}), context.get(r["variant"], {})
         fixed, order0 = r.get("bytes_per_agent_frame"), e.get("bytes_per_agent_frame")
+        payload, table = payload_bits_per_pixel(e), e.get("table_entropy_bits_per_pixel")
         ms = e["encode_ms_per_message"] + e["decode_ms_per_message"] if "encode_ms_per_message" in e else None
         lines.append(
             f"| {r['K']} | {format_value(r.get('nominal_bits_per_pixel'), '.0f')} | {format_value(fixed, '.0f')} | "
             f"{format_value(order0, '.0f')} | {format_value(c.get('bytes_per_agent_frame'), '.0f')} | "
-            f"{format_value(e.get('bits_per_pixel'), '.2f')} | {format_value(e.get('table_entropy_bits_per_pixel'), '.2f')} | "
+            f"{format_value(e.get('bits_per_pixel'), '.2f')} | {format_value(payload, '.2f')} | "
+            f"{format_value(table, '.2f')} | {format_value(payload / table if payload and table else None, '.3f')} | "
             f"{format_value(r.get('index_entropy_bits_per_pixel'), '.2f')} | "
             f"{format_value(fixed / order0 if fixed and order0 else None, '.1f')} | "
             f"{format_value(r.get('ap30'), '.3f')} | {format_value(r.get('ap50'), '.3f')} | "
