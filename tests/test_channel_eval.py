@@ -113,7 +113,7 @@ FAST = ["--epochs", "1", "--max_batches", "1", "--num_workers", "0", "--device",
 AP_KEYS = ("ap30", "ap50", "ap70", "ap30_per_frame", "ap50_per_frame", "ap70_per_frame")
 PLAIN_KEYS = {"method", "codec", "K", "n_q", "nominal_bits_per_pixel", *AP_KEYS, "bits_per_pixel",
               "bytes_per_agent_frame", "raw_bytes_per_agent_frame", "compression_ratio", "transmitting_agent_frames",
-              "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset"}
+              "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset", "gt_range"}
 
 
 @pytest.fixture(scope="module")
