@@ -57,6 +57,7 @@ def test_slot_prefix_and_entropy_coding(slot: CodecSlot) -> None:
     features = blob_features(100)
     keys = set(slot.state_dict())
     plain = forward(slot, None, features)
+    plain_codes = slot.last.indices
     v1 = message_size(N_Q, H, W, K)
     assert slot.last.message_bytes == [v1] * 3 and set(slot.state_dict()) == keys
 
@@ -65,7 +66,10 @@ def test_slot_prefix_and_entropy_coding(slot: CodecSlot) -> None:
     assert record.message_bytes == [v1] + [OVERHEAD_BYTES_V2 + H * W * N_Q * 4 // 8] * 2
     assert record.packets_sent == 2 and record.packets_lost == 0 and record.valid is None
     assert record.encode_seconds > 0 and record.decode_seconds > 0
-    torch.testing.assert_close(fixed, plain)  # same codes (ego encoded apart: float noise at most)
+    # same codes; the ego is decoded apart from the collaborators, so the features may
+    # differ by float noise (GEMM summation order depends on the batch and the threads)
+    assert torch.equal(record.indices, plain_codes)
+    torch.testing.assert_close(fixed, plain, atol=1e-4, rtol=1e-3)
 
     entropy = forward(slot, WireChannel(coding="entropy"), features)
     assert torch.equal(entropy, fixed) and torch.equal(slot.last.indices, record.indices)
