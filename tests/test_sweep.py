@@ -83,6 +83,16 @@ def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_
     assert sweep.main(argv) == 0
     assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
 
+    # --report_only: the same report from the summaries; a group never run adds only
+    # what is already evaluated (here the demo's K=64), nothing is trained or evaluated
+    (out / "sweep.md").unlink()
+    assert sweep.main([*argv, "--report_only"]) == 0
+    assert (out / "sweep.md").read_text() == report
+    assert sweep.main([*argv[:-1], "k_sweep,channel,alpha", "--report_only"]) == 0
+    assert "## K sweep" in (out / "sweep.md").read_text()
+    assert not (out / "models" / "revqom_k4_nq3_crr16_a0.8").exists()
+    assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
+
 
 def test_k_sweep_table_puts_coded_sizes_beside_the_entropy() -> None:
     base = {"group": "k_sweep", "variant": "revqom_k4_nq3_crr16_a0.8", "K": 4, "options": {}}

@@ -20,7 +20,8 @@ an evaluation whose summary exists is not run again, so an interrupted sweep res
 * ``n_q`` (1-4), ``c_rr`` (4-64), ``alpha`` (0.5/0.8/0.99): one option changed from K=64.
 
 Writes ``OUT/sweep.md`` (tables), ``OUT/summaries.json``, ``OUT/timings.json``,
-``OUT/k_sweep.png``, ``OUT/ablations.png`` and ``OUT/channel.png``.
+``OUT/k_sweep.png``, ``OUT/ablations.png`` and ``OUT/channel.png``. ``--report_only``
+writes them from the summaries already there (a partial sweep), training nothing.
 """
 
 from __future__ import annotations
@@ -228,9 +229,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--data", help="dataset root (default data/synthetic_opv2v, quick: data/synthetic_opv2v_ci)")
     parser.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated subset of {','.join(GROUPS)}")
     parser.add_argument("--max_frames", type=int, help="evaluate only the first N test frames (not cached)")
+    parser.add_argument("--report_only", action="store_true",
+                        help="train and evaluate nothing: tables and plots from the summaries already written")
     parser.add_argument("--num_workers", type=int, help="DataLoader workers (default 1, quick: 0)")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
+    if args.report_only and not args.demo:
+        parser.error("--report_only reads the raw model from --demo")
     if args.num_workers is None:
         args.num_workers = 0 if args.quick else 1
     unknown = set(args.groups.split(",")) - set(GROUPS)
@@ -252,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {"train_seconds": {}}
-    raw = raw_model(args, data, out, timings)
+    raw = Path(args.demo) / "models" / "cobevt_raw" if args.report_only else raw_model(args, data, out, timings)
     demo = Path(args.demo) if args.demo else None
     results: list[dict[str, Any]] = []
     for group, variant, evaluations in plan(args.groups.split(",")):
@@ -262,16 +267,19 @@ def main(argv: list[str] | None = None) -> int:
         if reused is not None:
             timings["train_seconds"].setdefault(variant.name, demo_train_seconds(demo, reused.name))
         model_dir = reused or out / "models" / variant.name
-        timed_training(variant.name, hypes_path, model_dir, epochs, raw, args, timings)
-        timings_path.write_text(json.dumps(timings, indent=2))
+        if not args.report_only:
+            timed_training(variant.name, hypes_path, model_dir, epochs, raw, args, timings)
+            timings_path.write_text(json.dumps(timings, indent=2))
         for evaluation in evaluations:
+            if args.report_only and not summary_path(model_dir, evaluation.tag).is_file():
+                continue
             summary = evaluate_cached(model_dir, evaluation, test_dir, args)
             results.append({**summary, "group": group, "variant": variant.name, "options": variant.block,
                             "evaluation": evaluation.tag or "plain", "model_dir": str(model_dir),
                             "train_seconds": timings["train_seconds"].get(variant.name)})
     labels = {name: label for name, _, label, _ in MODELS}
     baselines = [{**evaluate_cached(d, PLAIN, test_dir, args), "method": labels.get(d.name, d.name)}
-                 for d in baseline_dirs(demo, raw)]
+                 for d in baseline_dirs(demo, raw) if not args.report_only or summary_path(d, "").is_file()]
     (out / "summaries.json").write_text(json.dumps({"variants": results, "baselines": baselines}, indent=2))
     write_report(results, baselines, out)
     print(f"[sweep] wrote {out / 'sweep.md'}")
