@@ -35,6 +35,11 @@ def format_value(value: Any, spec: str) -> str:
     return format(value, spec)
 
 
+def ap_cells(summary: dict[str, Any]) -> str:
+    """``AP@0.3 | AP@0.5 | AP@0.7`` table cells of a summary ("-" where missing)."""
+    return " | ".join(format_value(summary.get(key), ".3f") for key in ("ap30", "ap50", "ap70"))
+
+
 def markdown_table(summaries: list[dict[str, Any]]) -> str:
     """Method, K, bpp, AP@0.3/0.5/0.7, compression; sorted by measured bits.
 
@@ -52,8 +57,7 @@ def markdown_table(summaries: list[dict[str, Any]]) -> str:
         ratio = s.get("compression_ratio")
         row = (
             f"| {s['method']} | {s.get('K') or '-'} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
-            f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {format_value(s.get('ap30'), '.3f')} | "
-            f"{format_value(s.get('ap50'), '.3f')} | {format_value(s.get('ap70'), '.3f')} |"
+            f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {ap_cells(s)} |"
         )
         if split:
             row += f" {format_value(s.get('ap50_ego_visible'), '.3f')} | {format_value(s.get('ap50_collab_only'), '.3f')} |"
@@ -63,12 +67,9 @@ def markdown_table(summaries: list[dict[str, Any]]) -> str:
 
 def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path) -> None:
     """AP@0.3 and AP@0.5 against bytes per agent and frame (log scale)."""
-    import matplotlib
+    from .figures import headless_pyplot, save_figure
 
-    from .figures import save_figure
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = headless_pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     points = [s for s in summaries if s.get("bytes_per_agent_frame")]

@@ -48,10 +48,7 @@ def codebook_assignment_figure(indices_vehicle: np.ndarray | torch.Tensor, indic
                                num_codes: int, path: Path, labels: tuple[str, str] = ("Vehicle", "RSU"),
                                max_legend: int = 12) -> Path:
     """Two stage-1 code maps [H, W] side by side, per-code usage (%) in each panel's legend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = headless_pyplot()
     from matplotlib.patches import Patch
 
     cmap = code_colormap(num_codes)
@@ -87,10 +84,7 @@ def bev_detection_figure(points: np.ndarray | torch.Tensor, gt_corners: np.ndarr
 
     ``lidar_range`` (x_min, y_min, x_max, y_max) sets the axes (default: the points' extent).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = headless_pyplot()
     from matplotlib.lines import Line2D
 
     def arr(x: Any) -> np.ndarray:
@@ -243,6 +237,16 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
     for path in written:
         print(f"figures: wrote {path}")
     return written
+
+
+def headless_pyplot() -> Any:
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def save_figure(fig: Any, path: str | Path) -> Path:

@@ -36,10 +36,10 @@ from pathlib import Path
 from typing import Any
 
 from ..bitstream import OVERHEAD_BYTES_V2
-from .compare import format_value, markdown_table, rate_accuracy_plot
+from .compare import ap_cells, format_value, markdown_table, rate_accuracy_plot
 from .config import RevqomSettings
 from .demo import MODELS, prepare_hypes, train_model
-from .figures import save_figure
+from .figures import headless_pyplot, save_figure
 from .hypes import load_hypes, save_hypes
 
 #: defaults of the ablations (the paper's ReVQom-S)
@@ -324,8 +324,7 @@ def k_sweep_table(results: list[dict]) -> str:
             f"{format_value(table, '.2f')} | {format_value(payload / table if payload and table else None, '.3f')} | "
             f"{format_value(r.get('index_entropy_bits_per_pixel'), '.2f')} | "
             f"{format_value(fixed / order0 if fixed and order0 else None, '.1f')} | "
-            f"{format_value(r.get('ap30'), '.3f')} | {format_value(r.get('ap50'), '.3f')} | "
-            f"{format_value(r.get('ap70'), '.3f')} | {format_value(r.get('ap50_collab_only'), '.3f')} | "
+            f"{ap_cells(r)} | {format_value(r.get('ap50_collab_only'), '.3f')} | "
             f"{format_value(ms, '.1f')} | {format_value(r.get('train_seconds'), '.0f')} |")
     return "\n".join(lines) + "\n"
 
@@ -337,8 +336,7 @@ def ablation_table(results: list[dict]) -> str:
         for r in rows(results, group):
             lines.append(
                 f"| {group} | {r['options'][key]} | {format_value(r.get('bits_per_pixel'), '.2f')} | "
-                f"{format_value(r.get('bytes_per_agent_frame'), '.0f')} | {format_value(r.get('ap30'), '.3f')} | "
-                f"{format_value(r.get('ap50'), '.3f')} | {format_value(r.get('ap70'), '.3f')} | "
+                f"{format_value(r.get('bytes_per_agent_frame'), '.0f')} | {ap_cells(r)} | "
                 f"{format_value(r.get('ap50_collab_only'), '.3f')} | {format_value(r.get('train_seconds'), '.0f')} |")
     return "\n".join(lines) + "\n"
 
@@ -354,8 +352,7 @@ def channel_table(results: list[dict]) -> str:
         lines.append(
             f"| {r['group']} | K=64{f', dropout {dropout}' if dropout else ''} | {stages} | "
             f"{format_value((r.get('channel') or {}).get('tile_loss'), '.0%')} | {format_value(lost, '.1%')} | "
-            f"{format_value(r.get('bytes_per_agent_frame'), '.0f')} | {format_value(r.get('ap30'), '.3f')} | "
-            f"{format_value(r.get('ap50'), '.3f')} | {format_value(r.get('ap70'), '.3f')} |")
+            f"{format_value(r.get('bytes_per_agent_frame'), '.0f')} | {ap_cells(r)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -382,10 +379,7 @@ def write_report(results: list[dict], baselines: list[dict], out: Path) -> None:
 
 def ablation_plot(results: list[dict], path: Path) -> None:
     """AP@0.5 against each ablated option, one panel per ablation, bpp annotated."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = headless_pyplot()
 
     fig, axes = plt.subplots(1, len(ABLATIONS), figsize=(4.0 * len(ABLATIONS), 3.4), sharey=True)
     for ax, (group, (key, _)) in zip(axes, ABLATIONS.items()):
@@ -407,10 +401,7 @@ def ablation_plot(results: list[dict], path: Path) -> None:
 
 def channel_plot(results: list[dict], path: Path) -> None:
     """Left: AP@0.5 against bytes sent for stage prefixes; right: AP@0.5 against tile loss."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = headless_pyplot()
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(9.0, 3.6))
     prefix = [r for r in results if r["group"] == "prefix"]
