@@ -90,6 +90,62 @@ def test_losses_are_weighted_and_reach_the_encoder() -> None:
     assert x.grad is not None and float(x.grad.abs().sum()) > 0
 
 
+def test_reconstruction_loss_is_the_weighted_relative_error() -> None:
+    torch.manual_seed(0)
+    codec = ReVQomCodec(channels=32, reduction=4, recon_weight=2.0).train()
+    x = torch.rand(2, 32, 6, 6, requires_grad=True)
+    out = codec(x)
+    assert set(out.losses) == {"commit", "ortho", "recon"}
+    expected = ((out.features - x) ** 2).sum() / (x ** 2).sum()
+    assert float(out.losses["recon"].detach()) == pytest.approx(2.0 * float(expected.detach()), rel=1e-5)
+    assert float(ReVQomCodec.reconstruction_error(torch.zeros_like(x), x)) == pytest.approx(1.0)
+    out.losses["recon"].backward()
+    assert float(codec.decoder[3].weight.grad.abs().sum()) > 0
+
+
+def test_reconstruction_loss_trains_the_codec_towards_its_input() -> None:
+    torch.manual_seed(0)
+    codec = ReVQomCodec(channels=32, reduction=4, codebook_size=16, num_stages=2, recon_weight=1.0,
+                        lstsq_init=False).train()
+    x = torch.rand(8, 32, 6, 6)
+    optimizer = torch.optim.Adam(codec.parameters(), lr=1e-2)
+    first = None
+    for _ in range(60):
+        loss = codec(x).losses["recon"]
+        first = float(loss.detach()) if first is None else first
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert float(codec(x).losses["recon"].detach()) < 0.5 * first
+
+
+def test_lstsq_init_fits_the_decoder_to_the_first_batch_at_its_scale() -> None:
+    torch.manual_seed(0)
+    features = torch.relu(20.0 + 40.0 * torch.randn(4, 64, 8, 8))  # raw BEV features: mean ~20
+    fitted = ReVQomCodec(channels=64, reduction=4, codebook_size=16, num_stages=2).train()
+    plain = ReVQomCodec(channels=64, reduction=4, codebook_size=16, num_stages=2, lstsq_init=False).train()
+    with torch.no_grad():
+        error_fitted = float(fitted.reconstruction_error(fitted(features).features, features))
+        error_plain = float(plain.reconstruction_error(plain(features).features, features))
+        # the fit happens once: a second batch leaves the output conv alone
+        weight = fitted.decoder[3].weight.clone()
+        fitted(features * 2)
+    assert error_plain > 0.9  # a fresh decoder's output is ~100x too small
+    assert error_fitted < 0.6 * error_plain
+    assert torch.equal(fitted.decoder[3].weight, weight)
+
+
+def test_lstsq_init_needs_kmeans_init() -> None:
+    with pytest.raises(ValueError, match="kmeans_init"):
+        ReVQomCodec(channels=32, reduction=4, lstsq_init=True, kmeans_init=False)
+    assert not ReVQomCodec(channels=32, reduction=4, kmeans_init=False).lstsq_init
+
+
+def test_negative_reconstruction_weight_is_refused() -> None:
+    with pytest.raises(ValueError, match="recon_weight"):
+        ReVQomCodec(channels=32, reduction=4, recon_weight=-1.0)
+
+
 def test_task_gradient_alone_reaches_the_encoder_through_straight_through() -> None:
     codec = ReVQomCodec(channels=32, reduction=4, commit_weight=0.0, ortho_weight=0.0).train()
     out = codec(torch.randn(2, 32, 6, 6))

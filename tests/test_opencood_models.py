@@ -149,12 +149,22 @@ def test_quantizer_dropout_reaches_the_quantizer(root: Path) -> None:
     assert resolved_hypes(hypes)["model"]["args"]["revqom"]["quantizer_dropout"] == 0.5
 
 
+def test_recon_weight_and_lstsq_init_reach_the_codec(root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", root))
+    hypes["model"]["args"]["revqom"].update(recon_weight=0.5, kmeans_init=False)
+    (slot,) = codec_slots(build_model(hypes))
+    assert slot.codec.recon_weight == 0.5 and not slot.codec.lstsq_init  # follows kmeans_init
+    block = resolved_hypes(hypes)["model"]["args"]["revqom"]
+    assert block["recon_weight"] == 0.5 and block["lstsq_init"] is None
+
+
 @pytest.mark.parametrize(
     "block, key",
     [({"codebok_size": 64}, "codebok_size"), ({"codebook_size": 48}, "codebook_size"),
      ({"channel_reduction_ratio": 24}, "channel_reduction_ratio"), ({"ema_alpha": 1.5}, "ema_alpha"),
      ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init"),
-     ({"quantizer_dropout": 1.5}, "quantizer_dropout")],
+     ({"quantizer_dropout": 1.5}, "quantizer_dropout"), ({"recon_weight": -1.0}, "recon_weight"),
+     ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init")],
 )
 def test_bad_revqom_blocks_name_the_key(root: Path, block: dict, key: str) -> None:
     hypes = tiny_hypes("point_pillar_fcooper", root)

@@ -38,7 +38,8 @@ class CodecOutput:
     Attributes:
         features: [N, C, H, W] reconstruction of the input features.
         indices: [N, n_q, H, W] int64 codes that would be transmitted.
-        losses: weighted scalar losses, ``commit`` and ``ortho``, to add to the task loss.
+        losses: weighted scalar losses to add to the task loss: ``commit``, ``ortho`` and,
+            when ``recon_weight > 0``, ``recon``.
         bits_per_pixel: fixed-rate cost, ``n_q * log2(K)`` bits per BEV pixel per agent.
     """
 
@@ -90,7 +91,19 @@ class ReVQomCodec(nn.Module):
         ema_alpha: weight of the new value in the codebook EMA (paper: 0.8; ``decay = 1 - alpha``).
         commit_weight: beta of the commitment loss ``beta * mean((sg[z_q] - z)^2)``.
         ortho_weight: lambda of ``lambda * ||W_e W_e^T - I_{C_r}||_F^2`` on the encoder conv.
+        recon_weight: weight of the feature reconstruction loss
+            ``w * ||F_hat - sg[F]||^2 / ||sg[F]||^2`` (relative squared error over the
+            batch). 0 (the paper) leaves it out; > 0 keeps the decoded features close to
+            the raw ones, so the fusion and head of a model fine-tuned from raw features
+            receive what they were trained on (not in the paper).
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
+        lstsq_init: on the first training batch (the one the codebooks are k-means
+            initialised on), set the decoder's output conv (C_r -> C, weight and bias) to
+            the least-squares fit of the input features from the decoder's hidden
+            activations, so the codec starts by reconstructing the features at their own
+            scale. Without it a codec inserted into a trained model outputs features
+            ~100x smaller than the raw ones the fusion and head were trained on. None
+            (default): on when ``kmeans_init`` is; True needs ``kmeans_init``. Not in the paper.
         **quantizer_options: passed to :class:`ResidualVQ` (``kmeans_init``,
             ``kmeans_iters``, ``dead_code_threshold``, ``eps``, ``sync_distributed``,
             ``quantizer_dropout``, ``dropout_min_stages``).
@@ -109,7 +122,9 @@ class ReVQomCodec(nn.Module):
         ema_alpha: float = 0.8,
         commit_weight: float = 0.05,
         ortho_weight: float = 1e-4,
+        recon_weight: float = 0.0,
         groups: int | None = None,
+        lstsq_init: bool | None = None,
         **quantizer_options: object,
     ) -> None:
         super().__init__()
@@ -120,12 +135,17 @@ class ReVQomCodec(nn.Module):
         groups = default_groups(reduced) if groups is None else groups
         if groups < 1 or reduced % groups:
             raise ValueError(f"groups ({groups}) must divide the reduced channels C_r = {reduced}")
-        if commit_weight < 0 or ortho_weight < 0:
-            raise ValueError("commit_weight and ortho_weight must be >= 0")
+        if commit_weight < 0 or ortho_weight < 0 or recon_weight < 0:
+            raise ValueError("commit_weight, ortho_weight and recon_weight must be >= 0")
+        kmeans_init = bool(quantizer_options.get("kmeans_init", True))
+        if lstsq_init and not kmeans_init:
+            raise ValueError("lstsq_init runs on the k-means batch: it needs kmeans_init=True")
+        self.lstsq_init = kmeans_init if lstsq_init is None else lstsq_init
         self.channels = channels
         self.reduced_channels = reduced
         self.commit_weight = commit_weight
         self.ortho_weight = ortho_weight
+        self.recon_weight = recon_weight
         self.encoder = nn.Sequential(nn.Conv2d(channels, reduced, 1), nn.GroupNorm(groups, reduced))
         self.quantizer = ResidualVQ(
             reduced, codebook_size=codebook_size, num_stages=num_stages, ema_alpha=ema_alpha,
@@ -163,17 +183,51 @@ class ReVQomCodec(nn.Module):
         eye = torch.eye(self.reduced_channels, device=weight.device, dtype=weight.dtype)
         return (gram - eye).square().sum()
 
+    @torch.no_grad()
+    def fit_output_layer(self, z_q: torch.Tensor, features: torch.Tensor) -> float:
+        """Least-squares fit of the decoder's last conv so that ``decoder(z_q)`` ~ ``features``.
+
+        Args:
+            z_q: [N, C_r, H, W] quantized codes' sum; features: [N, C, H, W] the target.
+
+        Returns:
+            The relative squared error of the fitted decoder on this batch. Under
+            ``torch.distributed`` rank 0's fit is broadcast, so all ranks agree.
+        """
+        conv_out = self.decoder[3]
+        hidden = self.decoder[:3](z_q).permute(0, 2, 3, 1).reshape(-1, self.reduced_channels)
+        target = features.detach().permute(0, 2, 3, 1).reshape(-1, self.channels)
+        design = torch.cat([hidden, torch.ones_like(hidden[:, :1])], dim=1).double()
+        solution = torch.linalg.lstsq(design.cpu(), target.double().cpu()).solution.to(conv_out.weight)
+        conv_out.weight.copy_(solution[:-1].t().reshape_as(conv_out.weight))
+        conv_out.bias.copy_(solution[-1])
+        self.quantizer.broadcast_from_rank0(conv_out.weight, conv_out.bias)
+        return float(self.reconstruction_error(self.decoder(z_q), features))
+
+    @staticmethod
+    def reconstruction_error(decoded: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Relative squared error ``||decoded - sg[F]||^2 / ||sg[F]||^2`` of two [N, C, H, W]
+        maps (a scalar; 1 means as far off as an all-zero output)."""
+        target = features.detach()
+        return (decoded - target).square().sum() / target.square().sum().clamp(min=1e-12)
+
     def forward(self, features: torch.Tensor) -> CodecOutput:
         """Encode, quantize (EMA update in training) and decode; [N, C, H, W] -> same shape."""
         self._check_features(features)
+        first_batch = self.training and self.lstsq_init and not bool(self.quantizer.initialized)
         quantized = self.quantizer(self.encoder(features))
+        if first_batch:
+            self.fit_output_layer(quantized.quantized.detach(), features)
         losses = {
             "commit": self.commit_weight * quantized.commit_loss,
             "ortho": self.ortho_weight * self.ortho_loss(),
         }
+        decoded = self.decoder(quantized.quantized)
+        if self.recon_weight > 0:
+            losses["recon"] = self.recon_weight * self.reconstruction_error(decoded, features)
         active = quantized.active_stages or self.quantizer.num_stages
         return CodecOutput(
-            features=self.decoder(quantized.quantized),
+            features=decoded,
             indices=quantized.indices,
             losses=losses,
             bits_per_pixel=self.bits_per_pixel * active / self.quantizer.num_stages,

@@ -341,7 +341,7 @@ class ResidualVQ(nn.Module):
             self.ema_counts[stage] = sizes
             self.ema_sums[stage] = centroids * sizes[:, None]
             residual = residual - F.embedding(nearest_codeword(residual, centroids), centroids)
-        self._broadcast_from_rank0(self.codebooks, self.ema_counts, self.ema_sums)
+        self.broadcast_from_rank0(self.codebooks, self.ema_counts, self.ema_sums)
         self.initialized.fill_(True)
 
     @torch.no_grad()
@@ -393,12 +393,14 @@ class ResidualVQ(nn.Module):
             chosen = sample_by_weight(error, count)
             self.codebooks[stage, dead_codes[:count]] = residuals[stage][chosen]
             revived[stage, dead_codes[:count]] = 1
-        self._broadcast_from_rank0(self.codebooks, revived)
+        self.broadcast_from_rank0(self.codebooks, revived)
         revived = revived.bool()
         self.ema_counts[revived] = self.dead_code_threshold
         self.ema_sums[revived] = self.codebooks[revived] * self.dead_code_threshold
 
-    def _broadcast_from_rank0(self, *tensors: torch.Tensor) -> None:
+    def broadcast_from_rank0(self, *tensors: torch.Tensor) -> None:
+        """Overwrite ``tensors`` with rank 0's copies under ``torch.distributed`` (with
+        ``sync_distributed``); a no-op in a single process."""
         if self.sync_distributed and _distributed_world_size() > 1:
             for tensor in tensors:
                 dist.broadcast(tensor, src=0)

@@ -28,8 +28,12 @@ class RevqomSettings:
         ema_alpha: weight of the new value in the codebook EMA (decay = 1 - alpha).
         beta_commit: commitment loss weight.
         lambda_ortho: orthogonality loss weight.
+        recon_weight: weight of the relative feature reconstruction loss
+            ``||F_hat - sg[F]||^2 / ||F||^2`` (0: off, the paper).
         groups: GroupNorm groups (None: gcd(C_r, 4)).
         kmeans_init: k-means initialisation of the codebooks on the first training batch.
+        lstsq_init: least-squares fit of the decoder's output conv on that batch, so the
+            reconstruction starts at the features' scale (None: same as kmeans_init).
         dead_code_threshold: revive codes whose EMA count (vectors per batch) falls below it.
         wire_in_eval: in eval mode, features go through real serialized messages
             (compress -> bytes -> decompress) and the byte counts are recorded.
@@ -44,8 +48,10 @@ class RevqomSettings:
     ema_alpha: float = 0.8
     beta_commit: float = 0.05
     lambda_ortho: float = 1e-4
+    recon_weight: float = 0.0
     groups: int | None = None
     kmeans_init: bool = True
+    lstsq_init: bool | None = None
     dead_code_threshold: float = 1.0
     wire_in_eval: bool = True
     quantizer_dropout: float = 0.0
@@ -83,11 +89,13 @@ class RevqomSettings:
             fail("ema_alpha", "must be in (0, 1]")
         if not 0.0 <= self.quantizer_dropout <= 1.0:
             fail("quantizer_dropout", "must be in [0, 1]")
-        for key in ("beta_commit", "lambda_ortho", "dead_code_threshold"):
+        for key in ("beta_commit", "lambda_ortho", "recon_weight", "dead_code_threshold"):
             if getattr(self, key) < 0 or not math.isfinite(getattr(self, key)):
                 fail(key, "must be a finite number >= 0")
         if self.groups is not None and self.groups < 1:
             fail("groups", "must be >= 1")
+        if self.lstsq_init and not self.kmeans_init:
+            fail("lstsq_init", "needs kmeans_init: true (it runs on the k-means batch)")
 
     def to_block(self) -> dict[str, Any]:
         """The resolved block, every option written out (as stored in config.yaml)."""
@@ -113,8 +121,10 @@ class RevqomSettings:
             ema_alpha=self.ema_alpha,
             commit_weight=self.beta_commit,
             ortho_weight=self.lambda_ortho,
+            recon_weight=self.recon_weight,
             groups=self.groups,
             kmeans_init=self.kmeans_init,
+            lstsq_init=self.lstsq_init,
             dead_code_threshold=self.dead_code_threshold,
             quantizer_dropout=self.quantizer_dropout,
         )
