@@ -365,3 +365,18 @@ def test_evaluation_gt_range_scores_on_the_hypes_range(_shims: list[str]) -> Non
     assert datasets.GT_RANGE == original
     with pytest.raises(ValueError, match="6 numbers"), compat.evaluation_gt_range({"postprocess": {"gt_range": [1, 2]}}):
         pass
+
+
+def test_cosineannealwarm_takes_a_fraction_of_an_epoch_of_warm_up() -> None:
+    from opencood.tools import train_utils
+
+    if compat._accepts_positional(train_utils.setup_lr_schedular, 3):
+        pytest.skip("the installed OpenCOOD has its own cosineannealwarm")
+    hypes = _shipped_hypes()
+    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", "epoches": 1, "warmup_lr": 1e-5,
+                             "warmup_epoches": 0.25, "lr_min": 1e-5}
+    optimizer = torch.optim.Adam(torch.nn.Linear(2, 2).parameters(), lr=1e-3)
+    scheduler = setup_lr_scheduler(hypes, optimizer, n_iter_per_epoch=100)
+    assert scheduler.warmup_steps == 25 and scheduler.total_steps == 100
+    scheduler.step_update(10)
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-5 + 10 * (1e-3 - 1e-5) / 25)

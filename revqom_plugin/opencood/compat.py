@@ -213,7 +213,7 @@ def setup_lr_scheduler(
         return WarmupCosineLR(
             optimizer,
             total_steps=int(config["epoches"]) * n_iter_per_epoch,
-            warmup_steps=int(config["warmup_epoches"]) * n_iter_per_epoch,
+            warmup_steps=round(float(config["warmup_epoches"]) * n_iter_per_epoch),  # may be a fraction
             warmup_lr=float(config["warmup_lr"]),
             lr_min=float(config["lr_min"]),
         )
