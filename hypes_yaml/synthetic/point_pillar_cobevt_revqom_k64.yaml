@@ -73,6 +73,7 @@ model:
       ema_alpha: 0.8
       beta_commit: 0.05
       lambda_ortho: 0.0001
+      recon_weight: 1.0 # relative feature reconstruction loss (not in the paper; see docs/codec.md)
     backbone_fix: false
 
     pillar_vfe:
