@@ -78,10 +78,10 @@ def test_round_trip_equals_in_graph_decoder_output_exactly() -> None:
 
 
 def test_losses_are_weighted_and_reach_the_encoder() -> None:
-    codec = ReVQomCodec(channels=32, reduction=4, commit_weight=0.05, ortho_weight=1e-4).train()
+    codec = ReVQomCodec(channels=32, reduction=4, commit_weight=0.05, ortho_weight=1e-4, recon_weight=0.0).train()
     x = torch.randn(2, 32, 6, 6, requires_grad=True)
     out = codec(x)
-    assert set(out.losses) == {"commit", "ortho"}
+    assert set(out.losses) == {"commit", "ortho"}  # the paper's losses
     assert float(out.losses["ortho"].detach()) == pytest.approx(1e-4 * float(codec.ortho_loss().detach()), rel=1e-6)
     task = out.features.square().mean()
     (task + sum(out.losses.values())).backward()

@@ -35,7 +35,9 @@ def _train_rank(rank: int, world_size: int, port: int, sync: bool, out_dir: str)
             loss.backward()
             optimizer.step()
         torch.save({"codebooks": codec.quantizer.codebooks, "counts": codec.quantizer.ema_counts,
-                    "weight": codec.encoder[0].weight.detach()}, os.path.join(out_dir, f"rank{rank}.pt"))
+                    "weight": codec.encoder[0].weight.detach(),
+                    "output_weight": codec.decoder[3].weight.detach()},  # least-squares fitted on batch 1
+                   os.path.join(out_dir, f"rank{rank}.pt"))
     finally:
         dist.destroy_process_group()
 
@@ -50,9 +52,11 @@ def test_codebooks_bit_identical_across_ranks(tmp_path) -> None:
     assert torch.equal(rank0["codebooks"], rank1["codebooks"])
     assert torch.equal(rank0["counts"], rank1["counts"])
     assert torch.equal(rank0["weight"], rank1["weight"])
+    assert torch.equal(rank0["output_weight"], rank1["output_weight"])
 
 
 def test_without_sync_ranks_diverge(tmp_path) -> None:
     """Negative control: the check above would catch unsynchronised EMA statistics."""
     rank0, rank1 = _run(tmp_path, sync=False)
     assert not torch.equal(rank0["codebooks"], rank1["codebooks"])
+    assert not torch.equal(rank0["output_weight"], rank1["output_weight"])

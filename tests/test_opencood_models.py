@@ -70,7 +70,7 @@ def test_codec_in_place_forward_loss_backward(root: Path, core_method: str) -> N
     model.train()
     output = model(batch["ego"])
     assert {"psm", "rm", "revqom_losses"} <= set(output)
-    assert set(output["revqom_losses"]) == {"commit", "ortho"}
+    assert set(output["revqom_losses"]) == {"commit", "ortho", "recon"}
     agents = int(batch["ego"]["record_len"].sum())
     assert agents == 2, "ego and the collaborator must both reach the codec"
     for slot in slots:
@@ -81,7 +81,7 @@ def test_codec_in_place_forward_loss_backward(root: Path, core_method: str) -> N
     loss = criterion(output, batch["ego"]["label_dict"])
     task = criterion.loss_dict["task_loss"]
     assert float(loss.detach()) == pytest.approx(
-        float(task) + float(criterion.loss_dict["commit"]) + float(criterion.loss_dict["ortho"]), rel=1e-5)
+        float(task) + sum(float(criterion.loss_dict[name]) for name in ("commit", "ortho", "recon")), rel=1e-5)
     loss.backward()
     for slot in slots:
         grad = slot.codec.encoder[0].weight.grad

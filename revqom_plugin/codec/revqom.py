@@ -93,9 +93,10 @@ class ReVQomCodec(nn.Module):
         ortho_weight: lambda of ``lambda * ||W_e W_e^T - I_{C_r}||_F^2`` on the encoder conv.
         recon_weight: weight of the feature reconstruction loss
             ``w * ||F_hat - sg[F]||^2 / ||sg[F]||^2`` (relative squared error over the
-            batch). 0 (the paper) leaves it out; > 0 keeps the decoded features close to
-            the raw ones, so the fusion and head of a model fine-tuned from raw features
-            receive what they were trained on (not in the paper).
+            batch); not in the paper, 0 gives the paper's losses. It keeps the decoded
+            features close to the raw ones, so the fusion and head of a model fine-tuned
+            from raw features receive what they were trained on (docs/results.md: AP@0.5
+            0.11-0.12 against 0.06 without, K=64, 100 fine-tuning steps).
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
         lstsq_init: on the first training batch (the one the codebooks are k-means
             initialised on), set the decoder's output conv (C_r -> C, weight and bias) to
@@ -122,7 +123,7 @@ class ReVQomCodec(nn.Module):
         ema_alpha: float = 0.8,
         commit_weight: float = 0.05,
         ortho_weight: float = 1e-4,
-        recon_weight: float = 0.0,
+        recon_weight: float = 1.0,
         groups: int | None = None,
         lstsq_init: bool | None = None,
         **quantizer_options: object,

@@ -29,7 +29,7 @@ class RevqomSettings:
         beta_commit: commitment loss weight.
         lambda_ortho: orthogonality loss weight.
         recon_weight: weight of the relative feature reconstruction loss
-            ``||F_hat - sg[F]||^2 / ||F||^2`` (0: off, the paper).
+            ``||F_hat - sg[F]||^2 / ||F||^2`` (not in the paper; 0 gives the paper's losses).
         groups: GroupNorm groups (None: gcd(C_r, 4)).
         kmeans_init: k-means initialisation of the codebooks on the first training batch.
         lstsq_init: least-squares fit of the decoder's output conv on that batch, so the
@@ -48,7 +48,7 @@ class RevqomSettings:
     ema_alpha: float = 0.8
     beta_commit: float = 0.05
     lambda_ortho: float = 1e-4
-    recon_weight: float = 0.0
+    recon_weight: float = 1.0
     groups: int | None = None
     kmeans_init: bool = True
     lstsq_init: bool | None = None
