@@ -15,15 +15,15 @@ def test_plan_orders_groups_and_shares_the_default_variant() -> None:
     groups = [group for group, _, _ in steps]
     assert groups[:5] == ["k_sweep"] * 5 and groups[5:8] == ["prefix", "prefix", "tile_loss"]
     # ablations round-robin, the values farthest from the default first
-    assert groups[8:14] == ["n_q", "c_rr", "alpha"] * 2
-    assert sorted(groups[8:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3)
-    first = [variant.options for _, variant, _ in steps[8:11]]
-    assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}]
+    assert groups[8:16] == ["n_q", "c_rr", "alpha", "recon"] * 2
+    assert sorted(groups[8:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3 + ["recon"] * 2)
+    first = [variant.options for _, variant, _ in steps[8:12]]
+    assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}, {"recon_weight": 0.0}]
     names = [variant.name for _, variant, _ in steps]
     default = "revqom_k64_nq3_crr16_a0.8"
     # K=64 in the sweep, both channel experiments and one value of each ablation: one model
-    assert names.count(default) == 6
-    assert len(set(names)) == 5 + 1 + 3 + 4 + 2  # K values, dropout model, other ablation values
+    assert names.count(default) == 7
+    assert len(set(names)) == 5 + 1 + 3 + 4 + 2 + 1  # K values, dropout model, other ablation values
     assert "revqom_k64_nq3_crr16_a0.8_qd0.5" in names
     assert {e.tag for e in steps[0][2]} == {"", "entropy"}
     assert {e.tag for e in steps[2][2]} == {"", "entropy", "context"}  # context model at K=64 only
@@ -35,6 +35,8 @@ def test_variant_starts_from_the_shipped_file_of_its_k() -> None:
     assert sweep.Variant({"codebook_size": 1024}).stem == "point_pillar_cobevt_revqom_k1024"
     assert sweep.Variant({"num_stages": 1}).stem == "point_pillar_cobevt_revqom_k64"
     assert sweep.Variant({"ema_alpha": 0.99}).name == "revqom_k64_nq3_crr16_a0.99"
+    assert sweep.Variant({"recon_weight": 0.0}).name == "revqom_k64_nq3_crr16_a0.8_rw0.0"
+    assert sweep.Variant({"recon_weight": 0.0}).block["recon_weight"] == 0.0
 
 
 def test_unknown_group_is_refused() -> None:

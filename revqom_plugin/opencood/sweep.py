@@ -1,14 +1,14 @@
 """`revqom-sweep`: the K sweep, the ablations and the channel experiments on the synthetic data.
 
     revqom-sweep [--out results/sweep] [--demo results/demo] [--data data/synthetic_opv2v]
-                 [--groups k_sweep,channel,n_q,c_rr,alpha]
+                 [--groups k_sweep,channel,n_q,c_rr,alpha,recon]
 
 Every ReVQom variant is CoBEVT + ReVQom fine-tuned for the epochs of its hypes file
 (``hypes_yaml/synthetic/point_pillar_cobevt_revqom_k*.yaml``: one epoch; no validation
 loss, the test split is what is reported) from the raw
 CoBEVT model of ``revqom-demo`` (``DEMO/models/cobevt_raw``; trained into
 ``OUT/models/cobevt_raw`` first when the demo has not run). The variant equal to the
-demo's ReVQom-S (K=64, n_q=3, C_rr=16, alpha=0.8) reuses the demo's model.
+demo's ReVQom-S (K=64, n_q=3, C_rr=16, alpha=0.8, recon_weight=1) reuses the demo's model.
 
 Groups (run in this order; a model whose last checkpoint exists is not trained again,
 an evaluation whose summary exists is not run again, so an interrupted sweep resumes):
@@ -17,7 +17,8 @@ an evaluation whose summary exists is not run again, so an interrupted sweep res
   with fixed-rate messages and with entropy-coded ones (tables fitted on training frames);
 * ``channel``: on K=64, stage prefixes 1..n_q (also for a model trained with quantizer
   dropout 0.5) and tile packet loss 0/10/30/50 %;
-* ``n_q`` (1-4), ``c_rr`` (4-64), ``alpha`` (0.5/0.8/0.99): one option changed from K=64.
+* ``n_q`` (1-4), ``c_rr`` (4-64), ``alpha`` (0.5/0.8/0.99), ``recon`` (recon_weight 0, the
+  paper's losses only, against 1): one option changed from K=64.
 
 Writes ``OUT/sweep.md`` (tables), ``OUT/summaries.json``, ``OUT/timings.json``,
 ``OUT/k_sweep.png``, ``OUT/ablations.png`` and ``OUT/channel.png``. ``--report_only``
@@ -43,12 +44,13 @@ from .figures import headless_pyplot, save_figure
 from .hypes import load_hypes, save_hypes
 
 #: defaults of the ablations (the paper's ReVQom-S)
-BASE = {"codebook_size": 64, "num_stages": 3, "channel_reduction_ratio": 16, "ema_alpha": 0.8}
+BASE = {"codebook_size": 64, "num_stages": 3, "channel_reduction_ratio": 16, "ema_alpha": 0.8, "recon_weight": 1.0}
 #: ablation group -> (revqom option, values)
 ABLATIONS: dict[str, tuple[str, list[Any]]] = {
     "n_q": ("num_stages", [1, 2, 3, 4]),
     "c_rr": ("channel_reduction_ratio", [4, 8, 16, 32, 64]),
     "alpha": ("ema_alpha", [0.5, 0.8, 0.99]),
+    "recon": ("recon_weight", [0.0, 1.0]),  # our reconstruction loss against the paper's losses only
 }
 K_VALUES = [4, 16, 64, 256, 1024]
 TILE_LOSSES = [0.0, 0.1, 0.3, 0.5]
@@ -75,6 +77,7 @@ class Variant:
     def name(self) -> str:
         b = self.block
         name = f"revqom_k{b['codebook_size']}_nq{b['num_stages']}_crr{b['channel_reduction_ratio']}_a{b['ema_alpha']}"
+        name += f"_rw{b['recon_weight']}" if b["recon_weight"] != BASE["recon_weight"] else ""
         return name + (f"_qd{b['quantizer_dropout']}" if b.get("quantizer_dropout") else "")
 
     @property
@@ -128,13 +131,22 @@ def plan(groups: list[str]) -> list[tuple[str, Variant, list[Evaluation]]]:
     for group in (g for g in ABLATIONS if g in groups):
         key, values = ABLATIONS[group]
         default = BASE[key]
-        ordered = sorted(values, key=lambda v: (v == default, -abs(math.log(v / default))))
+        ordered = sorted(values, key=lambda v: (v == default, -distance_from_default(v, default)))
         queues.append([(group, Variant({key: value}), [PLAIN]) for value in ordered])
     while any(queues):
         for queue in queues:
             if queue:
                 steps.append(queue.pop(0))
     return steps
+
+
+def distance_from_default(value: float, default: float) -> float:
+    """How far an ablation value lies from the default: |log ratio|, infinite for 0."""
+    if value == default:
+        return 0.0
+    if value <= 0 or default <= 0:
+        return math.inf
+    return abs(math.log(value / default))
 
 
 def summary_path(model_dir: Path, tag: str) -> Path:
@@ -364,10 +376,10 @@ def write_report(results: list[dict], baselines: list[dict], out: Path) -> None:
     if baselines:
         text += ["## Reference models", "", markdown_table(baselines)]
     if rows(results, "k_sweep"):
-        text += ["## K sweep (n_q = 3, C_rr = 16, alpha = 0.8)", "", k_sweep_table(results)]
+        text += ["## K sweep (n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "", k_sweep_table(results)]
         rate_accuracy_plot(baselines + rows(results, "k_sweep"), out / "k_sweep.png")
     if any(r["group"] in ABLATIONS for r in results):
-        text += ["## Ablations (one option changed from K = 64, n_q = 3, C_rr = 16, alpha = 0.8)", "",
+        text += ["## Ablations (one option changed from K = 64, n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "",
                  ablation_table(results)]
         ablation_plot(results, out / "ablations.png")
     if any(r["group"] in ("prefix", "tile_loss") for r in results):
