@@ -8,6 +8,7 @@ import subprocess
 import sys
 import types
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -318,16 +319,22 @@ def test_setup_lr_scheduler_opencoodx_and_main_signatures(monkeypatch: pytest.Mo
     assert setup_lr_scheduler(hypes, optimizer, 7) == "sched" and calls == [7]
 
 
-def test_cosineannealwarm_fallback_follows_the_timm_schedule() -> None:
+def _fallback_cosine(schedule: dict, n_iter_per_epoch: int) -> tuple[dict, torch.optim.Optimizer, Any]:
+    """Hypes with ``schedule`` as a cosineannealwarm block, an Adam at lr 1e-3 and the
+    plug-in's scheduler for it (skips when the installed OpenCOOD has its own)."""
     from opencood.tools import train_utils
 
     if compat._accepts_positional(train_utils.setup_lr_schedular, 3):
         pytest.skip("the installed OpenCOOD has its own cosineannealwarm")
     hypes = _shipped_hypes()
-    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", "epoches": 10, "warmup_lr": 2e-4,
-                             "warmup_epoches": 2, "lr_min": 2e-5}
+    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", **schedule}
     optimizer = torch.optim.Adam(torch.nn.Linear(2, 2).parameters(), lr=1e-3)
-    scheduler = setup_lr_scheduler(hypes, optimizer, n_iter_per_epoch=5)  # 50 steps, 10 warm-up
+    return hypes, optimizer, setup_lr_scheduler(hypes, optimizer, n_iter_per_epoch)
+
+
+def test_cosineannealwarm_fallback_follows_the_timm_schedule() -> None:
+    hypes, optimizer, scheduler = _fallback_cosine(  # 50 steps, 10 warm-up
+        {"epoches": 10, "warmup_lr": 2e-4, "warmup_epoches": 2, "lr_min": 2e-5}, n_iter_per_epoch=5)
     assert isinstance(scheduler, compat.WarmupCosineLR)
     lr = lambda: optimizer.param_groups[0]["lr"]  # noqa: E731
     assert lr() == pytest.approx(2e-4)
@@ -368,15 +375,8 @@ def test_evaluation_gt_range_scores_on_the_hypes_range(_shims: list[str]) -> Non
 
 
 def test_cosineannealwarm_takes_a_fraction_of_an_epoch_of_warm_up() -> None:
-    from opencood.tools import train_utils
-
-    if compat._accepts_positional(train_utils.setup_lr_schedular, 3):
-        pytest.skip("the installed OpenCOOD has its own cosineannealwarm")
-    hypes = _shipped_hypes()
-    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", "epoches": 1, "warmup_lr": 1e-5,
-                             "warmup_epoches": 0.25, "lr_min": 1e-5}
-    optimizer = torch.optim.Adam(torch.nn.Linear(2, 2).parameters(), lr=1e-3)
-    scheduler = setup_lr_scheduler(hypes, optimizer, n_iter_per_epoch=100)
+    _, optimizer, scheduler = _fallback_cosine(
+        {"epoches": 1, "warmup_lr": 1e-5, "warmup_epoches": 0.25, "lr_min": 1e-5}, n_iter_per_epoch=100)
     assert scheduler.warmup_steps == 25 and scheduler.total_steps == 100
     scheduler.step_update(10)
     assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-5 + 10 * (1e-3 - 1e-5) / 25)
