@@ -60,9 +60,11 @@ def test_detection_matches_this_environment(_shims: list[str]) -> None:
     cmap_fn = getattr(matplotlib.cm, "get_cmap", None)
     cmap_removed = cmap_fn is None or getattr(cmap_fn, compat._MARKER, False)
     aliases_removed = not hasattr(np, "int") or not hasattr(np, "Inf")
+    full_loader = "yaml.Loader" in (Path(opencood.__file__).parent / "hypes_yaml" / "yaml_utils.py").read_text()
     expected = [name for name, needed in [("box_overlaps", not compiled),
                                           ("matplotlib_cm_get_cmap", cmap_removed),
-                                          ("numpy_aliases", aliases_removed)] if needed]
+                                          ("numpy_aliases", aliases_removed),
+                                          ("safe_yaml", full_loader)] if needed]
     assert _shims == expected
 
 
@@ -77,6 +79,12 @@ def test_nothing_patched_when_features_present(monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.setattr(matplotlib.cm, "get_cmap", real_like, raising=False)
     for alias, value in compat._REMOVED_NUMPY_ALIASES.items():
         monkeypatch.setattr(np, alias, value(), raising=False)
+    from opencood.hypes_yaml import yaml_utils
+
+    def safe_load_yaml(file, opt=None):  # an OpenCOOD whose loader is already safe
+        return None
+
+    monkeypatch.setattr(yaml_utils, "load_yaml", safe_load_yaml)
     assert apply_compat_shims() == []
     assert sys.modules[compat._BOX_OVERLAPS] is compiled
     assert matplotlib.cm.get_cmap is real_like
@@ -380,3 +388,51 @@ def test_cosineannealwarm_takes_a_fraction_of_an_epoch_of_warm_up() -> None:
     assert scheduler.warmup_steps == 25 and scheduler.total_steps == 100
     scheduler.step_update(10)
     assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-5 + 10 * (1e-3 - 1e-5) / 25)
+
+
+
+# --------------------------------------------------------------------------- shim 4
+
+
+def test_safe_yaml_is_what_the_datasets_call(_shims: list[str]) -> None:
+    from opencood.data_utils.datasets import basedataset
+    from opencood.hypes_yaml import yaml_utils
+
+    if "safe_yaml" not in _shims:
+        pytest.skip("the installed OpenCOOD loads yaml safely")
+    assert yaml_utils.load_yaml is compat._safe_load_yaml
+    assert basedataset.load_yaml is compat._safe_load_yaml
+
+
+def test_safe_yaml_reads_opencood_floats_and_runs_the_named_parser(tmp_path: Path) -> None:
+    import yaml
+    from opencood.hypes_yaml import yaml_utils
+
+    apply_compat_shims()
+    frame = tmp_path / "000068.yaml"
+    frame.write_text("lr: 1e-3\nspeed: 17.5\nids: {1000: 53, -1: 0}\npose: [1, 2.5, -3e2]\nname: car\n")
+    resolvers = len(yaml.Loader.yaml_implicit_resolvers["1"])
+    for _ in range(3):
+        loaded = yaml_utils.load_yaml(str(frame))
+    assert loaded == {"lr": 1e-3, "speed": 17.5, "ids": {1000: 53, -1: 0}, "pose": [1, 2.5, -300.0], "name": "car"}
+    assert isinstance(loaded["lr"], float) and isinstance(loaded["pose"][0], int)
+    assert len(yaml.Loader.yaml_implicit_resolvers["1"]) == resolvers  # the global loader is left alone
+    hypes = yaml_utils.load_yaml(str(SHIPPED_HYPES / "point_pillar_intermediate_fusion.yaml"))
+    assert hypes["postprocess"]["anchor_args"]["W"] > 0  # load_point_pillar_params ran
+
+
+def test_safe_yaml_refuses_python_tags_and_unknown_parsers(tmp_path: Path) -> None:
+    import yaml
+    from opencood.hypes_yaml import yaml_utils
+
+    apply_compat_shims()
+    marker = tmp_path / "ran"
+    tagged = tmp_path / "tagged.yaml"
+    tagged.write_text(f"x: !!python/object/apply:pathlib.Path.touch [!!python/object/apply:pathlib.Path ['{marker}']]\n")
+    with pytest.raises(yaml.constructor.ConstructorError):
+        yaml_utils.load_yaml(str(tagged))
+    assert not marker.exists()
+    parser = tmp_path / "parser.yaml"
+    parser.write_text("yaml_parser: \"__import__('os').getcwd\"\n")
+    with pytest.raises(ValueError, match="yaml_parser"):
+        yaml_utils.load_yaml(str(parser))

@@ -36,6 +36,21 @@ Shims (name returned by :func:`apply_compat_shims`, detection, why):
     are patched at once; the others when they are first imported, by a
     ``sys.meta_path`` hook that patches them right after their code ran. (None of the
     uses runs at module import time, which is what makes post-exec patching enough.)
+``safe_yaml``
+    Detected when ``opencood.hypes_yaml.yaml_utils.load_yaml`` loads with PyYAML's full
+    ``yaml.Loader`` (opencoodx and main). The datasets call it for every agent of every
+    sample, on files that came with a data set: the full loader can build arbitrary
+    Python objects from tags such as ``!!python/object/apply``, it is pure Python
+    (140 ms for one 7 KB synthetic frame file against 14 ms with libyaml, measured on
+    our 2 cores: about 0.85 s of CPU per training step of batch 2 with 3 agents), it
+    never closes its file and it adds its float resolver to the global ``yaml.Loader``
+    on every call (the resolver lists grow by one entry per call). ``load_yaml`` is
+    replaced, in ``yaml_utils`` and in every ``opencood`` module that imported it, by
+    one with the same signature and result on plain YAML: a safe loader (libyaml's
+    ``CSafeLoader`` when PyYAML has it) with OpenCOOD's float resolver added once, the
+    file closed, and the ``yaml_parser`` step looked up by name among ``yaml_utils``'
+    ``load_*`` functions instead of ``eval``. A file with Python tags now raises
+    ``yaml.constructor.ConstructorError`` instead of running their constructors.
 
 Checked and left alone:
 
@@ -49,10 +64,6 @@ Checked and left alone:
   by patching: ``create_model``/``create_loss`` call ``exit(0)`` on an unknown
   ``core_method``; ``setup_lr_schedular`` takes 2 or 3 arguments;
   ``eval_final_results`` takes 2 or 3 arguments.
-* ``hypes_yaml.yaml_utils.load_yaml`` never closes its file (a ``ResourceWarning`` per
-  call) and adds its float resolver to the global ``yaml.Loader`` on every call (the
-  resolver lists grow by one entry per call: ~+50 % load time after 5000 calls). The
-  dataset calls it per agent per sample. Harmless for short runs; not patched.
 * The shims live in this process only. DataLoader workers started by ``fork`` inherit
   them; under ``spawn``/``forkserver`` opencoodx's datasets cannot be used at all (their
   ``Point2VoxelCPU`` voxeliser cannot be pickled), shims or not.
@@ -117,7 +128,7 @@ def apply_compat_shims() -> list[str]:
 
     Returns:
         The names of the shims applied by this call or already active, in a fixed order
-        (a subset of ``["box_overlaps", "matplotlib_cm_get_cmap", "numpy_aliases"]``).
+        (a subset of ``["box_overlaps", "matplotlib_cm_get_cmap", "numpy_aliases", "safe_yaml"]``).
         Empty when ``opencood`` is not installed or needs nothing.
     """
     with _LOCK:
@@ -130,6 +141,8 @@ def apply_compat_shims() -> list[str]:
             active.append("matplotlib_cm_get_cmap")
         if _shim_numpy_aliases():
             active.append("numpy_aliases")
+        if _shim_safe_yaml():
+            active.append("safe_yaml")
         return active
 
 
@@ -637,3 +650,82 @@ def _shim_numpy_aliases() -> bool:
         if module is not None:
             _patch_numpy_globals(module)
     return True
+
+
+# --------------------------------------------------------------------------------------
+# shim 4: a safe, fast load_yaml
+# --------------------------------------------------------------------------------------
+
+#: OpenCOOD's float resolver (YAML 1.1 needs a dot in a float; it also takes ``1e-3``).
+_OPENCOOD_FLOAT = re.compile(r"""^(?:
+     [-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+][0-9]+)?
+    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X)
+
+_SAFE_YAML_LOADER: Any = None
+
+
+def _safe_yaml_loader() -> Any:
+    """A safe PyYAML loader class (libyaml's when available) with OpenCOOD's float resolver."""
+    global _SAFE_YAML_LOADER
+    if _SAFE_YAML_LOADER is None:
+        import yaml
+
+        base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+        loader = type("OpenCOODSafeLoader", (base,), {})
+        loader.add_implicit_resolver("tag:yaml.org,2002:float", _OPENCOOD_FLOAT, list("-+0123456789."))
+        _SAFE_YAML_LOADER = loader
+    return _SAFE_YAML_LOADER
+
+
+def _safe_load_yaml(file: str, opt: Any = None) -> Any:
+    """OpenCOOD's ``load_yaml(file, opt=None)`` on a safe loader (see ``safe_yaml``)."""
+    import yaml
+    from opencood.hypes_yaml import yaml_utils
+
+    if opt and getattr(opt, "model_dir", None):
+        file = str(Path(opt.model_dir) / "config.yaml")
+    with open(file) as stream:
+        param = yaml.load(stream, Loader=_safe_yaml_loader())
+    if isinstance(param, dict) and "yaml_parser" in param:
+        name = str(param["yaml_parser"])
+        parser = getattr(yaml_utils, name, None) if name.startswith("load_") else None
+        if not callable(parser):
+            raise ValueError(f"{file}: yaml_parser {name!r} is not a load_* function of "
+                             "opencood.hypes_yaml.yaml_utils")
+        param = parser(param)
+    return param
+
+
+setattr(_safe_load_yaml, _MARKER, True)
+
+
+def _shim_safe_yaml() -> bool:
+    from opencood.hypes_yaml import yaml_utils
+
+    current = yaml_utils.load_yaml
+    if getattr(current, _MARKER, False):
+        _rebind_load_yaml(current)
+        return True
+    try:
+        source = inspect.getsource(current)
+    except (OSError, TypeError):
+        return False
+    if not re.search(r"\byaml\.Loader\b", source):
+        return False
+    yaml_utils.load_yaml = _safe_load_yaml
+    _rebind_load_yaml(current)
+    return True
+
+
+def _rebind_load_yaml(original: Any) -> None:
+    """Point every imported ``opencood`` module's ``load_yaml`` at the safe one."""
+    for name, module in list(sys.modules.items()):
+        if name.startswith("opencood.") and module is not None:
+            bound = getattr(module, "load_yaml", None)
+            if bound is not None and bound is not _safe_load_yaml and (
+                    bound is original or getattr(bound, "__module__", "") == "opencood.hypes_yaml.yaml_utils"):
+                module.load_yaml = _safe_load_yaml
