@@ -395,13 +395,14 @@ def test_cosineannealwarm_takes_a_fraction_of_an_epoch_of_warm_up() -> None:
 
 
 def test_safe_yaml_is_what_the_datasets_call(_shims: list[str]) -> None:
-    from opencood.data_utils.datasets import basedataset
+    from opencood.data_utils.datasets import basedataset, intermediate_fusion_dataset
     from opencood.hypes_yaml import yaml_utils
 
     if "safe_yaml" not in _shims:
         pytest.skip("the installed OpenCOOD loads yaml safely")
-    assert yaml_utils.load_yaml is compat._safe_load_yaml
     assert basedataset.load_yaml is compat._safe_load_yaml
+    assert intermediate_fusion_dataset.load_yaml is compat._safe_load_yaml
+    assert yaml_utils.load_yaml is not compat._safe_load_yaml  # OpenCOOD's tools keep theirs
 
 
 def test_safe_yaml_reads_opencood_floats_and_runs_the_named_parser(tmp_path: Path) -> None:
@@ -409,30 +410,32 @@ def test_safe_yaml_reads_opencood_floats_and_runs_the_named_parser(tmp_path: Pat
     from opencood.hypes_yaml import yaml_utils
 
     apply_compat_shims()
+    load_yaml = compat._safe_load_yaml
     frame = tmp_path / "000068.yaml"
     frame.write_text("lr: 1e-3\nspeed: 17.5\nids: {1000: 53, -1: 0}\npose: [1, 2.5, -3e2]\nname: car\n")
     resolvers = len(yaml.Loader.yaml_implicit_resolvers["1"])
     for _ in range(3):
-        loaded = yaml_utils.load_yaml(str(frame))
+        loaded = load_yaml(str(frame))
     assert loaded == {"lr": 1e-3, "speed": 17.5, "ids": {1000: 53, -1: 0}, "pose": [1, 2.5, -300.0], "name": "car"}
     assert isinstance(loaded["lr"], float) and isinstance(loaded["pose"][0], int)
     assert len(yaml.Loader.yaml_implicit_resolvers["1"]) == resolvers  # the global loader is left alone
-    hypes = yaml_utils.load_yaml(str(SHIPPED_HYPES / "point_pillar_intermediate_fusion.yaml"))
+    shipped = SHIPPED_HYPES / "point_pillar_intermediate_fusion.yaml"
+    hypes = load_yaml(str(shipped))
     assert hypes["postprocess"]["anchor_args"]["W"] > 0  # load_point_pillar_params ran
+    reference = yaml_utils.load_yaml(str(shipped))
+    assert hypes.keys() == reference.keys() and hypes["postprocess"] == reference["postprocess"]
 
 
 def test_safe_yaml_refuses_python_tags_and_unknown_parsers(tmp_path: Path) -> None:
     import yaml
-    from opencood.hypes_yaml import yaml_utils
 
-    apply_compat_shims()
     marker = tmp_path / "ran"
     tagged = tmp_path / "tagged.yaml"
     tagged.write_text(f"x: !!python/object/apply:pathlib.Path.touch [!!python/object/apply:pathlib.Path ['{marker}']]\n")
     with pytest.raises(yaml.constructor.ConstructorError):
-        yaml_utils.load_yaml(str(tagged))
+        compat._safe_load_yaml(str(tagged))
     assert not marker.exists()
     parser = tmp_path / "parser.yaml"
     parser.write_text("yaml_parser: \"__import__('os').getcwd\"\n")
     with pytest.raises(ValueError, match="yaml_parser"):
-        yaml_utils.load_yaml(str(parser))
+        compat._safe_load_yaml(str(parser))

@@ -44,13 +44,16 @@ Shims (name returned by :func:`apply_compat_shims`, detection, why):
     (140 ms for one 7 KB synthetic frame file against 14 ms with libyaml, measured on
     our 2 cores: about 0.85 s of CPU per training step of batch 2 with 3 agents), it
     never closes its file and it adds its float resolver to the global ``yaml.Loader``
-    on every call (the resolver lists grow by one entry per call). ``load_yaml`` is
-    replaced, in ``yaml_utils`` and in every ``opencood`` module that imported it, by
-    one with the same signature and result on plain YAML: a safe loader (libyaml's
-    ``CSafeLoader`` when PyYAML has it) with OpenCOOD's float resolver added once, the
-    file closed, and the ``yaml_parser`` step looked up by name among ``yaml_utils``'
-    ``load_*`` functions instead of ``eval``. A file with Python tags now raises
+    on every call (the resolver lists grow by one entry per call). The name
+    ``load_yaml`` in the dataset modules (``opencood.data_utils.datasets.*``, which
+    read only the per-frame files with it) is rebound to a function with the same
+    signature and result on plain YAML: a safe loader (libyaml's ``CSafeLoader`` when
+    PyYAML has it) with OpenCOOD's float resolver added once, the file closed, and a
+    ``yaml_parser`` key looked up by name among ``yaml_utils``' ``load_*`` functions
+    instead of ``eval``. A frame file with Python tags raises
     ``yaml.constructor.ConstructorError`` instead of running their constructors.
+    ``yaml_utils.load_yaml`` itself, which OpenCOOD's own tools use on hypes and on the
+    ``config.yaml`` its training writes (with numpy tags), is left as it is.
 
 Checked and left alone:
 
@@ -666,6 +669,8 @@ _OPENCOOD_FLOAT = re.compile(r"""^(?:
     |\.(?:nan|NaN|NAN))$""", re.X)
 
 _SAFE_YAML_LOADER: Any = None
+#: the package whose modules read the data set's per-frame yaml files
+_DATASETS = "opencood.data_utils.datasets"
 
 
 def _safe_yaml_loader() -> Any:
@@ -706,26 +711,15 @@ setattr(_safe_load_yaml, _MARKER, True)
 def _shim_safe_yaml() -> bool:
     from opencood.hypes_yaml import yaml_utils
 
-    current = yaml_utils.load_yaml
-    if getattr(current, _MARKER, False):
-        _rebind_load_yaml(current)
-        return True
+    original = yaml_utils.load_yaml
     try:
-        source = inspect.getsource(current)
+        source = inspect.getsource(original)
     except (OSError, TypeError):
         return False
     if not re.search(r"\byaml\.Loader\b", source):
         return False
-    yaml_utils.load_yaml = _safe_load_yaml
-    _rebind_load_yaml(current)
-    return True
-
-
-def _rebind_load_yaml(original: Any) -> None:
-    """Point every imported ``opencood`` module's ``load_yaml`` at the safe one."""
+    importlib.import_module(_DATASETS)
     for name, module in list(sys.modules.items()):
-        if name.startswith("opencood.") and module is not None:
-            bound = getattr(module, "load_yaml", None)
-            if bound is not None and bound is not _safe_load_yaml and (
-                    bound is original or getattr(bound, "__module__", "") == "opencood.hypes_yaml.yaml_utils"):
-                module.load_yaml = _safe_load_yaml
+        if (name == _DATASETS or name.startswith(_DATASETS + ".")) and getattr(module, "load_yaml", None) is original:
+            module.load_yaml = _safe_load_yaml
+    return True
