@@ -135,6 +135,22 @@ def test_lstsq_init_fits_the_decoder_to_the_first_batch_at_its_scale() -> None:
     assert torch.equal(fitted.decoder[3].weight, weight)
 
 
+def test_lstsq_fit_stays_bounded_on_collinear_hidden_channels() -> None:
+    torch.manual_seed(0)
+    codec = ReVQomCodec(channels=64, reduction=4, codebook_size=16, num_stages=2, lstsq_init=False)
+    with torch.no_grad():
+        codec.decoder[0].weight[1] = codec.decoder[0].weight[0]  # two identical hidden channels
+        codec.decoder[0].bias[1] = codec.decoder[0].bias[0]
+        features = torch.relu(20.0 + 40.0 * torch.randn(4, 64, 8, 8))
+        z_q = codec.quantizer.decode(codec.quantizer.encode(codec.encoder(features)))
+        error = codec.fit_output_layer(z_q, features)
+    weight = codec.decoder[3].weight
+    assert bool(torch.isfinite(weight).all()) and bool(torch.isfinite(codec.decoder[3].bias).all())
+    assert error < 1.0
+    # ridge: the duplicated channels share their weight instead of cancelling each other
+    assert torch.allclose(weight[:, 0], weight[:, 1], atol=1e-3)
+
+
 def test_lstsq_init_needs_kmeans_init() -> None:
     with pytest.raises(ValueError, match="kmeans_init"):
         ReVQomCodec(channels=32, reduction=4, lstsq_init=True, kmeans_init=False)

@@ -71,6 +71,12 @@ def _masked_group_norm(x: torch.Tensor, valid: torch.Tensor, norm: nn.GroupNorm)
     return out
 
 
+#: ridge weight of the decoder fit, per pixel, on hidden activations of unit variance
+#: (GroupNorm). Plain least squares puts weight norms of 10^3-10^4 on nearly collinear
+#: hidden channels; the fine-tuning then diverges within a few steps (docs/results.md).
+LSTSQ_RIDGE = 0.1
+
+
 def default_groups(reduced_channels: int) -> int:
     """GroupNorm groups used when none are given: gcd(C_r, 4) (4 groups at C_r = 16)."""
     return math.gcd(reduced_channels, 4)
@@ -100,9 +106,9 @@ class ReVQomCodec(nn.Module):
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
         lstsq_init: on the first training batch (the one the codebooks are k-means
             initialised on), set the decoder's output conv (C_r -> C, weight and bias) to
-            the least-squares fit of the input features from the decoder's hidden
-            activations, so the codec starts by reconstructing the features at their own
-            scale. Without it a codec inserted into a trained model outputs features
+            the ridge-regularised least-squares fit (:data:`LSTSQ_RIDGE`) of the input
+            features from the decoder's hidden activations, so the codec starts by
+            reconstructing the features at their own scale. Without it a codec inserted into a trained model outputs features
             ~100x smaller than the raw ones the fusion and head were trained on. None
             (default): on when ``kmeans_init`` is; True needs ``kmeans_init``. Not in the paper.
         **quantizer_options: passed to :class:`ResidualVQ` (``kmeans_init``,
@@ -186,7 +192,10 @@ class ReVQomCodec(nn.Module):
 
     @torch.no_grad()
     def fit_output_layer(self, z_q: torch.Tensor, features: torch.Tensor) -> float:
-        """Least-squares fit of the decoder's last conv so that ``decoder(z_q)`` ~ ``features``.
+        """Ridge least-squares fit of the decoder's last conv so that ``decoder(z_q)`` ~ ``features``.
+
+        Minimises ``||H W + b - F||^2 + LSTSQ_RIDGE * M * ||W||^2`` over the M pixels of
+        the batch (H: hidden activations after the decoder's GroupNorm; b not penalised).
 
         Args:
             z_q: [N, C_r, H, W] quantized codes' sum; features: [N, C, H, W] the target.
@@ -198,8 +207,11 @@ class ReVQomCodec(nn.Module):
         conv_out = self.decoder[3]
         hidden = self.decoder[:3](z_q).permute(0, 2, 3, 1).reshape(-1, self.reduced_channels)
         target = features.detach().permute(0, 2, 3, 1).reshape(-1, self.channels)
-        design = torch.cat([hidden, torch.ones_like(hidden[:, :1])], dim=1).double()
-        solution = torch.linalg.lstsq(design.cpu(), target.double().cpu()).solution.to(conv_out.weight)
+        design = torch.cat([hidden, torch.ones_like(hidden[:, :1])], dim=1).double().cpu()
+        gram = design.t() @ design
+        penalty = LSTSQ_RIDGE * design.shape[0] * torch.eye(gram.shape[0], dtype=gram.dtype)
+        penalty[-1, -1] = 0.0  # the bias is not penalised
+        solution = torch.linalg.solve(gram + penalty, design.t() @ target.double().cpu()).to(conv_out.weight)
         conv_out.weight.copy_(solution[:-1].t().reshape_as(conv_out.weight))
         conv_out.bias.copy_(solution[-1])
         self.quantizer.broadcast_from_rank0(conv_out.weight, conv_out.bias)
