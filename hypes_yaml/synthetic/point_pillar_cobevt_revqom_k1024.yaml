@@ -1,7 +1,7 @@
 # CoBEVT + ReVQom, K=1024, n_q=3, C_rr=16, alpha=0.8: nominal 30 bits per pixel
 # (273x below raw 8192 bpp). Same grid and backbone as point_pillar_cobevt.yaml
 # (see its header); train with --init_from the raw CoBEVT model dir: one fine-tuning epoch (100 steps,
-# about 4 minutes on 2 CPU cores) at half the raw model's learning rate.
+# 2-2.5 minutes on 2 CPU cores) at half the raw model's learning rate.
 name: synthetic_point_pillar_cobevt_revqom_k1024
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
