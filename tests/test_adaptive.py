@@ -88,7 +88,8 @@ def test_prefix_encode_and_decode() -> None:
 
 def test_codec_trained_with_quantizer_dropout_decodes_every_prefix() -> None:
     torch.manual_seed(0)
-    codec = ReVQomCodec(channels=32, reduction=2, codebook_size=16, num_stages=3, quantizer_dropout=0.9)
+    codec = ReVQomCodec(channels=32, reduction=2, codebook_size=16, num_stages=3, quantizer_dropout=0.9,
+                        lstsq_init=False)  # learn from the plain init: the losses must fall
     optimizer = torch.optim.Adam(codec.parameters(), lr=3e-3)
     generator = torch.Generator().manual_seed(1)
     basis = torch.randn(6, 32, generator=generator)
