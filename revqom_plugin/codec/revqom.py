@@ -101,16 +101,19 @@ class ReVQomCodec(nn.Module):
             ``w * ||F_hat - sg[F]||^2 / ||sg[F]||^2`` (relative squared error over the
             batch); not in the paper, 0 gives the paper's losses. It keeps the decoded
             features close to the raw ones, so the fusion and head of a model fine-tuned
-            from raw features receive what they were trained on (docs/results.md: AP@0.5
-            0.11-0.12 against 0.06 without, K=64, 100 fine-tuning steps).
+            from raw features receive what they were trained on (docs/results.md, K=64,
+            100 fine-tuning steps: with a plain least-squares ``lstsq_init`` AP@0.5
+            0.11-0.12 against 0.06 without; with the ridge fit used now, no measurable
+            difference).
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
         lstsq_init: on the first training batch (the one the codebooks are k-means
             initialised on), set the decoder's output conv (C_r -> C, weight and bias) to
             the ridge-regularised least-squares fit (:data:`LSTSQ_RIDGE`) of the input
             features from the decoder's hidden activations, so the codec starts by
-            reconstructing the features at their own scale. Without it a codec inserted into a trained model outputs features
-            ~100x smaller than the raw ones the fusion and head were trained on. None
-            (default): on when ``kmeans_init`` is; True needs ``kmeans_init``. Not in the paper.
+            reconstructing the features at their own scale. Without it a codec inserted
+            into a trained model outputs features ~100x smaller than the raw ones the
+            fusion and head were trained on. None (default): on when ``kmeans_init`` is;
+            True needs ``kmeans_init``. Not in the paper.
         **quantizer_options: passed to :class:`ResidualVQ` (``kmeans_init``,
             ``kmeans_iters``, ``dead_code_threshold``, ``eps``, ``sync_distributed``,
             ``quantizer_dropout``, ``dropout_min_stages``).
