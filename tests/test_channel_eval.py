@@ -117,7 +117,8 @@ FAST = ["--epochs", "1", "--max_batches", "1", "--num_workers", "0", "--device",
 AP_KEYS = ("ap30", "ap50", "ap70", "ap30_per_frame", "ap50_per_frame", "ap70_per_frame")
 PLAIN_KEYS = {"method", "codec", "K", "n_q", "nominal_bits_per_pixel", *AP_KEYS, "bits_per_pixel",
               "bytes_per_agent_frame", "raw_bytes_per_agent_frame", "compression_ratio", "transmitting_agent_frames",
-              "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset", "gt_range"}
+              "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset", "gt_range",
+              "frame_seed"}
 
 
 @pytest.fixture(scope="module")
@@ -159,6 +160,9 @@ def test_evaluate_prefix_entropy_and_plain(model_dir: Path) -> None:
     assert set(plain) == PLAIN_KEYS | {"index_entropy_bits_per_pixel"}  # no channel keys without a channel
     written = json.loads((model_dir / "eval_summary.json").read_text())
     assert set(written) == set(plain) and all(written[k] == plain[k] or math.isnan(plain[k]) for k in AP_KEYS)
+    again = run(model_dir, tag="again")  # each frame's point shuffle is seeded: a rerun repeats exactly
+    assert all(again[k] == plain[k] or (math.isnan(again[k]) and math.isnan(plain[k])) for k in AP_KEYS)
+    assert again["index_entropy_bits_per_pixel"] == plain["index_entropy_bits_per_pixel"]
 
     fixed = run(model_dir, WireChannel(num_stages=1), tag="s1_fixed")
     message = OVERHEAD_BYTES_V2 + math.ceil(pixels * 4 / 8)

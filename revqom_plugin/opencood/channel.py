@@ -62,12 +62,13 @@ class WireChannel:
 
 
 def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context: bool = False,
-                        num_workers: int = 0) -> int:
+                        num_workers: int = 0, frame_seed: int = 0) -> int:
     """Fit and attach every codec slot's entropy tables on training-split code usage.
 
     Runs ``model`` (eval mode, no grad, no channel) over the first ``num_frames`` frames
-    of ``hypes["root_dir"]`` (test collate, batch 1, no augmentation), collects each
-    slot's codes of all agents ([N, n_q, H, W] per frame) and calls
+    of ``hypes["root_dir"]`` (test collate, batch 1, no augmentation, each frame's point
+    shuffle seeded by ``frame_seed`` and its index), collects each slot's codes of all
+    agents ([N, n_q, H, W] per frame) and calls
     ``slot.codec.fit_entropy_tables(codes, context=context)``.
 
     Returns:
@@ -80,7 +81,7 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
     train_hypes = copy.deepcopy(hypes)
     train_hypes["validate_dir"] = hypes["root_dir"]  # train=False reads validate_dir without augmentation
-    dataset = build_dataset(train_hypes, visualize=False, train=False)
+    dataset = build_dataset(train_hypes, visualize=False, train=False, frame_seed=frame_seed)
     loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
                         collate_fn=dataset.collate_batch_test)
     device = next(model.parameters()).device

@@ -3,9 +3,12 @@
     revqom-infer --model_dir DIR [--epoch N] [--max_frames N] [--dataset_dir DIR]
     revqom-infer --model_dir DIR --coding entropy --table_frames 20 [--num_stages S]
                  [--tile_loss P --tile_size T --loss_seed N] --tag NAME
+    revqom-infer --model_dir DIR --frame_seed 1 --tag seed1
 
 Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` (with ``--tag``:
 ``eval_<tag>.yaml``, ``eval_summary_<tag>.json``) and prints a one-line table.
+Evaluation is repeatable: each frame's point shuffle (OpenCOOD's, which decides the
+points a full pillar keeps) is seeded by ``--frame_seed`` and the frame index.
 The channel options send the collaborators' messages through a
 :class:`~.channel.WireChannel` (stage prefix, entropy coding, tile packet loss).
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
@@ -53,6 +56,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max_frames", type=int, help="evaluate only the first N frames")
     parser.add_argument("--num_workers", type=int, default=2)
     parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--frame_seed", type=int, default=0,
+                        help="seed of each frame's point shuffle, with the frame index (default 0)")
     wire = parser.add_argument_group("channel (collaborators' messages; ReVQom models)")
     wire.add_argument("--coding", default="fixed", choices=["fixed", "entropy", "context", "auto"],
                       help="version-2 message coding (all but fixed need --table_frames)")
@@ -127,7 +132,8 @@ def _inference_fn(hypes: dict):
 
 def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None = None,
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
-             channel: WireChannel | None = None, table_frames: int = 0, tag: str = "") -> dict[str, Any]:
+             channel: WireChannel | None = None, table_frames: int = 0, tag: str = "",
+             frame_seed: int = 0) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
@@ -136,6 +142,8 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
             training split (``root_dir``); required (> 0) when ``channel.coding`` is not
             ``fixed``. The context model is fitted too for ``context`` and ``auto``.
         tag: write ``eval_<tag>.yaml`` and ``eval_summary_<tag>.json`` instead.
+        frame_seed: with the frame index, seeds each frame's random draws in loading
+            (see :class:`~.datasets.FrameSeededDataset`); the same seed gives the same result.
     """
     apply_compat_shims()
 
@@ -165,12 +173,12 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     used_table_frames = 0
     if table_frames:
         context = channel is not None and channel.coding in {"context", "auto"}
-        used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers)
+        used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
     for slot in slots:
         slot.channel = channel
 
     with evaluation_gt_range(hypes) as gt_range:  # every method on the hypes' range, not OPV2V's
-        dataset = build_dataset(hypes, visualize=False, train=False)
+        dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
         loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
                             collate_fn=dataset.collate_batch_test)
         infer = _inference_fn(hypes)
@@ -203,7 +211,7 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
         summary.update(split.summary())
     summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"],
-                   gt_range=gt_range)
+                   gt_range=gt_range, frame_seed=frame_seed)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     if revqom:
@@ -235,7 +243,8 @@ TABLE_HEADER = (
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
-                       channel=channel_from_args(args), table_frames=args.table_frames, tag=args.tag)
+                       channel=channel_from_args(args), table_frames=args.table_frames, tag=args.tag,
+                       frame_seed=args.frame_seed)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0

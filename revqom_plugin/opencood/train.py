@@ -14,11 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import statistics
 import sys
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
@@ -93,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     from tensorboardX import SummaryWriter
 
     rank, world_size, device = _distributed_setup(args.device)
-    torch.manual_seed(args.seed)
+    torch.manual_seed(args.seed)  # also fixes the DataLoader workers' numpy seeds
+    np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
+    random.seed(args.seed)
     hypes_path = Path(args.model_dir) / "config.yaml" if args.model_dir else Path(args.hypes_yaml)
     hypes = load_hypes(hypes_path)
     if uses_revqom(hypes):

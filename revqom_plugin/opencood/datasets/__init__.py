@@ -5,13 +5,23 @@ tools build datasets through :func:`build_dataset` here: a name this package pro
 (:data:`PROVIDED_DATASETS`) is built by our class where the installed OpenCOOD does not
 have it (a fork such as Where2comm's keeps its own); every other name goes to OpenCOOD's
 ``build_dataset`` unchanged. OpenCOOD itself is not modified.
+
+Evaluation datasets (``train=False``) come wrapped in :class:`FrameSeededDataset`:
+OpenCOOD's datasets shuffle every agent's points on every read, test time included,
+from numpy's global generator, and with ``max_points_per_voxel`` the shuffle decides
+which points a full pillar keeps. Unseeded, two evaluations of one checkpoint differ
+(AP@0.5 by up to 0.002 on the synthetic test split, and a few codes near a tie flip).
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import random
 from typing import Any
+
+import numpy as np
+from torch.utils.data import Dataset
 
 from ..compat import apply_compat_shims
 
@@ -46,12 +56,56 @@ def resolve_dataset(name: str, force: bool | None = None) -> str:
     return "installed" if installed else "unknown"
 
 
-def build_dataset(hypes: dict, visualize: bool = False, train: bool = True) -> Any:
-    """OpenCOOD's ``build_dataset`` that also knows the datasets this package provides."""
+class FrameSeededDataset(Dataset):
+    """A dataset whose item ``i`` is the same on every read, in any worker and any order.
+
+    Each ``dataset[i]`` runs with numpy's and Python's global generators seeded from
+    ``(frame_seed, i)`` and restores their states afterwards, so the caller's random
+    streams are untouched. Every other attribute (``collate_batch_test``,
+    ``post_process``, ``post_processor``, ...) is the wrapped dataset's.
+
+    Args:
+        dataset: an OpenCOOD-style dataset (``__len__``, ``__getitem__``).
+        frame_seed: the seed (>= 0) that, with the frame index, fixes each frame's draws.
+    """
+
+    def __init__(self, dataset: Any, frame_seed: int = 0) -> None:
+        if frame_seed < 0:
+            raise ValueError(f"frame_seed must be >= 0, got {frame_seed}")
+        self.dataset = dataset
+        self.frame_seed = frame_seed
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> Any:
+        numpy_state, python_state = np.random.get_state(), random.getstate()
+        np.random.seed([self.frame_seed, index])
+        random.seed(f"{self.frame_seed}/{index}")
+        try:
+            return self.dataset[index]
+        finally:
+            np.random.set_state(numpy_state)
+            random.setstate(python_state)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "dataset":  # not set yet (unpickling in a spawned worker): no recursion
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+def build_dataset(hypes: dict, visualize: bool = False, train: bool = True, frame_seed: int = 0) -> Any:
+    """OpenCOOD's ``build_dataset`` that also knows the datasets this package provides.
+
+    With ``train=False`` the dataset is a :class:`FrameSeededDataset` (seed
+    ``frame_seed``): evaluations are repeatable. Training datasets keep their randomness.
+    """
     name = hypes["fusion"]["core_method"]
     if resolve_dataset(name) == "revqom_plugin":
         module = importlib.import_module(f"{__name__}.{PROVIDED_DATASETS[name]}")
-        return getattr(module, name)(params=hypes, visualize=visualize, train=train)
-    from opencood.data_utils.datasets import build_dataset as opencood_build_dataset
+        dataset = getattr(module, name)(params=hypes, visualize=visualize, train=train)
+    else:
+        from opencood.data_utils.datasets import build_dataset as opencood_build_dataset
 
-    return opencood_build_dataset(hypes, visualize=visualize, train=train)
+        dataset = opencood_build_dataset(hypes, visualize=visualize, train=train)
+    return dataset if train else FrameSeededDataset(dataset, frame_seed)
