@@ -6,11 +6,11 @@
 #   = 192 channels), shrink_header -> 256 channels at stride 4: a 32 x 32 map
 #   (divisible by CoBEVT's window size 4). Raw features: 32 x 256 = 8192 bits per pixel.
 #   max_cav 3 (ego + up to 2 collaborators, of the 3-5 agents of a synthetic scene).
-#   Measured on 2 CPU cores (2026-12-13, 1 DataLoader worker): 1.2-1.5 s forward +
-#   backward per batch of 2, 0.25 s loading per frame; 2.1-2.7 s per training step when
-#   nothing else runs, so one epoch over the 200 training frames (100 steps) takes
-#   3.5-4.5 minutes and the 8 epochs here about 30-35 minutes (see docs/results.md for
-#   the measured runs). 3 epochs gave AP@0.5 below 0.03: too few steps.
+#   Measured on 2 CPU cores (2026-12-13, 1 DataLoader worker, nothing else running):
+#   1.1-1.6 s per training step (batch of 2) and 0.28 s loading per frame, so one epoch
+#   over the 200 training frames (100 steps) with its validation pass takes about 186 s
+#   and the 8 epochs here about 24 minutes (see docs/results.md for the measured runs).
+#   3 epochs gave AP@0.5 below 0.03: too few steps.
 # Evaluate on the test split: revqom-infer --model_dir DIR --dataset_dir data/synthetic_opv2v/test
 name: synthetic_point_pillar_cobevt
 root_dir: 'data/synthetic_opv2v/train'
