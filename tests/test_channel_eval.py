@@ -108,6 +108,12 @@ def test_slot_tile_loss_falls_back_to_ego(slot: CodecSlot) -> None:
     forward(slot, WireChannel(tile_loss=0.999, tile_size=8), features)
     assert slot.last.packets_lost == 2 * tiles and not bool(slot.last.valid[1:].any())
 
+    slot.keep_ego_features, slot.wire_frames = True, 0  # the ego keeps its own map; lost pixels fall back to it
+    own = forward(slot, channel, features)
+    assert torch.equal(own[0], features[0]) and torch.equal(own[1:].permute(0, 2, 3, 1)[~lost],
+                                                            out[1:].permute(0, 2, 3, 1)[~lost])
+    assert torch.equal(own[1:].permute(0, 2, 3, 1)[lost], features[0].expand_as(own[1:]).permute(0, 2, 3, 1)[lost])
+
 
 # --------------------------------------------------------------------------------------
 # Through inference.evaluate on a tiny trained F-Cooper + ReVQom (2 collaborators)

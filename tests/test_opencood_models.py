@@ -158,13 +158,66 @@ def test_recon_weight_and_lstsq_init_reach_the_codec(root: Path) -> None:
     assert block["recon_weight"] == 0.5 and block["lstsq_init"] is None
 
 
+def two_sample_batch(hypes: dict) -> dict:
+    """Both training frames collated into one batch: record_len [2, 2], egos at rows 0 and 2."""
+    from opencood.data_utils.datasets import build_dataset
+
+    np.random.seed(0)
+    dataset = build_dataset(hypes, visualize=False, train=True)
+    return dataset.collate_batch_train([dataset[0], dataset[1]])
+
+
+class FeaturesAtSlot:
+    """Forward hook on a codec slot keeping its input and output features."""
+
+    def __call__(self, module: torch.nn.Module, inputs: tuple, output: torch.Tensor) -> None:
+        self.inputs, self.output = inputs[0], output
+
+
+def test_keep_ego_features_passes_each_ego_through(root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", root), keep_ego_features=True)
+    model = build_model(hypes)
+    (slot,) = codec_slots(model)
+    assert slot.keep_ego_features and resolved_hypes(hypes)["model"]["args"]["revqom"]["keep_ego_features"]
+    seen = FeaturesAtSlot()
+    slot.register_forward_hook(seen)
+    batch = two_sample_batch(hypes)["ego"]
+    assert batch["record_len"].tolist() == [2, 2]
+    model.train()
+    output = model(batch)
+    assert slot.ego_rows.tolist() == [0, 2]
+    for row in (0, 2):
+        assert torch.equal(seen.output[row], seen.inputs[row])  # the ego's own features, untouched
+    for row in (1, 3):  # collaborators: the reconstruction, not the input
+        assert not torch.allclose(seen.output[row], seen.inputs[row], atol=1e-3)
+    assert slot.last.indices.shape[0] == 4 and set(output["revqom_losses"]) == {"commit", "ortho", "recon"}
+    output["psm"].sum().backward()
+    assert float(slot.codec.encoder[0].weight.grad.abs().sum()) > 0  # collaborators still train the codec
+
+    model.eval()
+    with torch.no_grad():
+        model(batch)
+    reconstructed = slot.codec.decompress(slot.codec.compress(seen.inputs))
+    for row in range(4):
+        expected = seen.inputs[row] if row in (0, 2) else reconstructed[row]
+        torch.testing.assert_close(seen.output[row], expected, atol=1e-4, rtol=1e-3)
+    assert slot.last.message_bytes == [38 + (2 * slot.last.height * slot.last.width * 4 + 7) // 8] * 4
+
+    slot.ego_rows = torch.tensor([0, 4])
+    with pytest.raises(ValueError, match="ego rows"):
+        slot(seen.inputs)
+    slot.ego_rows = None
+    with pytest.raises(RuntimeError, match="record_len"):
+        slot(seen.inputs)
+
+
 @pytest.mark.parametrize(
     "block, key",
     [({"codebok_size": 64}, "codebok_size"), ({"codebook_size": 48}, "codebook_size"),
      ({"channel_reduction_ratio": 24}, "channel_reduction_ratio"), ({"ema_alpha": 1.5}, "ema_alpha"),
      ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init"),
      ({"quantizer_dropout": 1.5}, "quantizer_dropout"), ({"recon_weight": -1.0}, "recon_weight"),
-     ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init")],
+     ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init"), ({"keep_ego_features": "yes"}, "keep_ego_features")],
 )
 def test_bad_revqom_blocks_name_the_key(root: Path, block: dict, key: str) -> None:
     hypes = tiny_hypes("point_pillar_fcooper", root)

@@ -14,17 +14,20 @@ def test_plan_orders_groups_and_shares_the_default_variant() -> None:
     steps = sweep.plan(sweep.GROUPS)
     groups = [group for group, _, _ in steps]
     assert groups[:5] == ["k_sweep"] * 5 and groups[5:8] == ["prefix", "prefix", "tile_loss"]
+    assert groups[8:13] == ["ego"] * 5
     # ablations round-robin, the values farthest from the default first
-    assert groups[8:16] == ["n_q", "c_rr", "alpha", "recon"] * 2
-    assert sorted(groups[8:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3 + ["recon"] * 2)
-    first = [variant.options for _, variant, _ in steps[8:12]]
+    assert groups[13:21] == ["n_q", "c_rr", "alpha", "recon"] * 2
+    assert sorted(groups[13:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3 + ["recon"] * 2)
+    first = [variant.options for _, variant, _ in steps[13:17]]
     assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}, {"recon_weight": 0.0}]
     names = [variant.name for _, variant, _ in steps]
     default = "revqom_k64_nq3_crr16_a0.8"
     # K=64 in the sweep, both channel experiments and one value of each ablation: one model
     assert names.count(default) == 7
-    assert len(set(names)) == 5 + 1 + 3 + 4 + 2 + 1  # K values, dropout model, other ablation values
+    assert len(set(names)) == 5 + 1 + 5 + 3 + 4 + 2 + 1  # K values, dropout model, own-ego K values, ablations
     assert "revqom_k64_nq3_crr16_a0.8_qd0.5" in names
+    assert [names[i] for i in (8, 10)] == ["revqom_k4_nq3_crr16_a0.8_ego", "revqom_k64_nq3_crr16_a0.8_ego"]
+    assert all(v.block["keep_ego_features"] for _, v, _ in steps[8:13])
     assert {e.tag for e in steps[0][2]} == {"", "entropy"}
     assert {e.tag for e in steps[2][2]} == {"", "entropy", "context"}  # context model at K=64 only
     assert [e.tile_loss for e in steps[7][2]] == [0.0, 0.1, 0.3, 0.5]
@@ -109,3 +112,15 @@ def test_k_sweep_table_puts_coded_sizes_beside_the_entropy() -> None:
     assert cells[:4] == ["4", "6", "806", "438"]
     assert cells[6] == "3.00" and cells[7] == "2.96" and cells[8] == f"{3.0 / 2.96:.3f}"  # payload vs table
     assert cells[10] == f"{806 / 438:.1f}" and cells[15] == "3.5"
+
+
+def test_own_ego_table_compares_with_the_k_sweep() -> None:
+    common = {"evaluation": "plain", "K": 4, "bytes_per_agent_frame": 806.0, "ap30": 0.2, "ap70": 0.01}
+    reconstructed = {**common, "group": "k_sweep", "variant": "revqom_k4_nq3_crr16_a0.8", "ap50": 0.013}
+    own = {**common, "group": "ego", "variant": "revqom_k4_nq3_crr16_a0.8_ego", "ap50": 0.075,
+           "ap50_ego_visible": 0.09, "train_seconds": 150.0}
+    alone = {**own, "K": 16, "variant": "revqom_k16_nq3_crr16_a0.8_ego"}  # no K sweep row for it
+    table = sweep.own_ego_table([reconstructed, own, alone]).splitlines()
+    cells = [[c.strip() for c in line.split("|")[1:-1]] for line in table[2:]]
+    assert cells[0] == ["4", "806", "0.200", "0.075", "0.010", "0.013", "+0.062", "0.090", "150"]
+    assert cells[1][5:7] == ["-", "-"] and len(cells) == 2

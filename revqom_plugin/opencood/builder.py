@@ -32,7 +32,7 @@ from .config import (
     settings_from_hypes,
     uses_revqom,
 )
-from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, codec_slots
+from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, ShareEgoRows, codec_slots
 
 # An attacher places slots in a stock model: make_slot(channels, where) -> nn.Module.
 SlotFactory = Callable[[int, str], nn.Module]
@@ -91,12 +91,14 @@ def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
     model = create_opencood_model(stock_hypes(hypes))
 
     def make_slot(channels: int, where: str) -> nn.Module:
-        return CodecSlot(settings.make_codec(channels, where), settings.wire_in_eval)
+        return CodecSlot(settings.make_codec(channels, where), settings.wire_in_eval,
+                         keep_ego_features=settings.keep_ego_features)
 
     attacher(model, args, make_slot)
     if args.get("backbone_fix"):
         for slot in codec_slots(model):
             slot.freeze()
+    model.register_forward_pre_hook(ShareEgoRows())
     model.register_forward_hook(AddCodecOutputs())
     return model
 

@@ -40,6 +40,10 @@ class RevqomSettings:
         quantizer_dropout: probability that a training batch uses only a random stage
             prefix (1..n_q), so that every prefix decodes to a usable feature and a sender
             may send fewer stages (adaptive bitrate). 0 disables it (the paper).
+        keep_ego_features: each sample's ego fuses its own raw features; only the
+            collaborators' maps are replaced by their reconstruction, in training and in
+            evaluation (a receiver has its own features; nothing on the wire changes).
+            False (default) reconstructs the ego's map too, as the paper does.
     """
 
     channel_reduction_ratio: int = 16
@@ -55,6 +59,7 @@ class RevqomSettings:
     dead_code_threshold: float = 1.0
     wire_in_eval: bool = True
     quantizer_dropout: float = 0.0
+    keep_ego_features: bool = False
 
     @classmethod
     def from_block(cls, block: Any) -> RevqomSettings:

@@ -67,16 +67,24 @@ class CodecSlot(nn.Module):
     ``wire_in_eval``, collaborators' messages (rows 1.., a batch of one frame) go
     through this :class:`~.channel.WireChannel`; row 0, the ego, is decoded locally.
     ``wire_frames`` counts those forwards (the frame id and loss seed of each).
+
+    ``keep_ego_features``: the ego rows of the output are the input features themselves
+    (the others are reconstructions); the codec still sees every row, so its codebooks
+    and losses are as without. The ego rows come from ``ego_rows`` ([B] int64, the
+    first row of each sample), which :class:`ShareEgoRows` sets from the model input's
+    ``record_len`` before every forward.
     """
 
-    def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True) -> None:
+    def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True, keep_ego_features: bool = False) -> None:
         super().__init__()
         self.codec = codec
         self.wire_in_eval = wire_in_eval
+        self.keep_ego_features = keep_ego_features
         self.frozen = False
         self.last: SlotRecord | None = None
         self.channel: WireChannel | None = None
         self.wire_frames = 0
+        self.ego_rows: torch.Tensor | None = None
 
     def freeze(self) -> None:
         self.frozen = True
@@ -100,10 +108,22 @@ class CodecSlot(nn.Module):
             messages = self.codec.messages_from_indices(indices)
             restored = self.codec.decompress(messages).to(features.dtype)
             self.last = SlotRecord(n, c, h, w, bits, [len(m) for m in messages], indices)
-            return restored
+            return self._with_own_ego(restored, features)
         out = self.codec(features)
         self.last = SlotRecord(n, c, h, w, bits, None, out.indices, out.losses)
-        return out.features
+        return self._with_own_ego(out.features, features)
+
+    def _with_own_ego(self, reconstructed: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """``reconstructed`` with its ego rows taken from ``features`` when ``keep_ego_features``."""
+        if not self.keep_ego_features:
+            return reconstructed
+        if self.ego_rows is None:
+            raise RuntimeError("keep_ego_features needs the ego rows: build the model with build_model "
+                               "(its ShareEgoRows hook reads record_len from the model input)")
+        rows = self.ego_rows.to(features.device)
+        if rows.numel() and int(rows.max()) >= features.shape[0]:
+            raise ValueError(f"ego rows {rows.tolist()} do not fit a batch of {features.shape[0]} feature maps")
+        return reconstructed.index_copy(0, rows, features.index_select(0, rows).to(reconstructed.dtype))
 
     def _through_channel(self, features: torch.Tensor, channel: WireChannel) -> torch.Tensor:
         """[N, C, H, W] (row 0 the ego) -> what the ego has after the channel, same shape."""
@@ -112,7 +132,7 @@ class CodecSlot(nn.Module):
         frame = self.wire_frames
         self.wire_frames += 1
         ego_indices = codec.encode(features[:1])
-        ego = codec.decode(ego_indices)
+        ego = features[:1] if self.keep_ego_features else codec.decode(ego_indices)
         stages = quantizer.num_stages if channel.num_stages is None else channel.num_stages
         bits = codec.bits_per_pixel * stages / quantizer.num_stages
         sizes = [message_size(quantizer.num_stages, h, w, quantizer.codebook_size)]
@@ -184,6 +204,25 @@ class CompressBeforeFusion:
 
     def __call__(self, module: nn.Module, args: tuple) -> tuple:
         return (self.slot(args[0]), *args[1:])
+
+
+class ShareEgoRows:
+    """Forward pre-hook on the whole model: gives every codec slot the ego rows of the batch.
+
+    OpenCOOD stacks the agents of each sample, ego first, into one [sum(record_len), ...]
+    batch, so the egos are rows ``0, r_0, r_0 + r_1, ...`` of ``data_dict["record_len"]``.
+    A model input without ``record_len`` leaves ``ego_rows`` None.
+    """
+
+    def __call__(self, module: nn.Module, args: tuple) -> None:
+        data = args[0] if args else None
+        record_len = data.get("record_len") if isinstance(data, dict) else None
+        rows = None
+        if record_len is not None:
+            lengths = torch.as_tensor(record_len).flatten().long().cpu()
+            rows = torch.cat([torch.zeros(1, dtype=torch.long), lengths.cumsum(0)[:-1]])
+        for slot in codec_slots(module):
+            slot.ego_rows = rows
 
 
 class AddCodecOutputs:

@@ -1,7 +1,7 @@
 """`revqom-sweep`: the K sweep, the ablations and the channel experiments on the synthetic data.
 
     revqom-sweep [--out results/sweep] [--demo results/demo] [--data data/synthetic_opv2v]
-                 [--groups k_sweep,channel,n_q,c_rr,alpha,recon]
+                 [--groups k_sweep,channel,ego,n_q,c_rr,alpha,recon]
 
 Every ReVQom variant is CoBEVT + ReVQom fine-tuned for the epochs of its hypes file
 (``hypes_yaml/synthetic/point_pillar_cobevt_revqom_k*.yaml``: one epoch; no validation
@@ -17,6 +17,8 @@ an evaluation whose summary exists is not run again, so an interrupted sweep res
   with fixed-rate messages and with entropy-coded ones (tables fitted on training frames);
 * ``channel``: on K=64, stage prefixes 1..n_q (also for a model trained with quantizer
   dropout 0.5) and tile packet loss 0/10/30/50 %;
+* ``ego``: the K sweep again with ``keep_ego_features: true`` (each ego fuses its own raw
+  features, only collaborators' maps are reconstructed);
 * ``n_q`` (1-4), ``c_rr`` (4-64), ``alpha`` (0.5/0.8/0.99), ``recon`` (recon_weight 0, the
   paper's losses only, against 1): one option changed from K=64.
 
@@ -60,7 +62,9 @@ TILE_SIZE = 8
 TABLE_FRAMES = 40
 #: quantizer dropout of the adaptive-bitrate model
 DROPOUT = 0.5
-GROUPS = ["k_sweep", "channel", *ABLATIONS]
+GROUPS = ["k_sweep", "channel", "ego", *ABLATIONS]
+#: revqom options of the ``ego`` group (on top of each K)
+OWN_EGO = {"keep_ego_features": True}
 
 
 @dataclass(frozen=True)
@@ -78,7 +82,8 @@ class Variant:
         b = self.block
         name = f"revqom_k{b['codebook_size']}_nq{b['num_stages']}_crr{b['channel_reduction_ratio']}_a{b['ema_alpha']}"
         name += f"_rw{b['recon_weight']}" if b["recon_weight"] != BASE["recon_weight"] else ""
-        return name + (f"_qd{b['quantizer_dropout']}" if b.get("quantizer_dropout") else "")
+        name += f"_qd{b['quantizer_dropout']}" if b.get("quantizer_dropout") else ""
+        return name + ("_ego" if b.get("keep_ego_features") else "")
 
     @property
     def stem(self) -> str:
@@ -127,6 +132,8 @@ def plan(groups: list[str]) -> list[tuple[str, Variant, list[Evaluation]]]:
             steps.append(("prefix", variant, [PLAIN, *prefixes]))
         losses = [Evaluation(f"loss{round(100 * p)}", tile_loss=p) for p in TILE_LOSSES]
         steps.append(("tile_loss", Variant(), losses))
+    if "ego" in groups:
+        steps += [("ego", Variant({"codebook_size": k, **OWN_EGO}), [PLAIN]) for k in K_VALUES]
     queues = []
     for group in (g for g in ABLATIONS if g in groups):
         key, values = ABLATIONS[group]
@@ -200,7 +207,7 @@ def reusable_demo_model(demo: Path | None, variant: Variant, epochs: int) -> Pat
     if not (config.is_file() and (model_dir / f"net_epoch{epochs}.pth").is_file()):
         return None
     settings = RevqomSettings.from_block(load_hypes(config)["model"]["args"].get("revqom"))
-    wanted = {"quantizer_dropout": 0.0, **variant.block}
+    wanted = {"quantizer_dropout": 0.0, "keep_ego_features": False, **variant.block}
     return model_dir if all(getattr(settings, k) == v for k, v in wanted.items()) else None
 
 
@@ -353,6 +360,21 @@ def ablation_table(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def own_ego_table(results: list[dict]) -> str:
+    """Per K: AP with the ego's own features against the K sweep's (reconstructed ego)."""
+    lines = ["| K | bytes/msg | AP@0.3 | AP@0.5 | AP@0.7 | AP@0.5 ego reconstructed (K sweep) | difference | "
+             "AP@0.5 ego-visible | train s |", "|" + "---|" * 9]
+    reconstructed = {r["K"]: r for r in rows(results, "k_sweep")}
+    for r in rows(results, "ego"):
+        other = reconstructed.get(r["K"], {}).get("ap50")
+        difference = r["ap50"] - other if other is not None else None
+        lines.append(
+            f"| {r['K']} | {format_value(r.get('bytes_per_agent_frame'), '.0f')} | {ap_cells(r)} | "
+            f"{format_value(other, '.3f')} | {format_value(difference, '+.3f')} | "
+            f"{format_value(r.get('ap50_ego_visible'), '.3f')} | {format_value(r.get('train_seconds'), '.0f')} |")
+    return "\n".join(lines) + "\n"
+
+
 def channel_table(results: list[dict]) -> str:
     """AP against bytes for stage prefixes and tile loss."""
     lines = ["| experiment | model | stages sent | tile loss | packets lost | bytes sent/msg | AP@0.3 | AP@0.5 | AP@0.7 |",
@@ -378,6 +400,9 @@ def write_report(results: list[dict], baselines: list[dict], out: Path) -> None:
     if rows(results, "k_sweep"):
         text += ["## K sweep (n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "", k_sweep_table(results)]
         rate_accuracy_plot(baselines + rows(results, "k_sweep"), out / "k_sweep.png")
+    if rows(results, "ego"):
+        text += ["## The ego keeps its own features (`keep_ego_features: true`, otherwise as the K sweep)", "",
+                 own_ego_table(results)]
     if any(r["group"] in ABLATIONS for r in results):
         text += ["## Ablations (one option changed from K = 64, n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "",
                  ablation_table(results)]
