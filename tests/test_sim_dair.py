@@ -299,3 +299,37 @@ def test_deterministic_per_seed(tmp_path: Path) -> None:
     opv2v.layout = "opv2v"
     generate_dataset(opv2v, a, progress=False)
     assert (a / "train").is_dir() and not (a / "cooperative").exists() and not (a / "train.json").exists()
+
+
+def test_visibility_split_reads_the_cooperative_labels(root: Path, tmp_path: Path) -> None:
+    """Ego-visible / collaboration-only labels of every test box from the label file's hit counts."""
+    from revqom_plugin.opencood.metrics import COLLAB_ONLY, EGO_VISIBLE, MIN_EGO_HITS, UNSEEN
+    from revqom_plugin.opencood.visibility import frame_visibility_labels, gt_boxes_with_ids
+
+    val = build_dataset(_hypes(root, root / "train.json"), visualize=False, train=False)
+    seen = []
+    for idx in range(len(val)):
+        batch = val.collate_batch_test([val[idx]])
+        gt = val.post_processor.generate_gt_bbx(batch)
+        labels = frame_visibility_labels(val, idx, batch, gt)
+        _, ids = gt_boxes_with_ids(batch, val.post_processor.params["order"])
+        frame = next(e for e in _info(root) if Path(e["vehicle_pointcloud_path"]).stem == val.frame_ids[idx])
+        objects = _read(root / frame["cooperative_label_path"])
+        assert labels is not None and len(labels) == len(ids) == len(gt)
+        for object_id, label in zip(ids, labels):
+            hits = objects[object_id]["num_lidar_hits_per_agent"]
+            expected = EGO_VISIBLE if hits["0"] >= MIN_EGO_HITS else COLLAB_ONLY if hits["1"] >= 1 else UNSEEN
+            assert label == expected, (object_id, hits)
+        seen += labels
+    assert EGO_VISIBLE in seen
+
+    plain = tmp_path / "no_counts"  # labels as real DAIR-V2X writes them: no hit counts, no split
+    shutil.copytree(root, plain)
+    for objects_path in {plain / e["cooperative_label_path"] for e in _info(plain)}:
+        objects = _read(objects_path)
+        for obj in objects:
+            obj.pop("num_lidar_hits_per_agent")
+        objects_path.write_text(json.dumps(objects))
+    val = build_dataset(_hypes(plain, plain / "train.json"), visualize=False, train=False)
+    batch = val.collate_batch_test([val[0]])
+    assert frame_visibility_labels(val, 0, batch, val.post_processor.generate_gt_bbx(batch)) is None

@@ -14,10 +14,16 @@ vehicle entry of the synthetic data carries ``num_lidar_hits_per_agent`` {agent 
 points}. A vehicle's entry is looked up in the ego's yaml first and, for vehicles the
 ego's file does not list (the ego vehicle itself, labelled by the collaborators), in the
 other agents' yamls of the same timestamp (the counts are the same in every file).
+On the DAIR-V2X-C layout (our :class:`IntermediateFusionDatasetDAIR`, which has no
+scenario database) they come from the frame's cooperative label file: each object there
+carries ``num_lidar_hits_per_agent`` {"0": vehicle (the ego), "1": infrastructure}, and
+an object's id is its position in that list.
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -75,11 +81,32 @@ def load_yaml_file(path: str) -> dict:
         return yaml.load(handle, Loader=_Loader)
 
 
+#: the ego's agent id in DAIR-layout hit counts (the vehicle side)
+DAIR_EGO_AGENT = 0
+
+
+def dair_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:
+    """:func:`frame_hit_counts` on the DAIR-V2X-C layout (``dataset.co_data`` and
+    ``frame_ids``); None for a dataset of another layout or labels without counts."""
+    co_data, frame_ids, root = (getattr(dataset, name, None) for name in ("co_data", "frame_ids", "root_dir"))
+    if co_data is None or frame_ids is None or root is None:
+        return None
+    label_path = Path(root) / co_data[frame_ids[idx]]["cooperative_label_path"]
+    with open(label_path) as handle:
+        objects = json.load(handle)
+    if not any(isinstance(o, dict) and "num_lidar_hits_per_agent" in o for o in objects):
+        return None  # real DAIR-V2X labels: no hit counts
+    hits = {int(i): {int(a): int(n) for a, n in objects[int(i)]["num_lidar_hits_per_agent"].items()}
+            for i in object_ids if "num_lidar_hits_per_agent" in objects[int(i)]}
+    return DAIR_EGO_AGENT, hits
+
+
 def frame_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:
-    """Ego agent id and {object id: {agent id: hits}} for ``object_ids``; None when the yamls have no counts."""
+    """Ego agent id and {object id: {agent id: hits}} for ``object_ids``; None when the
+    labels have no counts (OPV2V-layout yamls, or DAIR-layout cooperative labels)."""
     found = frame_yamls(dataset, idx)
     if found is None:
-        return None
+        return dair_hit_counts(dataset, idx, object_ids)
     ego, paths = found
     wanted = {int(i) for i in object_ids}
     hits: dict[int, dict[int, int]] = {}
