@@ -98,7 +98,8 @@ def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
     if args.get("backbone_fix"):
         for slot in codec_slots(model):
             slot.freeze()
-    model.register_forward_pre_hook(ShareEgoRows())
+    if settings.keep_ego_features:  # only those slots read the ego rows
+        model.register_forward_pre_hook(ShareEgoRows())
     model.register_forward_hook(AddCodecOutputs())
     return model
 

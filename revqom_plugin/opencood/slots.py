@@ -120,9 +120,10 @@ class CodecSlot(nn.Module):
         if self.ego_rows is None:
             raise RuntimeError("keep_ego_features needs the ego rows: build the model with build_model "
                                "(its ShareEgoRows hook reads record_len from the model input)")
-        rows = self.ego_rows.to(features.device)
-        if rows.numel() and int(rows.max()) >= features.shape[0]:
+        rows = self.ego_rows
+        if rows.numel() and int(rows.max()) >= features.shape[0]:  # checked on the CPU copy: no device sync
             raise ValueError(f"ego rows {rows.tolist()} do not fit a batch of {features.shape[0]} feature maps")
+        rows = rows.to(features.device)
         return reconstructed.index_copy(0, rows, features.index_select(0, rows).to(reconstructed.dtype))
 
     def _through_channel(self, features: torch.Tensor, channel: WireChannel) -> torch.Tensor:

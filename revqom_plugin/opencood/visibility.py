@@ -22,8 +22,6 @@ an object's id is its position in that list.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -81,24 +79,19 @@ def load_yaml_file(path: str) -> dict:
         return yaml.load(handle, Loader=_Loader)
 
 
-#: the ego's agent id in DAIR-layout hit counts (the vehicle side)
-DAIR_EGO_AGENT = 0
-
-
 def dair_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:
-    """:func:`frame_hit_counts` on the DAIR-V2X-C layout (``dataset.co_data`` and
-    ``frame_ids``); None for a dataset of another layout or labels without counts."""
-    co_data, frame_ids, root = (getattr(dataset, name, None) for name in ("co_data", "frame_ids", "root_dir"))
-    if co_data is None or frame_ids is None or root is None:
+    """:func:`frame_hit_counts` on the DAIR-V2X-C layout (a dataset with
+    ``cooperative_labels``); None for a dataset of another layout or labels without counts."""
+    if not hasattr(dataset, "cooperative_labels"):
         return None
-    label_path = Path(root) / co_data[frame_ids[idx]]["cooperative_label_path"]
-    with open(label_path) as handle:
-        objects = json.load(handle)
+    from .datasets.intermediate_fusion_dataset_dair import VEHICLE_ID
+
+    _, objects = dataset.cooperative_labels(idx)
     if not any(isinstance(o, dict) and "num_lidar_hits_per_agent" in o for o in objects):
         return None  # real DAIR-V2X labels: no hit counts
     hits = {int(i): {int(a): int(n) for a, n in objects[int(i)]["num_lidar_hits_per_agent"].items()}
             for i in object_ids if "num_lidar_hits_per_agent" in objects[int(i)]}
-    return DAIR_EGO_AGENT, hits
+    return VEHICLE_ID, hits
 
 
 def frame_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:

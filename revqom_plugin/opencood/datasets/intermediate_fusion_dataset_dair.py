@@ -433,6 +433,11 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
 
     # ---------------------------------------------------------------- raw data
 
+    def cooperative_labels(self, idx: int) -> tuple[Path, list]:
+        """Path and objects (world frame, as written) of frame ``idx``'s cooperative label file."""
+        path = self.root_dir / self.co_data[self.frame_ids[idx]]["cooperative_label_path"]
+        return path, read_json(path, "cooperative label")
+
     def retrieve_base_data(self, idx: int) -> OrderedDict:
         """Raw data of frame ``idx``: ``{0: vehicle, 1: infrastructure}``.
 
@@ -455,8 +460,7 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
         inf_path = root / _INF_LIDAR_TO_WORLD.format(inf_id)
         inf_to_world = infra_lidar_to_world(read_json(inf_path, "infrastructure virtuallidar_to_world calib"),
                                             frame.get("system_error_offset"), inf_path)
-        label_path = root / frame["cooperative_label_path"]
-        objects = read_json(label_path, "cooperative label")
+        label_path, objects = self.cooperative_labels(idx)
 
         veh_points = read_dair_pcd(root / frame["vehicle_pointcloud_path"], self.intensity_scale)
         if self.clip_pc:
