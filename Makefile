@@ -20,7 +20,9 @@ $(STAMP): pyproject.toml setup.py
 	$(PY) -m pip install -q -e ".[opencoodx,dev]"
 	@touch $(STAMP)
 
+# The architecture contract (pyproject.toml [tool.importlinter], docs/architecture.md), then the tests.
 test: $(STAMP)
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest
 
 # The synthetic benchmark (revqom-demo): data, raw CoBEVT, ReVQom-S, Where2comm, no

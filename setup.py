@@ -1,5 +1,13 @@
-"""Shim for tools that still call setup.py (e.g. `python setup.py develop`); see pyproject.toml."""
+"""Packaging: the ``revqom_plugin`` packages plus ``hypes_yaml/`` as the package ``revqom_plugin.hypes_yaml``.
 
-from setuptools import setup
+Everything else (metadata, dependencies, entry points) is in pyproject.toml. Tools that
+still call ``python setup.py develop`` use this file too.
+"""
 
-setup()
+from setuptools import find_packages, setup
+
+setup(
+    packages=[*find_packages(include=["revqom_plugin", "revqom_plugin.*"]), "revqom_plugin.hypes_yaml"],
+    package_dir={"revqom_plugin.hypes_yaml": "hypes_yaml"},
+    package_data={"revqom_plugin.hypes_yaml": ["*.yaml", "synthetic/*.yaml"]},
+)

@@ -14,11 +14,11 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = ["CodecOutput", "ReVQomCodec", "ResidualVQ", "__version__"]
+__all__ = ["CodecOutput", "CodecWire", "ReVQomCodec", "ResidualVQ", "__version__"]
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("CodecOutput", "ReVQomCodec", "ResidualVQ"):
+    if name in ("CodecOutput", "CodecWire", "ReVQomCodec", "ResidualVQ"):
         from . import codec
 
         return getattr(codec, name)

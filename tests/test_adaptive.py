@@ -12,8 +12,9 @@ from revqom_plugin.bitstream import (
     encode_frame,
     fit_tables,
 )
-from revqom_plugin.bitstream.synthetic import blob_map
+from revqom_plugin.deploy.synthetic_codes import blob_map
 from revqom_plugin.codec import ResidualVQ, ReVQomCodec
+from support.wires import wire_of
 
 
 def test_dropout_is_off_by_default_and_changes_nothing() -> None:
@@ -122,8 +123,8 @@ def test_codec_trained_with_quantizer_dropout_decodes_every_prefix() -> None:
     assert errors[2] <= errors[0] and errors[0] < float(x.square().mean())
     # a sender of 1..n_q stages: the message decodes to the same prefix reconstruction
     for stages in (1, 2, 3):
-        messages = codec.compress(x, num_stages=stages)
-        assert torch.equal(codec.decompress(messages), codec.decode(indices[:, :stages]))
+        messages = wire_of(codec).compress(x, num_stages=stages)
+        assert torch.equal(wire_of(codec).decompress(messages), codec.decode(indices[:, :stages]))
 
 
 @pytest.fixture(scope="module")
@@ -159,13 +160,13 @@ def test_codec_budget_per_message() -> None:
     codec.train()
     codec(x)
     codec.eval()
-    full = codec.compress(x, coding="fixed")
-    one_stage = codec.compress(x, coding="fixed", num_stages=1)
+    full = wire_of(codec).compress(x, coding="fixed")
+    one_stage = wire_of(codec).compress(x, coding="fixed", num_stages=1)
     budget = len(one_stage[0]) + 10
-    messages = codec.compress(x, coding="fixed", max_bytes=budget)
+    messages = wire_of(codec).compress(x, coding="fixed", max_bytes=budget)
     assert [len(m) for m in messages] == [len(m) for m in one_stage] and len(full[0]) > budget
-    assert torch.equal(codec.decompress(messages), codec.decode(codec.encode(x, num_stages=1)))
+    assert torch.equal(wire_of(codec).decompress(messages), codec.decode(codec.encode(x, num_stages=1)))
     mixed = [full[0], one_stage[1]]  # agents with different prefixes decode together
-    restored = codec.decompress(mixed)
+    restored = wire_of(codec).decompress(mixed)
     assert torch.equal(restored[0], codec.decode(codec.encode(x))[0])
     assert torch.equal(restored[1], codec.decode(codec.encode(x, num_stages=1))[1])

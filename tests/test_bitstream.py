@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
+from support.byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
 
 from revqom_plugin.bitstream import (
     HEADER_BYTES,

@@ -18,6 +18,7 @@ from revqom_plugin.bitstream import (
     load_codebooks,
 )
 from revqom_plugin.codec import CodecOutput, ReVQomCodec, code_usage, dead_codes, perplexity, usage_report
+from support.wires import wire_of
 
 
 def trained_codec(**kwargs) -> tuple[ReVQomCodec, torch.Tensor]:
@@ -55,14 +56,14 @@ def test_shapes_bpp_and_message_size(codebook_size: int, num_stages: int) -> Non
     assert int(out.indices.min()) >= 0 and int(out.indices.max()) < codebook_size
     bits = num_stages * math.log2(codebook_size)
     assert out.bits_per_pixel == bits
-    messages = codec.compress(x)
+    messages = wire_of(codec).compress(x)
     assert len(messages) == 2
     assert all(len(m) == OVERHEAD_BYTES + math.ceil(8 * 8 * bits / 8) for m in messages)
 
 
 def test_paper_setting_message_is_36864_payload_bytes() -> None:
     codec = ReVQomCodec(channels=256, reduction=16, codebook_size=64, num_stages=3).eval()
-    (message,) = codec.compress(torch.randn(1, 256, 128, 128))
+    (message,) = wire_of(codec).compress(torch.randn(1, 256, 128, 128))
     assert len(message) == 128 * 128 * 18 // 8 + OVERHEAD_BYTES == 36864 + OVERHEAD_BYTES
 
 
@@ -70,8 +71,8 @@ def test_round_trip_equals_in_graph_decoder_output_exactly() -> None:
     codec, x = trained_codec(codebook_size=64, num_stages=3)
     with torch.no_grad():
         in_graph = codec(x)
-    messages = codec.compress(x)
-    restored = codec.decompress(messages)
+    messages = wire_of(codec).compress(x)
+    restored = wire_of(codec).decompress(messages)
     assert torch.equal(restored, in_graph.features)
     assert torch.equal(codec.encode(x), in_graph.indices)
     assert np.array_equal(decode_message(messages[1]).indices, in_graph.indices[1].numpy())
@@ -184,11 +185,11 @@ def test_ortho_loss_is_zero_for_orthonormal_rows() -> None:
 def test_mismatched_codebooks_are_refused() -> None:
     sender, x = trained_codec()
     receiver, _ = trained_codec()
-    messages = sender.compress(x)
+    messages = wire_of(sender).compress(x)
     with pytest.raises(CodebookMismatchError) as info:
-        receiver.decompress(messages)
-    assert info.value.received == sender.fingerprint().hex()
-    assert info.value.expected == receiver.fingerprint().hex()
+        wire_of(receiver).decompress(messages)
+    assert info.value.received == wire_of(sender).fingerprint().hex()
+    assert info.value.expected == wire_of(receiver).fingerprint().hex()
     assert isinstance(info.value, MessageError)
 
 
@@ -196,14 +197,14 @@ def test_messages_with_other_settings_or_sizes_are_refused() -> None:
     codec, x = trained_codec(codebook_size=64)
     other, _ = trained_codec(codebook_size=16)
     with pytest.raises(InconsistentMessageError, match="K, n_q, dim"):
-        codec.decompress(other.compress(x))
-    small = codec.compress(torch.randn(1, 32, 4, 4))
+        wire_of(codec).decompress(wire_of(other).compress(x))
+    small = wire_of(codec).compress(torch.randn(1, 32, 4, 4))
     with pytest.raises(InconsistentMessageError, match="different H x W"):
-        codec.decompress(codec.compress(x)[:1] + small)
+        wire_of(codec).decompress(wire_of(codec).compress(x)[:1] + small)
     with pytest.raises(MessageError, match="no messages"):
-        codec.decompress([])
+        wire_of(codec).decompress([])
     with pytest.raises(MessageError):
-        codec.decompress([b"garbage"])
+        wire_of(codec).decompress([b"garbage"])
 
 
 def test_wrong_feature_shape_is_a_clear_error() -> None:
@@ -211,7 +212,7 @@ def test_wrong_feature_shape_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match=r"\[N, 32, H, W\]"):
         codec(torch.randn(2, 16, 4, 4))
     with pytest.raises(ValueError, match=r"\[N, 32, H, W\]"):
-        codec.compress(torch.randn(32, 4, 4))
+        wire_of(codec).compress(torch.randn(32, 4, 4))
 
 
 @pytest.mark.parametrize(
@@ -227,8 +228,8 @@ def test_invalid_codec_settings(kwargs: dict, match: str) -> None:
 def test_codebook_export_import_round_trip(tmp_path) -> None:
     sender, x = trained_codec()
     path = tmp_path / "codebooks.safetensors"
-    fingerprint = sender.export_codebooks(str(path), {"model": "test"})
-    assert fingerprint == sender.fingerprint()
+    fingerprint = wire_of(sender).export_codebooks(str(path), {"model": "test"})
+    assert fingerprint == wire_of(sender).fingerprint()
     loaded = load_codebooks(path)
     assert loaded.metadata["model"] == "test" and loaded.fingerprint == fingerprint
     receiver = ReVQomCodec(channels=32, reduction=4)
@@ -236,9 +237,9 @@ def test_codebook_export_import_round_trip(tmp_path) -> None:
     with torch.no_grad():
         receiver.quantizer.codebooks.add_(1.0)  # out of sync
     with pytest.raises(CodebookMismatchError):
-        receiver.decompress(sender.compress(x))
-    assert receiver.import_codebooks(str(path)) == fingerprint
-    assert torch.equal(receiver.decompress(sender.compress(x)), sender.decompress(sender.compress(x)))
+        wire_of(receiver).decompress(wire_of(sender).compress(x))
+    assert wire_of(receiver).import_codebooks(str(path)) == fingerprint
+    assert torch.equal(wire_of(receiver).decompress(wire_of(sender).compress(x)), wire_of(sender).decompress(wire_of(sender).compress(x)))
 
 
 def test_codebook_file_errors(tmp_path) -> None:
@@ -248,7 +249,7 @@ def test_codebook_file_errors(tmp_path) -> None:
     bad = tmp_path / "tampered.safetensors"
     codebooks = codec.quantizer.codebooks.numpy().copy()
     save_file({"codebooks": codebooks + 1}, str(bad), metadata={
-        "format": "revqom-codebooks", "format_version": "1", "fingerprint": codec.fingerprint().hex()})
+        "format": "revqom-codebooks", "format_version": "1", "fingerprint": wire_of(codec).fingerprint().hex()})
     with pytest.raises(CodebookMismatchError):
         load_codebooks(bad)
     junk = tmp_path / "junk.safetensors"
@@ -263,9 +264,9 @@ def test_codebook_file_errors(tmp_path) -> None:
         load_codebooks(other)
     wrong_shape = ReVQomCodec(channels=32, reduction=4, codebook_size=16)
     good = tmp_path / "good.safetensors"
-    codec.export_codebooks(str(good))
+    wire_of(codec).export_codebooks(str(good))
     with pytest.raises(ValueError, match="do not fit"):
-        wrong_shape.import_codebooks(str(good))
+        wire_of(wrong_shape).import_codebooks(str(good))
 
 
 def test_diagnostics() -> None:

@@ -14,7 +14,8 @@ import torch
 pytest.importorskip("opencood")
 pytest.importorskip("open3d")
 
-from revqom_plugin.opencood.compat import apply_compat_shims, create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims
+from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 
 apply_compat_shims()
 
@@ -24,7 +25,8 @@ from revqom_plugin.opencood.builder import build_model  # noqa: E402
 from revqom_plugin.opencood.datasets import build_dataset, resolve_dataset  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 
-from dair_fixture import tiny_dair_hypes, write_tiny_dair, write_pcd  # noqa: E402
+from revqom_plugin.formats.dair import write_pcd  # noqa: E402
+from support.dair import tiny_dair_hypes, write_tiny_dair  # noqa: E402
 
 FRAMES = 3
 MARGIN = 0.1  # metres added to every box size; the points carry ~1 cm noise
@@ -284,7 +286,7 @@ def test_pcd_reader(tmp_path: Path) -> None:
     points = np.array([[1.0, 2.0, 3.0, 128.0], [np.nan, 0.0, 0.0, 5.0], [-4.0, 5.5, -1.0, 255.0]])
     for binary in (True, False):
         path = tmp_path / f"p{binary}.pcd"
-        write_pcd(path, points, binary=binary)
+        write_pcd(path, points, ascii_data=not binary)
         read = read_dair_pcd(path)
         assert read.dtype == np.float32 and read.shape == (2, 4)  # the NaN row is dropped
         np.testing.assert_allclose(read, points[[0, 2]] * [1, 1, 1, 1 / 256], rtol=1e-5)

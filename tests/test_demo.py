@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood import demo  # noqa: E402
+from revqom_plugin.experiments import demo  # noqa: E402
 
 
 def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, dict]) -> None:

@@ -24,8 +24,9 @@ from revqom_plugin.bitstream import (
     quantize_probabilities,
     save_codebooks,
 )
-from revqom_plugin.bitstream.synthetic import blob_map, iid_map
+from revqom_plugin.deploy.synthetic_codes import blob_map, iid_map
 from revqom_plugin.codec import ReVQomCodec
+from support.wires import wire_of
 
 K, NQ, DIM = 64, 3, 16
 
@@ -309,23 +310,23 @@ def test_codec_entropy_coded_messages_decode_to_the_same_features(tmp_path) -> N
     codec.train()
     codec(x)
     codec.eval()
-    plain_fingerprint = codec.fingerprint()
-    reference = codec.decompress(codec.compress(x))
-    tables = codec.fit_entropy_tables(codec.encode(x), context=True)
-    assert tables.has_context and codec.fingerprint() != plain_fingerprint
+    plain_fingerprint = wire_of(codec).fingerprint()
+    reference = wire_of(codec).decompress(wire_of(codec).compress(x))
+    tables = wire_of(codec).fit_entropy_tables(codec.encode(x), context=True)
+    assert tables.has_context and wire_of(codec).fingerprint() != plain_fingerprint
     for coding in ("fixed", "entropy", "context", "auto"):
-        messages = codec.compress(x, coding=coding, frame_id=5)
+        messages = wire_of(codec).compress(x, coding=coding, frame_id=5)
         assert all(m[4] == 2 for m in messages)
-        assert torch.equal(codec.decompress(messages), reference)
-    assert torch.equal(codec.decompress(codec.compress(x)), reference)  # v1 still, with the new fingerprint
+        assert torch.equal(wire_of(codec).decompress(messages), reference)
+    assert torch.equal(wire_of(codec).decompress(wire_of(codec).compress(x)), reference)  # v1 still, with the new fingerprint
     path = tmp_path / "codec.safetensors"
-    fingerprint = codec.export_codebooks(str(path))
+    fingerprint = wire_of(codec).export_codebooks(str(path))
     receiver = ReVQomCodec(channels=32, reduction=4, codebook_size=16, num_stages=2)
     receiver.load_state_dict(codec.state_dict())  # state dicts carry no tables
     with pytest.raises(CodebookMismatchError):
-        receiver.decompress(codec.compress(x, coding="entropy"))
-    assert receiver.import_codebooks(str(path)) == fingerprint
-    assert receiver.entropy_tables.equals(tables)
-    assert torch.equal(receiver.decompress(codec.compress(x, coding="context")), reference)
-    codec.fit_entropy_tables(codec.quantizer.ema_counts)  # usage counts work too
-    assert not codec.entropy_tables.has_context
+        wire_of(receiver).decompress(wire_of(codec).compress(x, coding="entropy"))
+    assert wire_of(receiver).import_codebooks(str(path)) == fingerprint
+    assert wire_of(receiver).entropy_tables.equals(tables)
+    assert torch.equal(wire_of(receiver).decompress(wire_of(codec).compress(x, coding="context")), reference)
+    wire_of(codec).fit_entropy_tables(codec.quantizer.ema_counts)  # usage counts work too
+    assert not wire_of(codec).entropy_tables.has_context

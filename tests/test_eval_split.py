@@ -10,7 +10,7 @@ import torch
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.compat import apply_compat_shims
+from revqom_plugin.opencood.shims import apply_compat_shims
 from revqom_plugin.opencood.metrics import (
     COLLAB_ONLY,
     EGO_VISIBLE,
@@ -119,9 +119,9 @@ def sim_root(tmp_path_factory: pytest.TempPathFactory):
 def test_gt_boxes_map_to_vehicle_ids_and_ego_hits(sim_root) -> None:
     import yaml
     from opencood.data_utils.datasets import build_dataset
-    from opv2v_fixture import tiny_hypes
+    from support.opv2v import tiny_hypes
 
-    from revqom_plugin.opencood.visibility import (
+    from revqom_plugin.opencood.frames import (
         frame_visibility_labels,
         frame_yamls,
         gt_boxes_with_ids,
@@ -152,9 +152,9 @@ def test_gt_boxes_map_to_vehicle_ids_and_ego_hits(sim_root) -> None:
 
 def test_no_hit_counts_means_no_split(tmp_path) -> None:
     from opencood.data_utils.datasets import build_dataset
-    from opv2v_fixture import tiny_hypes, write_tiny_opv2v
+    from support.opv2v import tiny_hypes, write_tiny_opv2v
 
-    from revqom_plugin.opencood.visibility import frame_visibility_labels
+    from revqom_plugin.opencood.frames import frame_visibility_labels
 
     apply_compat_shims()
     write_tiny_opv2v(tmp_path, "validate", scenarios=1, frames=1, cavs=2, seed=4)
@@ -168,7 +168,7 @@ def test_no_hit_counts_means_no_split(tmp_path) -> None:
 def test_evaluate_writes_split_keys(sim_root, tmp_path) -> None:
     import json
 
-    from opv2v_fixture import tiny_hypes
+    from support.opv2v import tiny_hypes
 
     from revqom_plugin.opencood import inference, train
     from revqom_plugin.opencood.hypes import save_hypes

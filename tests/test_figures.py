@@ -12,24 +12,24 @@ import torch
 pytest.importorskip("opencood")
 pytest.importorskip("matplotlib")
 
-from revqom_plugin.opencood.compat import apply_compat_shims
-from revqom_plugin.opencood.figures import (
+from revqom_plugin.experiments.figures import write_demo_figures  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
+from revqom_plugin.plots import (  # noqa: E402
     bev_detection_figure,
     code_colormap,
-    code_usage,
+    code_share_percent,
     codebook_assignment_figure,
-    write_demo_figures,
 )
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def test_code_usage_matches_a_hand_count() -> None:
+def test_code_share_percent_matches_a_hand_count() -> None:
     codes = np.array([[0, 0, 1], [3, 0, 1]])  # 3 x code 0, 2 x code 1, 1 x code 3 of 6 pixels
-    np.testing.assert_allclose(code_usage(codes, 4), [50.0, 100 / 3, 0.0, 100 / 6])
-    np.testing.assert_allclose(code_usage(torch.tensor(codes), 5).sum(), 100.0)
+    np.testing.assert_allclose(code_share_percent(codes, 4), [50.0, 100 / 3, 0.0, 100 / 6])
+    np.testing.assert_allclose(code_share_percent(torch.tensor(codes), 5).sum(), 100.0)
     with pytest.raises(ValueError, match="outside"):
-        code_usage(codes, 3)
+        code_share_percent(codes, 3)
 
 
 def test_colormap_is_discrete_with_light_blue_code_zero() -> None:
@@ -54,16 +54,16 @@ def test_building_blocks_write_pngs(tmp_path: Path) -> None:
     boxes = torch.tensor([[5.0, 0.0, 0.0, 1.5, 2.0, 4.0, 0.3], [-8.0, 6.0, 0.0, 1.5, 2.0, 4.0, 0.0]])
     gt = boxes_to_corners_3d(boxes, order="hwl")
     points = rng.uniform(-20, 20, (2000, 4))
-    path = bev_detection_figure(points, gt, gt[:1] + 0.3, tmp_path / "bev.png", "test",
+    path = bev_detection_figure(points, gt.numpy(), gt[:1].numpy() + 0.3, tmp_path / "bev.png", "test",
                                 lidar_range=(-25.6, -25.6, 25.6, 25.6))
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
-    assert bev_detection_figure(points, gt, None, tmp_path / "bev_none.png").stat().st_size > 5000
+    assert bev_detection_figure(points, gt.numpy(), None, tmp_path / "bev_none.png").stat().st_size > 5000
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     pytest.importorskip("open3d")
-    from opv2v_fixture import tiny_hypes
+    from support.opv2v import tiny_hypes
 
     from revqom_plugin.opencood import train
     from revqom_plugin.opencood.hypes import save_hypes
@@ -99,12 +99,21 @@ def test_write_demo_figures(trained: tuple[Path, Path], tmp_path: Path, capsys: 
 
 
 def test_rsu_row_and_stage_one_indices(trained: tuple[Path, Path]) -> None:
-    from revqom_plugin.opencood.figures import _load_model, _pick_frame
+    from revqom_plugin.opencood.builder import build_model
+    from revqom_plugin.opencood.checkpoint import load_strict
+    from revqom_plugin.opencood.datasets import build_dataset
+    from revqom_plugin.opencood.frames import frame_with_rsu
+    from revqom_plugin.opencood.hypes import load_hypes
     from revqom_plugin.opencood.slots import codec_slots
 
     model_dir, root = trained
-    _, model, dataset = _load_model(model_dir, root / "test", torch.device("cpu"))
-    idx, agents = _pick_frame(dataset)
+    hypes = load_hypes(model_dir / "config.yaml")
+    hypes["validate_dir"] = str(root / "test")
+    model = build_model(hypes)
+    load_strict(model, str(model_dir))
+    model.eval()
+    dataset = build_dataset(hypes, visualize=False, train=False)
+    idx, agents = frame_with_rsu(dataset)
     assert [a["folder"] for a in agents] == ["1000", "1001", "1002", "9000"]
     assert [a["rsu"] for a in agents] == [False, False, False, True] and agents[-1]["row"] == 3
     batch = dataset.collate_batch_test([dataset[idx]])

@@ -56,7 +56,7 @@ def test_forwarding_pickling_and_bad_seed() -> None:
 def test_opencood_evaluation_frames_repeat(tmp_path: Path) -> None:
     pytest.importorskip("opencood")
     pytest.importorskip("open3d")
-    from opv2v_fixture import tiny_hypes, write_tiny_opv2v
+    from support.opv2v import tiny_hypes, write_tiny_opv2v
 
     from revqom_plugin.opencood.datasets import build_dataset
 

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from safetensors.numpy import save as save_safetensors
 
-from byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
+from support.byte_mutations import COMMON_KINDS, apply_common_mutation, refix_crc
 
 from revqom_plugin.bitstream import (
     HEADER_BYTES_V2,
@@ -36,7 +36,7 @@ from revqom_plugin.bitstream import (
     fit_tables,
     load_codebooks_bytes,
 )
-from revqom_plugin.bitstream.synthetic import blob_map
+from revqom_plugin.deploy.synthetic_codes import blob_map
 
 FUZZ_MAX_SYMBOLS = 1 << 14  # keeps each case fast; the default limit has its own test
 

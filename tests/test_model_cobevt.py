@@ -13,7 +13,8 @@ import torch
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.compat import apply_compat_shims, create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims
+from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 
 apply_compat_shims()
 
@@ -22,7 +23,7 @@ from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.models import resolve_model  # noqa: E402
 from revqom_plugin.opencood.models import point_pillar_cobevt as cobevt_module  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.swap_fusion_modules import (  # noqa: E402
+from revqom_plugin.fusion.swap_fusion_modules import (  # noqa: E402
     SwapFusionEncoder,
     _from_groups,
     _to_groups,
@@ -30,7 +31,8 @@ from revqom_plugin.opencood.models.fuse_modules.swap_fusion_modules import (  # 
 from revqom_plugin.opencood.models.point_pillar_cobevt import PointPillarCoBEVT  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_hypes  # noqa: E402
+from support.batches import first_batch, synthetic_pillars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 AGENTS = 4
@@ -167,18 +169,9 @@ def small_args(**over) -> dict:
     return args
 
 
-def synthetic_batch(record_len: list[int], pillars: int = 60, points: int = 8) -> dict:
-    g = torch.Generator().manual_seed(sum(record_len))
-    coords, feats, nums = [], [], []
-    for agent in range(sum(record_len)):
-        cells = torch.randperm(32 * 32, generator=g)[:pillars]
-        coords.append(torch.stack([torch.full_like(cells, agent), torch.zeros_like(cells), cells // 32, cells % 32], 1))
-        feats.append(torch.rand(pillars, points, 4, generator=g) * torch.tensor([25.6, 25.6, 4.0, 1.0])
-                     - torch.tensor([12.8, 12.8, 3.0, 0.0]))
-        nums.append(torch.randint(1, points + 1, (pillars,), generator=g))
-    return {"processed_lidar": {"voxel_features": torch.cat(feats), "voxel_coords": torch.cat(coords).int(),
-                                "voxel_num_points": torch.cat(nums)},
-            "record_len": torch.tensor(record_len)}
+def synthetic_batch(record_len: list[int]) -> dict:
+    """Random pillars on the 32 x 32 grid of :func:`small_args`."""
+    return synthetic_pillars(record_len, grid=32, pillars=60, points=8, voxel=0.8, seed=sum(record_len))
 
 
 @pytest.mark.parametrize("record_len", [[1], [2, AGENTS], [3, 1]])
@@ -210,16 +203,9 @@ def test_model_compression_slot_backbone_fix_and_errors() -> None:
 # ---------------------------------------------------------------- through OpenCOOD, on the tiny fixture
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("opv2v_cobevt")
-    write_tiny_opv2v(root, "train", scenarios=1, frames=1, cavs=2, seed=3)
-    return root
-
-
-def cobevt_hypes(root: Path, revqom: bool = False) -> dict:
+def cobevt_hypes(opv2v_root: Path, revqom: bool = False) -> dict:
     """tiny_hypes('point_pillar_fcooper') turned into main's CoBEVT layout (32 x 32 fused map)."""
-    hypes = tiny_hypes("point_pillar_fcooper", root)
+    hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)
     hypes["name"] = "point_pillar_cobevt_tiny"
     hypes["model"]["core_method"] = "point_pillar_cobevt"
     args = hypes["model"]["args"]
@@ -233,24 +219,14 @@ def cobevt_hypes(root: Path, revqom: bool = False) -> dict:
     return hypes
 
 
-def first_batch(hypes: dict) -> dict:
-    from opencood.data_utils.datasets import build_dataset
-
-    np.random.seed(0)
-    dataset = build_dataset(hypes, visualize=False, train=True)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
-                                         collate_fn=dataset.collate_batch_train)
-    return next(iter(loader))["ego"]
-
-
-def test_resolver_provides_the_model_and_it_trains(root: Path) -> None:
-    hypes = cobevt_hypes(root)
+def test_resolver_provides_the_model_and_it_trains(opv2v_root: Path) -> None:
+    hypes = cobevt_hypes(opv2v_root)
     model = build_model(hypes)
     assert type(model).__name__ == "PointPillarCoBEVT"
     if resolve_model("point_pillar_cobevt") == "revqom_plugin":  # opencoodx: ours
         assert sys.modules["opencood.models.point_pillar_cobevt"] is cobevt_module
         assert isinstance(model, PointPillarCoBEVT)
-    batch = first_batch(hypes)
+    batch = first_batch(hypes)["ego"]
     assert batch["record_len"].tolist() == [2]
     model.train()
     out = model(batch)
@@ -262,13 +238,13 @@ def test_resolver_provides_the_model_and_it_trains(root: Path) -> None:
     assert float(model.fusion_net.layers[0].window_attention.fn.to_qkv.weight.grad.abs().sum()) > 0
 
 
-def test_revqom_in_the_naive_compressor_slot(root: Path) -> None:
-    hypes = cobevt_hypes(root, revqom=True)
+def test_revqom_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
+    hypes = cobevt_hypes(opv2v_root, revqom=True)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert model.naive_compressor is slot and model.compression is True
     assert slot.codec.channels == 256
-    batch = first_batch(hypes)
+    batch = first_batch(hypes)["ego"]
     model.train()
     out = model(batch)
     assert {"psm", "rm", "revqom_losses"} <= set(out)
@@ -282,11 +258,11 @@ def test_revqom_in_the_naive_compressor_slot(root: Path) -> None:
     model.eval()
     with torch.no_grad():
         out = model(batch)
-    assert out["psm"].shape == (1, 2, 32, 32) and slot.last.message_bytes is not None
+    assert out["psm"].shape == (1, 2, 32, 32) and slot.last.sent_bytes is not None
 
 
-def test_revqom_backbone_fix_trains_only_the_fusion(root: Path) -> None:
-    hypes = cobevt_hypes(root, revqom=True)
+def test_revqom_backbone_fix_trains_only_the_fusion(opv2v_root: Path) -> None:
+    hypes = cobevt_hypes(opv2v_root, revqom=True)
     hypes["model"]["args"]["backbone_fix"] = True
     model = build_model(hypes)
     trainable = {name.split(".")[0] for name, p in model.named_parameters() if p.requires_grad}

@@ -12,19 +12,19 @@ import torch
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 
 apply_compat_shims()
 
 from revqom_plugin.opencood.builder import build_model  # noqa: E402
-from revqom_plugin.opencood.compat import create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.models import resolve_model  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.hmsa import HGTCavAttention  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.mswin import PyramidWindowAttention  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.split_attn import SplitAttn  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.v2xvit_basic import (  # noqa: E402
+from revqom_plugin.fusion.hmsa import HGTCavAttention  # noqa: E402
+from revqom_plugin.fusion.mswin import PyramidWindowAttention  # noqa: E402
+from revqom_plugin.fusion.split_attn import SplitAttn  # noqa: E402
+from revqom_plugin.fusion.v2xvit_basic import (  # noqa: E402
     STTF,
     RelTemporalEncoding,
     V2XTransformer,
@@ -36,7 +36,8 @@ from revqom_plugin.opencood.models.point_pillar_transformer import (  # noqa: E4
 )
 from revqom_plugin.opencood.slots import codec_slots  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_hypes  # noqa: E402
+from support.batches import first_batch, synthetic_pillars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 VOXEL = [0.4, 0.4, 4.0]
@@ -78,21 +79,9 @@ def model_args(max_cav: int = 3, dim: int = 16, compression: float = 0) -> dict:
     }
 
 
-def synthetic_batch(record_len: list[int], pillars: int = 40, points: int = 4, seed: int = 0) -> dict:
-    """OpenCOOD-style ``processed_lidar`` for the 32 x 32 grid of :func:`model_args`."""
-    g = torch.Generator().manual_seed(seed)
-    feats, coords, nums = [], [], []
-    for agent in range(sum(record_len)):
-        cells = torch.randperm(32 * 32, generator=g)[:pillars]
-        ys, xs = cells // 32, cells % 32
-        coords.append(torch.stack([torch.full_like(ys, agent), torch.zeros_like(ys), ys, xs], 1))
-        xyz = torch.stack([xs.float() * 0.4 - 6.4, ys.float() * 0.4 - 6.4, torch.zeros(pillars)], 1)
-        pts = xyz[:, None, :] + torch.rand(pillars, points, 3, generator=g) * torch.tensor([0.4, 0.4, 2.0])
-        feats.append(torch.cat([pts, torch.rand(pillars, points, 1, generator=g)], 2))
-        nums.append(torch.randint(1, points + 1, (pillars,), generator=g))
-    return {"processed_lidar": {"voxel_features": torch.cat(feats), "voxel_coords": torch.cat(coords).int(),
-                                "voxel_num_points": torch.cat(nums)},
-            "record_len": torch.tensor(record_len)}
+def synthetic_batch(record_len: list[int], seed: int = 0) -> dict:
+    """Random pillars on the 32 x 32 grid of :func:`model_args`."""
+    return synthetic_pillars(record_len, grid=32, pillars=40, points=4, seed=seed)
 
 
 def fusion_inputs(b: int = 2, l: int = 4, h: int = 8, w: int = 8, dim: int = 16) -> tuple:
@@ -309,16 +298,9 @@ def test_compression_number_and_backbone_fix() -> None:
 # --------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("opv2v")
-    write_tiny_opv2v(root, "train", scenarios=1, frames=1, cavs=2, seed=3)
-    return root
-
-
-def v2xvit_hypes(root: Path, **revqom) -> dict:
+def v2xvit_hypes(opv2v_root: Path, **revqom) -> dict:
     """tiny_hypes('point_pillar_fcooper') turned into OpenCOOD main's V2X-ViT layout (small)."""
-    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", root))
+    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", opv2v_root))
     hypes["name"] = "point_pillar_transformer_tiny"
     hypes["fusion"]["args"]["cur_ego_pose_flag"] = False
     hypes["postprocess"]["anchor_args"]["feature_stride"] = 4  # 128 pillars -> 32 x 32 features
@@ -334,20 +316,10 @@ def v2xvit_hypes(root: Path, **revqom) -> dict:
     return hypes
 
 
-def first_batch(hypes: dict) -> dict:
-    from opencood.data_utils.datasets import build_dataset
-
-    np.random.seed(0)
-    dataset = build_dataset(hypes, visualize=False, train=True)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
-                                         collate_fn=dataset.collate_batch_train)
-    return next(iter(loader))
-
-
-def test_main_format_hypes_build_through_the_builder(root: Path) -> None:
+def test_main_format_hypes_build_through_the_builder(opv2v_root: Path) -> None:
     import opencood.models
 
-    hypes = v2xvit_hypes(root)
+    hypes = v2xvit_hypes(opv2v_root)
     model = build_model(hypes)
     assert resolve_model("point_pillar_transformer") == "revqom_plugin"
     assert isinstance(model, PointPillarTransformer)
@@ -355,8 +327,8 @@ def test_main_format_hypes_build_through_the_builder(root: Path) -> None:
     assert model.compression is False and not codec_slots(model)
 
 
-def test_revqom_codec_in_the_naive_compressor_slot(root: Path) -> None:
-    hypes = v2xvit_hypes(root, codebook_size=16, num_stages=2, channel_reduction_ratio=8)
+def test_revqom_codec_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
+    hypes = v2xvit_hypes(opv2v_root, codebook_size=16, num_stages=2, channel_reduction_ratio=8)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert model.naive_compressor is slot and model.compression is True
@@ -382,7 +354,7 @@ def test_revqom_codec_in_the_naive_compressor_slot(root: Path) -> None:
     model.eval()
     with torch.no_grad():
         model(batch)
-    assert slot.last.message_bytes is not None and len(slot.last.message_bytes) == 2
+    assert slot.last.sent_bytes is not None and list(slot.last.sent_bytes) == [1]  # the collaborator sends
 
 
 @pytest.mark.parametrize("name", ["point_pillar_transformer", "point_pillar_transformer_revqom"])

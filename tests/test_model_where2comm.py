@@ -16,7 +16,8 @@ import torch
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.compat import apply_compat_shims, create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims
+from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 
 apply_compat_shims()
 
@@ -24,7 +25,7 @@ from revqom_plugin.opencood.builder import build_model  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.models import resolve_model  # noqa: E402
-from revqom_plugin.opencood.models.fuse_modules.where2comm_attn import (  # noqa: E402
+from revqom_plugin.fusion.where2comm_attn import (  # noqa: E402
     AttentionFusion,
     Communication,
     Where2comm,
@@ -33,7 +34,8 @@ from revqom_plugin.opencood.models.fuse_modules.where2comm_attn import (  # noqa
 from revqom_plugin.opencood.models.point_pillar_where2comm import PointPillarWhere2comm  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
-from opv2v_fixture import tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_where2comm_hypes  # noqa: E402
+from support.batches import first_batch, synthetic_pillars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 GRID = 32  # pillars per side of the synthetic inputs
@@ -63,27 +65,9 @@ def small_args(multi_scale: bool = False, max_cav: int = 3, **fusion) -> dict:
     }
 
 
-def synthetic_batch(record_len: list[int], max_cav: int = 3, pillars: int = 60, seed: int = 0) -> dict:
+def synthetic_batch(record_len: list[int], max_cav: int = 3, seed: int = 0) -> dict:
     """OpenCOOD's ``batch['ego']`` keys with random pillars for every agent."""
-    gen = torch.Generator().manual_seed(seed)
-    n = sum(record_len)
-    feats, coords, counts = [], [], []
-    for agent in range(n):
-        cells = torch.randperm(GRID * GRID, generator=gen)[:pillars]
-        y, x = cells // GRID, cells % GRID
-        coords.append(torch.stack([torch.full_like(x, agent), torch.zeros_like(x), y, x], 1))
-        num = torch.randint(1, 9, (pillars,), generator=gen)
-        pts = torch.rand(pillars, 8, 4, generator=gen)
-        pts[..., 0] = (x[:, None] + pts[..., 0]) * 0.4 - GRID * 0.2
-        pts[..., 1] = (y[:, None] + pts[..., 1]) * 0.4 - GRID * 0.2
-        pts[..., 2] = pts[..., 2] * 2.0 - 2.0
-        pts[torch.arange(8)[None, :].expand(pillars, 8) >= num[:, None]] = 0.0
-        feats.append(pts)
-        counts.append(num)
-    eye = torch.eye(4).expand(len(record_len), max_cav, max_cav, 4, 4).clone()
-    return {"processed_lidar": {"voxel_features": torch.cat(feats), "voxel_coords": torch.cat(coords).int(),
-                                "voxel_num_points": torch.cat(counts).int()},
-            "record_len": torch.tensor(record_len), "pairwise_t_matrix": eye}
+    return synthetic_pillars(record_len, grid=GRID, pillars=60, points=8, seed=seed, max_cav=max_cav)
 
 
 def egos(record_len: list[int]) -> list[int]:
@@ -303,29 +287,12 @@ def test_resolver_registers_ours_under_opencood() -> None:
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("opv2v_w2c")
-    write_tiny_opv2v(root, "train", scenarios=1, frames=1, cavs=2, seed=1)
-    return root
+def batch(opv2v_root: Path) -> dict:
+    return first_batch(tiny_where2comm_hypes(opv2v_root, multi_scale=False, revqom=False))
 
 
-def first_batch(hypes: dict) -> dict:
-    from opencood.data_utils.datasets import build_dataset
-
-    np.random.seed(0)
-    dataset = build_dataset(hypes, visualize=False, train=True)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
-                                         collate_fn=dataset.collate_batch_train)
-    return next(iter(loader))
-
-
-@pytest.fixture(scope="module")
-def batch(root: Path) -> dict:
-    return first_batch(tiny_where2comm_hypes(root, multi_scale=False, revqom=False))
-
-
-def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(root: Path, batch: dict) -> None:
-    hypes = tiny_where2comm_hypes(root, multi_scale=False, revqom=True)
+def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(opv2v_root: Path, batch: dict) -> None:
+    hypes = tiny_where2comm_hypes(opv2v_root, multi_scale=False, revqom=True)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert isinstance(model.naive_compressor, CodecSlot) and model.naive_compressor is slot and model.compression
@@ -348,12 +315,12 @@ def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(root: Pa
     model.eval()
     with torch.no_grad():
         out = model(ego)
-    assert 0.0 <= float(out["com"]) <= 1.0 and slot.last.message_bytes is not None
-    assert len(slot.last.message_bytes) == agents
+    assert 0.0 <= float(out["com"]) <= 1.0 and slot.last.sent_bytes is not None
+    assert list(slot.last.sent_bytes) == list(range(1, agents))  # every collaborator sends
 
 
-def test_multi_scale_forward_loss_backward_on_opencood_batches(root: Path, batch: dict) -> None:
-    hypes = tiny_where2comm_hypes(root, multi_scale=True, revqom=False)
+def test_multi_scale_forward_loss_backward_on_opencood_batches(opv2v_root: Path, batch: dict) -> None:
+    hypes = tiny_where2comm_hypes(opv2v_root, multi_scale=True, revqom=False)
     model = build_model(hypes).train()
     out = model(batch["ego"])
     assert out["psm"].shape[-2:] == batch["ego"]["label_dict"]["pos_equal_one"].shape[1:3]

@@ -18,13 +18,15 @@ from revqom_plugin.opencood.checkpoint import (  # noqa: E402
     is_codec_key,
     load_strict,
 )
-from revqom_plugin.opencood.compat import apply_compat_shims, create_opencood_loss  # noqa: E402
-from revqom_plugin.opencood.config import RevqomConfigError  # noqa: E402
-from revqom_plugin.opencood.hypes import load_hypes, to_plain  # noqa: E402
+from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
+from revqom_plugin.opencood.config import ReVQomConfigError, revqom_settings  # noqa: E402
+from revqom_plugin.formats.yaml_files import to_plain  # noqa: E402
+from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.slots import RawProbeSlot, codec_slots, measuring_slots  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_hypes  # noqa: E402
+from support.batches import first_batch  # noqa: E402
 
 MODELS = ["point_pillar_intermediate", "point_pillar_fcooper", "point_pillar_v2vnet"]
 REPO = Path(__file__).resolve().parents[1]
@@ -37,28 +39,9 @@ def with_revqom(hypes: dict, **block) -> dict:
     return hypes
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    apply_compat_shims()
-    root = tmp_path_factory.mktemp("opv2v")
-    write_tiny_opv2v(root, "train", scenarios=1, frames=2, cavs=2, seed=1)
-    write_tiny_opv2v(root, "validate", scenarios=1, frames=1, cavs=2, seed=2)
-    return root
-
-
-def first_batch(hypes: dict, train: bool = True) -> dict:
-    from opencood.data_utils.datasets import build_dataset
-
-    np.random.seed(0)
-    dataset = build_dataset(hypes, visualize=False, train=train)
-    collate = dataset.collate_batch_train if train else dataset.collate_batch_test
-    loader = torch.utils.data.DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0, collate_fn=collate)
-    return next(iter(loader))
-
-
 @pytest.mark.parametrize("core_method", MODELS)
-def test_codec_in_place_forward_loss_backward(root: Path, core_method: str) -> None:
-    hypes = with_revqom(tiny_hypes(core_method, root))
+def test_codec_in_place_forward_loss_backward(opv2v_root: Path, core_method: str) -> None:
+    hypes = with_revqom(tiny_hypes(core_method, opv2v_root))
     original = copy.deepcopy(hypes)
     model = build_model(hypes)
     assert to_plain(hypes) == to_plain(original), "build_model must not modify the hypes"
@@ -93,15 +76,15 @@ def test_codec_in_place_forward_loss_backward(root: Path, core_method: str) -> N
     for slot in slots:
         record = slot.last
         payload = (2 * record.height * record.width * 4 + 7) // 8
-        assert record.message_bytes == [38 + payload] * agents
+        assert record.num_agents == agents and record.sent_bytes == {1: 38 + payload}  # one frame: row 0 the ego
 
 
-def test_attentive_fusion_codecs_match_each_scale(root: Path) -> None:
-    model = build_model(with_revqom(tiny_hypes("point_pillar_intermediate", root), channel_reduction_ratio=8))
+def test_attentive_fusion_codecs_match_each_scale(opv2v_root: Path) -> None:
+    model = build_model(with_revqom(tiny_hypes("point_pillar_intermediate", opv2v_root), channel_reduction_ratio=8))
     slots = codec_slots(model)
     assert [s.codec.channels for s in slots] == [64, 128, 256]
     assert [s.codec.reduced_channels for s in slots] == [8, 16, 32]
-    batch = first_batch(tiny_hypes("point_pillar_intermediate", root))
+    batch = first_batch(tiny_hypes("point_pillar_intermediate", opv2v_root))
     model.eval()
     with torch.no_grad():
         model(batch["ego"])
@@ -109,8 +92,8 @@ def test_attentive_fusion_codecs_match_each_scale(root: Path) -> None:
     assert sizes[0][0] == 2 * sizes[1][0] == 4 * sizes[2][0]
 
 
-def test_stock_model_keys_are_kept(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", root))
+def test_stock_model_keys_are_kept(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", opv2v_root))
     baseline = build_model(stock_hypes(hypes))
     model = build_model(hypes)
     base_keys = set(baseline.state_dict())
@@ -119,8 +102,8 @@ def test_stock_model_keys_are_kept(root: Path) -> None:
     assert new_keys and all(is_codec_key(k) for k in new_keys)
 
 
-def test_backbone_fix_freezes_the_codec(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", root))
+def test_backbone_fix_freezes_the_codec(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", opv2v_root))
     hypes["model"]["args"]["backbone_fix"] = True
     model = build_model(hypes)
     (slot,) = codec_slots(model)
@@ -132,29 +115,29 @@ def test_backbone_fix_freezes_the_codec(root: Path) -> None:
     assert torch.equal(before, slot.codec.quantizer.codebooks)
 
 
-def test_resolved_config_keeps_revqom(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", root))
-    resolved = resolved_hypes(hypes)
+def test_resolved_config_keeps_revqom(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", opv2v_root))
+    resolved = resolved_hypes(hypes, revqom_settings(hypes))
     block = resolved["model"]["args"]["revqom"]
     assert resolved["model"]["args"]["compression"] == "revqom"
     assert block["codebook_size"] == 16 and block["ema_alpha"] == 0.8 and block["channel_reduction_ratio"] == 16
     assert stock_hypes(hypes)["model"]["args"]["compression"] == 0
 
 
-def test_quantizer_dropout_reaches_the_quantizer(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", root))
+def test_quantizer_dropout_reaches_the_quantizer(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", opv2v_root))
     hypes["model"]["args"]["revqom"]["quantizer_dropout"] = 0.5
     (slot,) = codec_slots(build_model(hypes))
     assert slot.codec.quantizer.quantizer_dropout == 0.5
-    assert resolved_hypes(hypes)["model"]["args"]["revqom"]["quantizer_dropout"] == 0.5
+    assert resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]["quantizer_dropout"] == 0.5
 
 
-def test_recon_weight_and_lstsq_init_reach_the_codec(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", root))
+def test_recon_weight_and_lstsq_init_reach_the_codec(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", opv2v_root))
     hypes["model"]["args"]["revqom"].update(recon_weight=0.5, kmeans_init=False)
     (slot,) = codec_slots(build_model(hypes))
     assert slot.codec.recon_weight == 0.5 and not slot.codec.lstsq_init  # follows kmeans_init
-    block = resolved_hypes(hypes)["model"]["args"]["revqom"]
+    block = resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]
     assert block["recon_weight"] == 0.5 and block["lstsq_init"] is None
 
 
@@ -174,11 +157,11 @@ class FeaturesAtSlot:
         self.inputs, self.output = inputs[0], output
 
 
-def test_keep_ego_features_passes_each_ego_through(root: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", root), keep_ego_features=True)
+def test_keep_ego_features_passes_each_ego_through(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", opv2v_root), keep_ego_features=True)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
-    assert slot.keep_ego_features and resolved_hypes(hypes)["model"]["args"]["revqom"]["keep_ego_features"]
+    assert slot.keep_ego_features and resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]["keep_ego_features"]
     seen = FeaturesAtSlot()
     slot.register_forward_hook(seen)
     batch = two_sample_batch(hypes)["ego"]
@@ -197,11 +180,12 @@ def test_keep_ego_features_passes_each_ego_through(root: Path) -> None:
     model.eval()
     with torch.no_grad():
         model(batch)
-    reconstructed = slot.codec.decompress(slot.codec.compress(seen.inputs))
+    reconstructed = slot.wire.decompress(slot.wire.compress(seen.inputs))
     for row in range(4):
         expected = seen.inputs[row] if row in (0, 2) else reconstructed[row]
         torch.testing.assert_close(seen.output[row], expected, atol=1e-4, rtol=1e-3)
-    assert slot.last.message_bytes == [38 + (2 * slot.last.height * slot.last.width * 4 + 7) // 8] * 4
+    size = 38 + (2 * slot.last.height * slot.last.width * 4 + 7) // 8
+    assert slot.last.sent_bytes == {1: size, 3: size}  # the egos (rows 0, 2) never send
 
     slot.ego_rows = torch.tensor([0, 4])
     with pytest.raises(ValueError, match="ego rows"):
@@ -219,27 +203,27 @@ def test_keep_ego_features_passes_each_ego_through(root: Path) -> None:
      ({"quantizer_dropout": 1.5}, "quantizer_dropout"), ({"recon_weight": -1.0}, "recon_weight"),
      ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init"), ({"keep_ego_features": "yes"}, "keep_ego_features")],
 )
-def test_bad_revqom_blocks_name_the_key(root: Path, block: dict, key: str) -> None:
-    hypes = tiny_hypes("point_pillar_fcooper", root)
+def test_bad_revqom_blocks_name_the_key(opv2v_root: Path, block: dict, key: str) -> None:
+    hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)
     hypes["model"]["args"]["compression"] = "revqom"
     hypes["model"]["args"]["revqom"] = block
-    with pytest.raises(RevqomConfigError, match=key):
+    with pytest.raises(ReVQomConfigError, match=key):
         build_model(hypes)
 
 
-def test_other_compression_strings_and_orphan_blocks_are_refused(root: Path) -> None:
-    hypes = tiny_hypes("point_pillar_fcooper", root)
+def test_other_compression_strings_and_orphan_blocks_are_refused(opv2v_root: Path) -> None:
+    hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)
     hypes["model"]["args"]["compression"] = "rvq"
-    with pytest.raises(RevqomConfigError, match="rvq"):
+    with pytest.raises(ReVQomConfigError, match="rvq"):
         build_model(hypes)
     hypes["model"]["args"]["compression"] = 0
     hypes["model"]["args"]["revqom"] = {}
-    with pytest.raises(RevqomConfigError, match="not 'revqom'"):
+    with pytest.raises(ReVQomConfigError, match="not 'revqom'"):
         build_model(hypes)
 
 
-def test_raw_probe_measures_uncompressed_models(root: Path) -> None:
-    hypes = tiny_hypes("point_pillar_fcooper", root)
+def test_raw_probe_measures_uncompressed_models(opv2v_root: Path) -> None:
+    hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)
     model = build_model(hypes, probe_raw=True)
     assert not codec_slots(model) and isinstance(measuring_slots(model)[0], RawProbeSlot)
     assert not list(measuring_slots(model)[0].parameters())
@@ -251,8 +235,8 @@ def test_raw_probe_measures_uncompressed_models(root: Path) -> None:
     assert set(model.state_dict()) == set(build_model(hypes).state_dict())
 
 
-def test_checkpoint_loading_rules(root: Path, tmp_path: Path) -> None:
-    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", root))
+def test_checkpoint_loading_rules(opv2v_root: Path, tmp_path: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_fcooper", opv2v_root))
     baseline = build_model(stock_hypes(hypes))
     torch.save(baseline.state_dict(), tmp_path / "net_epoch3.pth")
     model = build_model(hypes)
@@ -266,7 +250,7 @@ def test_checkpoint_loading_rules(root: Path, tmp_path: Path) -> None:
     torch.save(model.state_dict(), tmp_path / "revqom.pth")
     with pytest.raises(CheckpointError, match="unexpected keys"):
         load_strict(build_model(stock_hypes(hypes)), str(tmp_path / "revqom.pth"))
-    other = build_model(with_revqom(tiny_hypes("point_pillar_fcooper", root), codebook_size=64))
+    other = build_model(with_revqom(tiny_hypes("point_pillar_fcooper", opv2v_root), codebook_size=64))
     with pytest.raises(CheckpointError, match="wrong shape"):
         load_strict(other, str(tmp_path / "revqom.pth"))
     fresh = build_model(hypes)

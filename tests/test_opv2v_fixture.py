@@ -12,13 +12,10 @@ import torch
 pytest.importorskip("opencood")
 pytest.importorskip("open3d")
 
-from revqom_plugin.opencood.compat import (  # noqa: E402
-    apply_compat_shims,
-    create_opencood_loss,
-    create_opencood_model,
-)
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.stack import create_opencood_loss, create_opencood_model  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_hypes, write_tiny_opv2v  # noqa: E402
 
 CAVS = 2
 FRAMES = 3

@@ -1,4 +1,4 @@
-"""Codebook synchronization: the registry, the revqom-codebook CLI and the loopback demo."""
+"""Codebook synchronization: the registry and the revqom-codebook CLI."""
 
 import json
 import subprocess
@@ -22,10 +22,10 @@ from revqom_plugin.bitstream import (
     load_codebooks,
     save_codebooks,
 )
-from revqom_plugin.bitstream.codebook_cli import main as cli
-from revqom_plugin.bitstream.loopback import format_report, run_loopback
-from revqom_plugin.bitstream.synthetic import blob_map
+from revqom_plugin.deploy.codebook_cli import main as cli
+from revqom_plugin.deploy.synthetic_codes import blob_map
 from revqom_plugin.codec import ReVQomCodec
+from support.wires import wire_of
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -105,7 +105,7 @@ def test_cli_export_inspect_diff(tmp_path, checkpoint, capsys) -> None:
     plain = tmp_path / "plain.safetensors"
     assert cli(["export", str(path), "-o", str(plain), "--name", "run1", "--meta", "note=x"]) == 0
     loaded = load_codebooks(plain)
-    assert loaded.fingerprint == codec.fingerprint() and loaded.tables is None
+    assert loaded.fingerprint == wire_of(codec).fingerprint() and loaded.tables is None
     assert loaded.metadata["name"] == "run1" and loaded.metadata["key"] == "model.fusion.codec.quantizer.codebooks"
     ema = tmp_path / "ema.safetensors"
     assert cli(["export", str(path), "-o", str(ema), "--prefix", "model.fusion.codec.", "--tables", "ema"]) == 0
@@ -166,20 +166,3 @@ def test_tool_script_runs(tmp_path) -> None:
     out = subprocess.run([sys.executable, str(ROOT / "tools" / "revqom_codebook.py"), "inspect", str(path)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and version(5).fingerprint.hex() in out.stdout
-
-
-def test_loopback_demo_with_loss() -> None:
-    rng = np.random.default_rng(0)
-    code_set = CodebookSet(rng.standard_normal((3, 64, 16)).astype(np.float32),
-                           fit_tables([blob_map(rng, height=64, width=64) for _ in range(4)], 64, 3, context=True))
-    frames = np.stack([blob_map(rng, height=64, width=64) for _ in range(4)])
-    report = run_loopback(code_set, frames, loss=0.3, corrupt=0.1, tile_size=16, interval=0.005, seed=1,
-                          deadline_s=20.0)
-    summary = report.summary()
-    assert summary["frames"] == 4 and summary["frames_received"] == 4 and report.tiles_per_frame == 16
-    assert summary["dropped"] > 0 and summary["lost_packets"] >= summary["dropped"]
-    for frame in report.frames:
-        assert frame.exact is not False  # what arrived is exactly what was sent
-        assert frame.received_packets == frame.packets - frame.dropped - frame.corrupted
-        assert frame.latency_ms is not None and frame.latency_ms < 5000
-    assert "frames" in format_report(report)

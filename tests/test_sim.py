@@ -14,9 +14,9 @@ import yaml
 pytest.importorskip("open3d")
 pytest.importorskip("opencood")
 
-from opv2v_fixture import tiny_hypes  # noqa: E402
+from support.opv2v import tiny_hypes  # noqa: E402
 
-from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.sim.dataset import PROTOCOL, generate_dataset, is_up_to_date  # noqa: E402
 from revqom_plugin.sim.geometry import pose_to_matrix  # noqa: E402
 from revqom_plugin.sim.presets import SimConfig, SplitConfig, make_preset  # noqa: E402

@@ -15,7 +15,7 @@ import yaml
 pytest.importorskip("open3d")
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 
 apply_compat_shims()
 
@@ -304,7 +304,7 @@ def test_deterministic_per_seed(tmp_path: Path) -> None:
 def test_visibility_split_reads_the_cooperative_labels(root: Path, tmp_path: Path) -> None:
     """Ego-visible / collaboration-only labels of every test box from the label file's hit counts."""
     from revqom_plugin.opencood.metrics import COLLAB_ONLY, EGO_VISIBLE, MIN_EGO_HITS, UNSEEN
-    from revqom_plugin.opencood.visibility import frame_visibility_labels, gt_boxes_with_ids
+    from revqom_plugin.opencood.frames import frame_visibility_labels, gt_boxes_with_ids
 
     val = build_dataset(_hypes(root, root / "train.json"), visualize=False, train=False)
     seen = []

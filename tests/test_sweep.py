@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from revqom_plugin.opencood import sweep
+from revqom_plugin.experiments import sweep
 
 
 def test_plan_orders_groups_and_shares_the_default_variant() -> None:
@@ -22,7 +22,7 @@ def test_plan_orders_groups_and_shares_the_default_variant() -> None:
     assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}, {"recon_weight": 0.0}]
     names = [variant.name for _, variant, _ in steps]
     default = "revqom_k64_nq3_crr16_a0.8"
-    # K=64 in the sweep, both channel experiments and one value of each ablation: one model
+    # K=64 in the sweep, both link experiments and one value of each ablation: one model
     assert names.count(default) == 7
     assert len(set(names)) == 5 + 1 + 5 + 3 + 4 + 2 + 1  # K values, dropout model, own-ego K values, ablations
     assert "revqom_k64_nq3_crr16_a0.8_qd0.5" in names
@@ -47,10 +47,10 @@ def test_unknown_group_is_refused() -> None:
         sweep.parse_args(["--groups", "k_sweep,bogus"])
 
 
-def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_path: Path) -> None:
+def test_quick_sweep_link_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_path: Path) -> None:
     demo_out, data, _ = quick_demo
     out = tmp_path / "sweep"
-    argv = ["--quick", "--out", str(out), "--demo", str(demo_out), "--data", str(data), "--groups", "channel,alpha"]
+    argv = ["--quick", "--out", str(out), "--demo", str(demo_out), "--data", str(data), "--groups", "link,alpha"]
     assert sweep.main(argv) == 0
 
     results = json.loads((out / "summaries.json").read_text())
@@ -78,7 +78,7 @@ def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_
     assert "## Ablations" in report and "## Stage prefixes and tile loss" in report
     assert "| alpha | 0.99 |" in report and "| alpha | 0.5 |" in report
     assert "## Reference models" in report and "| Where2comm |" in report and "| CoBEVT (raw features) |" in report
-    for figure in ("ablations.png", "channel.png"):
+    for figure in ("ablations.png", "link.png"):
         assert (out / figure).stat().st_size > 1000, figure
 
     # resumable: a second run trains and evaluates nothing again
@@ -93,7 +93,7 @@ def test_quick_sweep_channel_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_
     (out / "sweep.md").unlink()
     assert sweep.main([*argv, "--report_only"]) == 0
     assert (out / "sweep.md").read_text() == report
-    assert sweep.main([*argv[:-1], "k_sweep,channel,alpha", "--report_only"]) == 0
+    assert sweep.main([*argv[:-1], "k_sweep,link,alpha", "--report_only"]) == 0
     assert "## K sweep" in (out / "sweep.md").read_text()
     assert not (out / "models" / "revqom_k4_nq3_crr16_a0.8").exists()
     assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps

@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("opencood")
 
 from revqom_plugin.opencood.builder import build_model  # noqa: E402
-from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
-from revqom_plugin.opencood.config import settings_from_hypes, uses_revqom  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
+from revqom_plugin.opencood.config import revqom_settings, uses_revqom  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 
 SYNTHETIC = Path(__file__).resolve().parents[1] / "hypes_yaml" / "synthetic"
@@ -49,7 +49,7 @@ def test_loads_and_builds(path: Path) -> None:
         assert hypes["fusion"]["core_method"] == "EarlyFusionDataset"
     if "revqom" in path.stem:
         assert uses_revqom(hypes)
-        settings = settings_from_hypes(hypes)
+        settings = revqom_settings(hypes)
         k = int(path.stem.rsplit("_k", 1)[1])
         assert settings.codebook_size == k
         assert settings.num_stages == 3 and settings.channel_reduction_ratio == 16

@@ -17,8 +17,9 @@ from revqom_plugin.bitstream import (
     fit_tables,
     tile_grid,
 )
-from revqom_plugin.bitstream.synthetic import blob_map
-from revqom_plugin.codec import ReVQomCodec, fallback_invalid, fuse_with_fallback
+from revqom_plugin.deploy.synthetic_codes import blob_map
+from revqom_plugin.codec import ReVQomCodec, fallback_invalid
+from support.wires import wire_of
 
 H, W = 40, 56  # not multiples of the tile size: edge tiles are smaller
 
@@ -174,8 +175,9 @@ def test_fallback_to_ego_or_zeros() -> None:
     assert torch.equal(out[0, :, :, 2:], ego[:, :, 2:]) and torch.equal(out[1], ego)
     zeros = fallback_invalid(collaborators, valid, fallback="zeros")
     assert torch.equal(zeros[1], torch.zeros(4, 3, 5)) and torch.equal(zeros[0, :, :, :2], collaborators[0, :, :, :2])
-    stacked = fuse_with_fallback(ego, collaborators, valid)
-    assert stacked.shape == (3, 4, 3, 5) and torch.equal(stacked[0], ego)
+    per_row = torch.randn(2, 4, 3, 5)  # each collaborator's own sample's ego
+    rows = fallback_invalid(collaborators, valid, per_row)
+    assert torch.equal(rows[1], per_row[1]) and torch.equal(rows[0, :, :, 2:], per_row[0, :, :, 2:])
     with pytest.raises(ValueError, match="ego"):
         fallback_invalid(collaborators, valid)
     with pytest.raises(ValueError, match="valid"):
@@ -189,13 +191,13 @@ def test_codec_decompress_tiles_matches_full_decode_where_valid() -> None:
     codec.train()
     codec(x)
     codec.eval()
-    codec.fit_entropy_tables(codec.encode(x), context=True)
-    reference = codec.decompress(codec.compress(x))
-    packets = codec.compress_tiles(x, tile_size=8, frame_id=3)
+    wire_of(codec).fit_entropy_tables(codec.encode(x), context=True)
+    reference = wire_of(codec).decompress(wire_of(codec).compress(x))
+    packets = wire_of(codec).compress_tiles(x, tile_size=8, frame_id=3)
     assert len(packets) == 2 and len(packets[0]) == 3 * 2
-    complete, complete_valid, _ = codec.decompress_tiles(packets[1], 20, 12)
+    complete, complete_valid, _ = wire_of(codec).decompress_tiles(packets[1], 20, 12)
     assert complete_valid.all() and torch.equal(complete[0], reference[1])  # bit-exact when all arrived
-    features, valid, assembly = codec.decompress_tiles(packets[1][::2], 20, 12)
+    features, valid, assembly = wire_of(codec).decompress_tiles(packets[1][::2], 20, 12)
     assert features.shape == (1, 16, 20, 12) and valid.shape == (1, 20, 12)
     mask = valid[0]
     assert 0 < int(mask.sum()) < 240 and assembly.agent_id == 1
@@ -212,5 +214,5 @@ def test_codec_decompress_tiles_matches_full_decode_where_valid() -> None:
     assert relative(features) < 0.15 and relative(features) < relative(unmasked)
     fused = fallback_invalid(features, valid, ego=reference[0])
     assert torch.equal(fused[0][:, ~mask], reference[0][:, ~mask])
-    none, none_valid, _ = codec.decompress_tiles([], 20, 12)
+    none, none_valid, _ = wire_of(codec).decompress_tiles([], 20, 12)
     assert not none_valid.any() and bool(torch.isfinite(none).all())

@@ -16,11 +16,12 @@ import yaml
 
 pytest.importorskip("opencood")
 
-from revqom_plugin.opencood import compare, inference, train  # noqa: E402
-from revqom_plugin.opencood.compat import apply_compat_shims  # noqa: E402
+from revqom_plugin.experiments import compare  # noqa: E402
+from revqom_plugin.opencood import inference, train  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.opencood.hypes import save_hypes  # noqa: E402
 
-from opv2v_fixture import tiny_hypes, tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
+from support.opv2v import tiny_hypes, tiny_where2comm_hypes, write_tiny_opv2v  # noqa: E402
 
 FAST = ["--epochs", "1", "--max_batches", "2", "--num_workers", "0", "--device", "cpu"]
 

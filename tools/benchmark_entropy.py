@@ -28,7 +28,7 @@ from revqom_plugin.bitstream import (
     fit_tables,
     order0_entropy_bits,
 )
-from revqom_plugin.bitstream.synthetic import blob_map, iid_map
+from revqom_plugin.deploy.synthetic_codes import blob_map, iid_map
 
 
 def timed(function, repeats: int) -> tuple[object, float]:

@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 
 import numpy as np
 
 from revqom_plugin.bitstream import CodebookSet, fit_tables
-from revqom_plugin.bitstream.loopback import format_report, run_loopback
-from revqom_plugin.bitstream.synthetic import blob_map
+from revqom_plugin.deploy.loopback import format_report, run_loopback
+from revqom_plugin.deploy.synthetic_codes import blob_map
 
 
 def synthetic_features(
@@ -45,7 +46,7 @@ def synthetic_features(
 def codec_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray]:
     import torch
 
-    from revqom_plugin.codec import ReVQomCodec
+    from revqom_plugin.codec import CodecWire, ReVQomCodec
 
     torch.manual_seed(args.seed)
     codec = ReVQomCodec(channels=64, reduction=4, codebook_size=args.codebook_size, num_stages=args.stages)
@@ -55,9 +56,10 @@ def codec_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[Co
         for _ in range(10):  # k-means init, then EMA steps
             codec(train)
     codec.eval()
-    codec.fit_entropy_tables(codec.encode(train), context=True)
+    wire = CodecWire(codec)
+    wire.fit_entropy_tables(codec.encode(train), context=True)
     test = torch.from_numpy(synthetic_features(rng, args.frames, 64, args.height, args.width))
-    return codec.codebook_set(), codec.encode(test).numpy()
+    return wire.codebook_set(), codec.encode(test).numpy()
 
 
 def random_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray]:
@@ -99,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     print(format_report(report))
     if args.json:
         with open(args.json, "w") as handle:
-            json.dump({"summary": report.summary(), "frames": [vars(f) for f in report.frames]}, handle, indent=2)
+            json.dump({"summary": report.summary(), "refusals": asdict(report.refusals),
+                       "frames": [vars(f) for f in report.frames]}, handle, indent=2)
     return 0 if report.sender_ok and report.receiver_ok else 1
 
 

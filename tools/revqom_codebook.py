@@ -1,4 +1,4 @@
-"""Same as `revqom-codebook`; see revqom_plugin/bitstream/codebook_cli.py.
+"""Same as `revqom-codebook`; see revqom_plugin/deploy/codebook_cli.py.
 
     python tools/revqom_codebook.py export net_epoch10.pth -o codebooks.safetensors --tables ema
     python tools/revqom_codebook.py inspect codebooks.safetensors
@@ -7,7 +7,7 @@
 
 import sys
 
-from revqom_plugin.bitstream.codebook_cli import main
+from revqom_plugin.deploy.codebook_cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

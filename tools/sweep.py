@@ -1,8 +1,8 @@
-"""Same as `revqom-sweep`; see revqom_plugin/opencood/sweep.py."""
+"""Same as `revqom-sweep`; see revqom_plugin/experiments/sweep.py."""
 
 import sys
 
-from revqom_plugin.opencood.sweep import main
+from revqom_plugin.experiments.sweep import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -17,7 +17,9 @@ def fallback_invalid(
         collaborators: [N, C, H, W] reconstructed features of N collaborators (already in
             the ego frame, or not: the mask must be in the same frame as the features).
         valid: [N, H, W] bool (or [H, W] for all), True where the pixel arrived.
-        ego: [C, H, W] or [1, C, H, W] ego features (required for ``fallback="ego"``).
+        ego: the ego features (required for ``fallback="ego"``): [C, H, W] or
+            [1, C, H, W] for one ego, or [N, C, H, W], one per row (each collaborator's
+            own sample's ego, when a batch holds several samples).
         fallback: ``"ego"``: invalid pixels take the ego's features, so a fusion that
             averages or attends over agents sees no information there beyond the ego's;
             ``"zeros"``: invalid pixels are zero (no evidence).
@@ -38,22 +40,14 @@ def fallback_invalid(
     elif fallback == "ego":
         if ego is None:
             raise ValueError("fallback='ego' needs the ego features")
-        replacement = ego.reshape(1, c, h, w) if ego.dim() in (3, 4) and ego.numel() == c * h * w else None
-        if replacement is None:
-            raise ValueError(f"ego must be [C, H, W] or [1, C, H, W] = [{c}, {h}, {w}], got {tuple(ego.shape)}")
+        if tuple(ego.shape) in ((c, h, w), (1, c, h, w)):
+            replacement = ego.reshape(1, c, h, w)
+        elif tuple(ego.shape) == (n, c, h, w):
+            replacement = ego
+        else:
+            raise ValueError(f"ego must be [C, H, W], [1, C, H, W] or [N, C, H, W] = [{n}, {c}, {h}, {w}], "
+                             f"got {tuple(ego.shape)}")
         replacement = replacement.to(device=collaborators.device, dtype=collaborators.dtype)
     else:
         raise ValueError(f"fallback must be 'ego' or 'zeros', got {fallback!r}")
     return torch.where(valid[:, None], collaborators, replacement)
-
-
-def fuse_with_fallback(
-    ego: torch.Tensor,
-    collaborators: torch.Tensor,
-    valid: torch.Tensor,
-    fallback: str = "ego",
-) -> torch.Tensor:
-    """[1 + N, C, H, W]: the ego followed by its collaborators with lost pixels replaced,
-    ready for a fusion module that takes all agents of a frame stacked."""
-    ego4 = ego.reshape(1, *collaborators.shape[1:]) if ego.dim() == 3 else ego
-    return torch.cat([ego4.to(collaborators.dtype), fallback_invalid(collaborators, valid, ego4, fallback)], dim=0)

@@ -1,33 +1,14 @@
-"""ReVQom: 1x1 bottleneck + residual VQ + channel expansion, with index-only messages."""
+"""ReVQom: 1x1 bottleneck + residual VQ + channel expansion (the network; messages are in :mod:`.wire`)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import nn
 
-from ..bitstream import (
-    Assembly,
-    CodebookSet,
-    EntropyTables,
-    InconsistentMessageError,
-    Message,
-    MessageError,
-    MessageV2,
-    TileAssembler,
-    bits_for_codebook_size,
-    decode_message,
-    encode_frame,
-    encode_message,
-    encode_tiles,
-    fit_tables,
-    load_codebooks,
-    save_codebooks,
-)
+from ..bitstream import bits_for_codebook_size
 from .rvq import ResidualVQ
 
 
@@ -118,9 +99,9 @@ class ReVQomCodec(nn.Module):
             ``kmeans_iters``, ``dead_code_threshold``, ``eps``, ``sync_distributed``,
             ``quantizer_dropout``, ``dropout_min_stages``).
 
-    Entropy tables (``entropy_tables``, set by :meth:`fit_entropy_tables` or
-    :meth:`import_codebooks`) are a plain attribute, not a buffer, so state dicts and
-    checkpoints are unchanged; with tables the codec's fingerprint covers them too.
+    Messages, tiles, entropy tables and codebook files are the wire front end's,
+    :class:`~revqom_plugin.codec.wire.CodecWire` (``CodecWire(codec)``): this module is
+    the network only.
     """
 
     def __init__(
@@ -168,7 +149,6 @@ class ReVQomCodec(nn.Module):
             nn.Conv2d(reduced, channels, 1),
             nn.ReLU(inplace=True),
         )
-        self.entropy_tables: EntropyTables | None = None
 
     @property
     def bits_per_pixel(self) -> float:
@@ -238,7 +218,7 @@ class ReVQomCodec(nn.Module):
             "commit": self.commit_weight * quantized.commit_loss,
             "ortho": self.ortho_weight * self.ortho_loss(),
         }
-        decoded = self.decoder(quantized.quantized)
+        decoded = self.decoder(quantized.quantized) if self.training else self.decode_maps(quantized.quantized)
         if self.recon_weight > 0:
             losses["recon"] = self.recon_weight * self.reconstruction_error(decoded, features)
         active = quantized.active_stages or self.quantizer.num_stages
@@ -257,11 +237,21 @@ class ReVQomCodec(nn.Module):
         self._check_features(features)
         return self.quantizer.encode(self.encoder(features), num_stages)
 
+    def decode_maps(self, z_q: torch.Tensor) -> torch.Tensor:
+        """The decoder on each map of [N, C_r, H, W] on its own -> [N, C, H, W].
+
+        A receiver's features then depend only on the codes of that map, not on which
+        other maps share the batch: oneDNN picks its convolution kernels by batch size,
+        and the same map decoded in batches of 1 and 3 differs by up to ~1e-5 (measured
+        on an AMD EPYC). Used everywhere but in training, where the batch is one graph.
+        """
+        return torch.cat([self.decoder(z[None]) for z in z_q]) if len(z_q) else self.decoder(z_q)
+
     @torch.no_grad()
     def decode(self, indices: torch.Tensor) -> torch.Tensor:
-        """[N, s, H, W] codes of the first ``s <= n_q`` stages -> [N, C, H, W] features."""
+        """[N, s, H, W] codes of the first ``s <= n_q`` stages -> [N, C, H, W] features (each map on its own)."""
         z_q = self.quantizer.decode(indices.to(self.quantizer.codebooks.device))
-        return self.decoder(z_q.to(self.decoder[0].weight.dtype))
+        return self.decode_maps(z_q.to(self.decoder[0].weight.dtype))
 
     @torch.no_grad()
     def decode_partial(self, indices: torch.Tensor, stage_counts: torch.Tensor) -> torch.Tensor:
@@ -269,10 +259,12 @@ class ReVQomCodec(nn.Module):
 
         The decoder's GroupNorm normalizes over the whole map, so pixels that did not
         arrive would shift every other pixel's output. Where some pixels of an agent have
-        ``stage_counts == 0``, that GroupNorm's statistics are computed over the received
-        pixels only, so the output at received pixels does not depend on what stands at
-        the missing ones (it approximates the full-map decode; it is exactly
-        :meth:`decode` when every pixel arrived with the same stage count).
+        ``stage_counts == 0``, that agent's GroupNorm statistics are computed over the
+        received pixels only, so the output at received pixels does not depend on what
+        stands at the missing ones (it approximates the full-map decode). Each map is
+        decoded on its own (:meth:`decode_maps`); a map whose every pixel arrived is
+        decoded exactly as :meth:`decode` decodes it (bit for bit with the same stage
+        count everywhere), however its codes arrived.
 
         Args:
             indices: [N, s, H, W] (entries beyond a pixel's count are ignored, may be -1).
@@ -282,185 +274,12 @@ class ReVQomCodec(nn.Module):
         """
         z_q = self.quantizer.decode_partial(indices, stage_counts).to(self.decoder[0].weight.dtype)
         valid = stage_counts.to(z_q.device) > 0
+        return torch.cat([self._decode_received(z[None], v[None]) for z, v in zip(z_q, valid)])
+
+    def _decode_received(self, z_q: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """One map [1, C_r, H, W] whose pixels ``valid`` [1, H, W] arrived -> [1, C, H, W]."""
         if bool(valid.all()):
             return self.decoder(z_q)
         conv_in, relu_in, norm, conv_out, relu_out = self.decoder
         hidden = relu_in(conv_in(z_q))
         return relu_out(conv_out(_masked_group_norm(hidden, valid, norm)))
-
-    # ------------------------------------------------------------------ codebook set
-    def codebook_set(self) -> CodebookSet:
-        """The current codebooks and entropy tables as a :class:`CodebookSet` (numpy).
-
-        Cached until the codebooks change in place (EMA step, ``load_state_dict``,
-        ``import_codebooks``) or the tables are replaced.
-        """
-        codebooks = self.quantizer.codebooks
-        key = (codebooks.data_ptr(), codebooks._version, id(self.entropy_tables))
-        cached = self.__dict__.get("_codebook_set_cache")
-        if cached is not None and cached[0] == key and cached[1].tables is self.entropy_tables:
-            return cached[1]
-        code_set = CodebookSet(codebooks.detach().cpu().numpy(), self.entropy_tables)
-        self.__dict__["_codebook_set_cache"] = (key, code_set)
-        return code_set
-
-    def fingerprint(self) -> bytes:
-        """16-byte identity of the current codebooks, and of the entropy tables when the
-        codec has some (see :func:`codebook_set_fingerprint`; without tables this is the
-        version-1 :func:`codebook_fingerprint`)."""
-        return self.codebook_set().fingerprint
-
-    def fit_entropy_tables(self, data: object, smoothing: float = 0.5, context: bool = False, **options: object) -> EntropyTables:
-        """Learn entropy tables from code usage and attach them (see :func:`fit_tables`).
-
-        ``data``: index maps ([N, n_q, H, W] tensors, e.g. ``codec.encode(features)``, or an
-        iterable of them) or usage counts [n_q, K] (e.g. ``quantizer.ema_counts``).
-        """
-        quantizer = self.quantizer
-        self.entropy_tables = fit_tables(
-            data, quantizer.codebook_size, quantizer.num_stages, smoothing, context=context, **options  # type: ignore[arg-type]
-        )
-        return self.entropy_tables
-
-    # ------------------------------------------------------------------ messages
-    @torch.no_grad()
-    def compress(self, features: torch.Tensor, **options: object) -> list[bytes]:
-        """One wire message per agent: [N, C, H, W] -> N byte strings.
-
-        Without options: format version 1 (fixed-rate, all stages), as before. With any of
-        ``coding`` (``"fixed"``, ``"entropy"``, ``"context"``, ``"auto"``), ``num_stages``,
-        ``max_bytes`` (per message: the largest stage prefix that fits), ``frame_id``,
-        ``agent_ids``: format version 2 (see :meth:`messages_from_indices`).
-        """
-        num_stages = options.get("num_stages")
-        if options.get("max_bytes") is None:
-            return self.messages_from_indices(self.encode(features, num_stages), **options)  # type: ignore[arg-type]
-        return self.messages_from_indices(self.encode(features), **options)  # type: ignore[arg-type]
-
-    def messages_from_indices(
-        self,
-        indices: torch.Tensor,
-        *,
-        coding: str | None = None,
-        num_stages: int | None = None,
-        max_bytes: int | None = None,
-        frame_id: int = 0,
-        agent_ids: Sequence[int] | None = None,
-    ) -> list[bytes]:
-        """Serialize [N, s, H, W] codes made by this codec: one message per agent.
-
-        All defaults: version 1 (needs all n_q stages). Otherwise version 2 with
-        ``coding`` (default ``"auto"``: the smallest of fixed-rate, order-0 and context
-        coding that the tables allow), the first ``num_stages`` stages, or under
-        ``max_bytes`` the largest prefix that fits (``BudgetExceededError`` if none).
-        """
-        array = indices.cpu().numpy()
-        if coding is None and num_stages is None and max_bytes is None and frame_id == 0 and agent_ids is None:
-            fingerprint = self.fingerprint()
-            return [
-                encode_message(Message(self.quantizer.codebook_size, self.reduced_channels, fingerprint, agent))
-                for agent in array
-            ]
-        code_set = self.codebook_set()
-        ids = list(range(len(array))) if agent_ids is None else list(agent_ids)
-        if len(ids) != len(array):
-            raise ValueError(f"{len(ids)} agent ids for {len(array)} agents")
-        return [
-            encode_frame(agent, code_set, coding=coding or "auto", num_stages=num_stages, max_bytes=max_bytes,
-                         frame_id=frame_id, agent_id=agent_id)
-            for agent, agent_id in zip(array, ids)
-        ]
-
-    @torch.no_grad()
-    def compress_tiles(self, features: torch.Tensor, *, frame_id: int = 0, agent_ids: Sequence[int] | None = None,
-                       **options: object) -> list[list[bytes]]:
-        """Tiled packets per agent (see :func:`~revqom_plugin.bitstream.encode_tiles` for
-        ``tile_size``, ``coding``, ``num_stages``, ``stages_per_packet``, ``max_bytes``)."""
-        array = self.encode(features).cpu().numpy()
-        code_set = self.codebook_set()
-        ids = list(range(len(array))) if agent_ids is None else list(agent_ids)
-        if len(ids) != len(array):
-            raise ValueError(f"{len(ids)} agent ids for {len(array)} agents")
-        return [
-            encode_tiles(agent, code_set, frame_id=frame_id, agent_id=agent_id, **options)  # type: ignore[arg-type]
-            for agent, agent_id in zip(array, ids)
-        ]
-
-    def parse(self, data: bytes, codebooks: object | None = None) -> Message | MessageV2:
-        """Decode and check one message (version 1 or 2) against this codec's codebooks
-        (or ``codebooks``: a set or a registry).
-
-        Raises:
-            MessageError: malformed message (see :func:`decode_message`).
-            CodebookMismatchError: made with other codebooks (or other entropy tables).
-            InconsistentMessageError: K, n_q or dim differ from this codec.
-        """
-        return decode_message(data, codebooks=self.codebook_set() if codebooks is None else codebooks)
-
-    @torch.no_grad()
-    def decompress(self, messages: Sequence[bytes]) -> torch.Tensor:
-        """Messages of one frame (same H x W) -> [N, C, H, W] features, decoded as one batch.
-
-        Version 2 messages may carry a stage prefix (fewer stages than n_q); they must
-        start at stage 0 and cover the whole map (tiles go to :meth:`decompress_tiles`).
-        """
-        if not messages:
-            raise MessageError("no messages to decompress")
-        code_set = self.codebook_set()
-        parsed = [self.parse(data, code_set) for data in messages]
-        sizes = {(m.height, m.width) for m in parsed}
-        if len(sizes) != 1:
-            raise InconsistentMessageError(f"messages of one batch have different H x W: {sorted(sizes)}")
-        for message in parsed:
-            if isinstance(message, MessageV2) and (message.tiled or message.stage_start != 0):
-                raise InconsistentMessageError("a tile or a message without stage 0 needs decompress_tiles")
-        stages = [m.indices.shape[0] for m in parsed]
-        if len(set(stages)) == 1:
-            return self.decode(torch.from_numpy(np.stack([m.indices for m in parsed])))
-        height, width = parsed[0].indices.shape[1:]
-        padded = np.full((len(parsed), self.quantizer.num_stages, height, width), -1, dtype=np.int64)
-        counts = np.zeros((len(parsed), height, width), dtype=np.int64)
-        for i, message in enumerate(parsed):
-            padded[i, : message.indices.shape[0]] = message.indices
-            counts[i] = message.indices.shape[0]
-        return self.decode_partial(torch.from_numpy(padded), torch.from_numpy(counts))
-
-    def tile_assembler(self, height: int, width: int, **options: object) -> TileAssembler:
-        """A :class:`TileAssembler` for this codec's codebook set."""
-        return TileAssembler(self.codebook_set(), height, width, **options)  # type: ignore[arg-type]
-
-    @torch.no_grad()
-    def decode_assembly(self, assembly: Assembly) -> tuple[torch.Tensor, torch.Tensor]:
-        """(features [1, C, H, W], valid [1, H, W] bool) of an assembled frame. Invalid
-        pixels hold the decoder's output for a zero vector; replace them with
-        :func:`~revqom_plugin.codec.resilience.fallback_invalid`."""
-        indices = torch.from_numpy(assembly.indices)[None]
-        counts = torch.from_numpy(assembly.stage_counts)[None]
-        if indices.shape[1] == 0:  # nothing arrived and the stage count is unknown
-            indices = torch.zeros(1, 1, *counts.shape[1:], dtype=torch.long)
-        return self.decode_partial(indices, counts), torch.from_numpy(assembly.valid)[None]
-
-    @torch.no_grad()
-    def decompress_tiles(self, packets: Sequence[bytes], height: int, width: int,
-                         **options: object) -> tuple[torch.Tensor, torch.Tensor, Assembly]:
-        """Whatever tiles of one agent's frame arrived -> (features [1, C, H, W], valid
-        [1, H, W], the :class:`Assembly`). Bad packets are counted, never raised."""
-        assembler = self.tile_assembler(height, width, **options)
-        for data in packets:
-            assembler.add(data)
-        assembly = assembler.result()
-        features, valid = self.decode_assembly(assembly)
-        return features, valid, assembly
-
-    # ------------------------------------------------------------------ deployment
-    def export_codebooks(self, path: str, metadata: dict[str, str] | None = None) -> bytes:
-        """Write the codebooks (and entropy tables, if any) to a safetensors file; returns
-        the fingerprint."""
-        return save_codebooks(path, self.codebook_set(), metadata)
-
-    def import_codebooks(self, path: str) -> bytes:
-        """Load codebooks (and tables) exported by :meth:`export_codebooks`; returns the fingerprint."""
-        loaded = load_codebooks(path)
-        self.quantizer.load_codebooks_(torch.from_numpy(loaded.codebooks))
-        self.entropy_tables = loaded.tables
-        return loaded.fingerprint

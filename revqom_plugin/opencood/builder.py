@@ -1,7 +1,8 @@
 """Build any OpenCOOD model with the ReVQom codec attached (`compression: revqom`).
 
-The stock model is built from a deep copy of the hypes with ``compression: 0``, then a
-codec is attached where OpenCOOD puts its own compressor:
+:func:`build_model` is the API for any training loop (this package's tools, OpenCOOD's
+own, a fork's). The stock model is built from a deep copy of the hypes with
+``compression: 0``, then a codec is attached where OpenCOOD puts its own compressor:
 
 * single-scale models (F-Cooper, V2VNet, CoBEVT, V2X-ViT, Where2comm single scale): the
   ``naive_compressor`` slot, right after ``shrink_conv`` and before fusion, applied to
@@ -9,9 +10,10 @@ codec is attached where OpenCOOD puts its own compressor:
 * attentive fusion (``point_pillar_intermediate``): one codec per scale, applied to the
   input of each ``backbone.fuse_modules[i]``; bandwidth is the sum over scales.
 
-A forward hook adds ``revqom_losses`` (``commit``, ``ortho``) to the model's output dict.
-With ``backbone_fix: true`` the codecs are frozen (parameters and codebooks), as OpenCOOD
-freezes its own compressor.
+A forward hook adds ``revqom_losses`` (``commit``, ``ortho`` and, with ``recon_weight >
+0``, ``recon``) to the model's output dict, and a pre-hook shares each batch's ego rows
+with the slots. With ``backbone_fix: true`` the codecs are frozen (parameters and
+codebooks), as OpenCOOD freezes its own compressor.
 """
 
 from __future__ import annotations
@@ -21,23 +23,26 @@ from collections.abc import Callable
 
 from torch import nn
 
-from .compat import create_opencood_model
-from .models import resolve_model
-from .models.pillar_base import feature_channels
 from .config import (
     BLOCK_KEY,
     COMPRESSION_KEY,
-    RevqomConfigError,
+    ReVQomConfigError,
+    ReVQomSettings,
     compression_locations,
-    settings_from_hypes,
-    uses_revqom,
+    revqom_settings,
 )
-from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, ShareEgoRows, codec_slots
+from .models import resolve_model
+from .models.pillar_base import feature_channels
+from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, ShareEgoRows, codec_slots, measuring_slots
+from .stack import create_opencood_model
 
 # An attacher places slots in a stock model: make_slot(channels, where) -> nn.Module.
 SlotFactory = Callable[[int, str], nn.Module]
 Attacher = Callable[[nn.Module, dict, SlotFactory], None]
 _ATTACHERS: dict[str, Attacher] = {}
+
+#: marker of "not given" for the settings argument (None means "no codec")
+_PARSE = object()
 
 
 def register_attacher(core_method: str) -> Callable[[Attacher], Attacher]:
@@ -60,34 +65,39 @@ def stock_hypes(hypes: dict) -> dict:
     return stock
 
 
-def resolved_hypes(hypes: dict) -> dict:
+def resolved_hypes(hypes: dict, settings: ReVQomSettings | None) -> dict:
     """Deep copy with the ``revqom`` block completed with every default (for config.yaml)."""
     resolved = copy.deepcopy(hypes)
-    if uses_revqom(resolved):
-        resolved["model"]["args"][BLOCK_KEY] = settings_from_hypes(resolved).to_block()
+    if settings is not None:
+        resolved["model"]["args"][BLOCK_KEY] = settings.to_block()
     return resolved
 
 
-def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
+def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, probe_raw: bool = False) -> nn.Module:
     """``create_model`` for any hypes; with `compression: revqom` the codec is attached.
 
     Args:
         hypes: parsed hypes; not modified.
+        settings: the hypes' :func:`~.config.revqom_settings` when the caller parsed them
+            already (None: no codec); parsed here when not given.
         probe_raw: for an uncompressed intermediate-fusion model, put identity probes
             where the codec would sit, so raw bandwidth is measured at the same place
             (models without such a place are built unchanged).
     """
+    if settings is _PARSE:
+        settings = revqom_settings(hypes)
     core_method = hypes["model"]["core_method"]
     resolve_model(core_method)
     args = hypes["model"]["args"]
     attacher = _ATTACHERS.get(core_method, _attach_naive_compressor_slot)
-    if not uses_revqom(hypes):
+    if settings is None:
         model = create_opencood_model(copy.deepcopy(hypes))
         if probe_raw and (core_method in _ATTACHERS or hasattr(model, "compression")):
             if not getattr(model, "compression", False):
                 attacher(model, args, lambda channels, where: RawProbeSlot())
+        _share_ego_rows(model)
         return model
-    settings = settings_from_hypes(hypes)
+    assert isinstance(settings, ReVQomSettings)
     model = create_opencood_model(stock_hypes(hypes))
 
     def make_slot(channels: int, where: str) -> nn.Module:
@@ -98,15 +108,20 @@ def build_model(hypes: dict, probe_raw: bool = False) -> nn.Module:
     if args.get("backbone_fix"):
         for slot in codec_slots(model):
             slot.freeze()
-    if settings.keep_ego_features:  # only those slots read the ego rows
-        model.register_forward_pre_hook(ShareEgoRows())
-    model.register_forward_hook(AddCodecOutputs())
+    _share_ego_rows(model)
+    model.register_forward_hook(AddCodecOutputs(codec_slots(model)))
     return model
+
+
+def _share_ego_rows(model: nn.Module) -> None:
+    slots = measuring_slots(model)
+    if slots:
+        model.register_forward_pre_hook(ShareEgoRows(slots))
 
 
 def _attach_naive_compressor_slot(model: nn.Module, args: dict, make_slot: SlotFactory) -> None:
     if not hasattr(model, "compression"):
-        raise RevqomConfigError(
+        raise ReVQomConfigError(
             f"{type(model).__name__} has no compression slot (no `self.compression` flag); "
             f"models with ReVQom support: those using OpenCOOD's naive_compressor and {sorted(_ATTACHERS)}"
         )

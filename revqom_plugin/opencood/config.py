@@ -1,4 +1,4 @@
-"""The `revqom:` block of a hypes file: defaults, validation, and the resolved form."""
+"""The ``revqom:`` block of a hypes file: defaults, validation, and the resolved form."""
 
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ COMPRESSION_VALUE = "revqom"
 BLOCK_KEY = "revqom"
 
 
-class RevqomConfigError(ValueError):
+class ReVQomConfigError(ValueError):
     """A `compression: revqom` hypes file has an unknown key or an invalid value."""
 
 
 @dataclass(frozen=True)
-class RevqomSettings:
+class ReVQomSettings:
     """Options of the ``model.args.revqom`` block (all optional).
 
     Attributes:
@@ -62,16 +62,16 @@ class RevqomSettings:
     keep_ego_features: bool = False
 
     @classmethod
-    def from_block(cls, block: Any) -> RevqomSettings:
+    def from_block(cls, block: Any) -> ReVQomSettings:
         """Validate a ``revqom:`` mapping (None or {} gives the defaults)."""
         if block is None:
             block = {}
         if not isinstance(block, dict):
-            raise RevqomConfigError(f"model.args.{BLOCK_KEY} must be a mapping, got {type(block).__name__}")
+            raise ReVQomConfigError(f"model.args.{BLOCK_KEY} must be a mapping, got {type(block).__name__}")
         known = {f.name: f for f in fields(cls)}
         for key in block:
             if key not in known:
-                raise RevqomConfigError(
+                raise ReVQomConfigError(
                     f"unknown key model.args.{BLOCK_KEY}.{key}; known keys: {', '.join(sorted(known))}"
                 )
         values = {key: _check_type(key, value, known[key].type) for key, value in block.items()}
@@ -81,7 +81,7 @@ class RevqomSettings:
 
     def _check_values(self) -> None:
         def fail(key: str, why: str) -> None:
-            raise RevqomConfigError(f"model.args.{BLOCK_KEY}.{key} = {getattr(self, key)!r}: {why}")
+            raise ReVQomConfigError(f"model.args.{BLOCK_KEY}.{key} = {getattr(self, key)!r}: {why}")
 
         k = self.codebook_size
         if k < 2 or k > 65536 or k & (k - 1):
@@ -109,13 +109,13 @@ class RevqomSettings:
     def make_codec(self, channels: int, where: str) -> ReVQomCodec:
         """A codec for a ``channels``-channel feature map; ``where`` names it in errors."""
         if channels % self.channel_reduction_ratio:
-            raise RevqomConfigError(
+            raise ReVQomConfigError(
                 f"model.args.{BLOCK_KEY}.channel_reduction_ratio = {self.channel_reduction_ratio} "
                 f"does not divide the {channels} channels of {where}"
             )
         reduced = channels // self.channel_reduction_ratio
         if self.groups is not None and reduced % self.groups:
-            raise RevqomConfigError(
+            raise ReVQomConfigError(
                 f"model.args.{BLOCK_KEY}.groups = {self.groups} does not divide C_r = {reduced} at {where}"
             )
         return ReVQomCodec(
@@ -142,14 +142,14 @@ def _check_type(key: str, value: Any, annotation: str) -> Any:
         return None
     if annotation.startswith("bool"):
         if not isinstance(value, bool):
-            raise RevqomConfigError(f"{where} must be true or false, got {value!r}")
+            raise ReVQomConfigError(f"{where} must be true or false, got {value!r}")
         return value
     if annotation.startswith("int"):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise RevqomConfigError(f"{where} must be an integer, got {value!r}")
+            raise ReVQomConfigError(f"{where} must be an integer, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise RevqomConfigError(f"{where} must be a number, got {value!r}")
+        raise ReVQomConfigError(f"{where} must be a number, got {value!r}")
     return float(value)
 
 
@@ -166,7 +166,7 @@ def uses_revqom(hypes: dict) -> bool:
     """True when ``compression: revqom`` is set under ``model.args`` (or its base_bev_backbone).
 
     Raises:
-        RevqomConfigError: ``compression`` is another string (OpenCOOD takes a number).
+        ReVQomConfigError: ``compression`` is another string (OpenCOOD takes a number).
     """
     args = hypes.get("model", {}).get("args", {}) or {}
     found = False
@@ -174,17 +174,23 @@ def uses_revqom(hypes: dict) -> bool:
         value = place[COMPRESSION_KEY]
         if isinstance(value, str):
             if value != COMPRESSION_VALUE:
-                raise RevqomConfigError(
+                raise ReVQomConfigError(
                     f"compression: {value!r} is not understood; use a number (OpenCOOD) or '{COMPRESSION_VALUE}'"
                 )
             found = True
     if not found and BLOCK_KEY in args:
-        raise RevqomConfigError(f"model.args.{BLOCK_KEY} is set but model.args.{COMPRESSION_KEY} is not 'revqom'")
+        raise ReVQomConfigError(f"model.args.{BLOCK_KEY} is set but model.args.{COMPRESSION_KEY} is not 'revqom'")
     return found
 
 
-def settings_from_hypes(hypes: dict) -> RevqomSettings:
-    """The validated settings of a `compression: revqom` hypes dict."""
+def revqom_settings(hypes: dict) -> ReVQomSettings | None:
+    """The validated settings of a hypes dict with `compression: revqom`, None without the codec.
+
+    Parse once, at an entry point, and pass the result down.
+
+    Raises:
+        ReVQomConfigError: a bad ``revqom`` block, or ``compression`` is another string.
+    """
     if not uses_revqom(hypes):
-        raise RevqomConfigError(f"model.args.{COMPRESSION_KEY} is not '{COMPRESSION_VALUE}'")
-    return RevqomSettings.from_block(hypes["model"]["args"].get(BLOCK_KEY))
+        return None
+    return ReVQomSettings.from_block(hypes["model"]["args"].get(BLOCK_KEY))

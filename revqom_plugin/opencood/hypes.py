@@ -1,77 +1,59 @@
 """Reading and writing OpenCOOD hypes files safely.
 
 OpenCOOD's ``load_yaml`` uses PyYAML's full ``Loader`` (which can build arbitrary Python
-objects) and ``eval``s the ``yaml_parser`` entry. Here the file is read with a safe
-loader (plus OpenCOOD's float rule, so ``1e-3`` is a float), and ``yaml_parser`` must
-name one of the ``load_*_params`` functions of OpenCOOD's ``yaml_utils``.
+objects) and ``eval``s the ``yaml_parser`` entry. Here the file is read with the package's
+one safe reader (:func:`revqom_plugin.formats.yaml_files.load_yaml_file`: OpenCOOD's float
+rule, so ``1e-3`` is a float), and ``yaml_parser`` must name one of the ``load_*_params``
+functions of OpenCOOD's ``yaml_utils``.
 """
 
 from __future__ import annotations
 
 import os
-import re
 from typing import Any
 
-import numpy as np
 import yaml
+
+from ..formats.yaml_files import load_yaml_file, save_yaml_file
 
 
 class HypesError(ValueError):
     """A hypes file cannot be read or names an unknown parser."""
 
 
-class _HypesLoader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-3`` and ``.5`` as floats, as OpenCOOD's loader does."""
+def run_yaml_parser(params: Any, source: str | os.PathLike) -> Any:
+    """Apply the ``yaml_parser`` named in ``params`` (computes anchor sizes, grid, ...), looked
+    up by name among OpenCOOD's ``yaml_utils.load_*`` functions instead of ``eval``.
 
+    Raises:
+        HypesError: the name is not a ``load_*`` function of ``yaml_utils``.
+    """
+    if not isinstance(params, dict) or "yaml_parser" not in params:
+        return params
+    from opencood.hypes_yaml import yaml_utils
 
-_HypesLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(
-        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-        |\.[0-9_]+(?:[eE][-+][0-9]+)?
-        |[-+]?\.(?:inf|Inf|INF)
-        |\.(?:nan|NaN|NAN))$""",
-        re.X,
-    ),
-    list("-+0123456789."),
-)
+    name = str(params["yaml_parser"])
+    parser = getattr(yaml_utils, name, None) if name.startswith("load_") else None
+    if not callable(parser):
+        raise HypesError(f"{source}: yaml_parser {name!r} is not a load_* function of OpenCOOD's yaml_utils")
+    return parser(params)
 
 
 def load_hypes(path: str | os.PathLike) -> dict[str, Any]:
-    """Load a hypes yaml and run its ``yaml_parser`` (computes anchor sizes, grid, ...)."""
-    from opencood.hypes_yaml import yaml_utils
+    """Load a hypes yaml and run its ``yaml_parser``.
 
+    Raises:
+        HypesError: unreadable, not YAML, not a mapping, or an unknown ``yaml_parser``.
+    """
     try:
-        with open(path) as handle:
-            hypes = yaml.load(handle, Loader=_HypesLoader)
+        hypes = load_yaml_file(path)
     except (OSError, yaml.YAMLError) as error:
         raise HypesError(f"cannot read hypes file {path}: {error}") from error
     if not isinstance(hypes, dict):
         raise HypesError(f"hypes file {path} does not hold a mapping")
-    parser_name = hypes.get("yaml_parser")
-    if parser_name is not None:
-        parser = getattr(yaml_utils, str(parser_name), None)
-        if not (str(parser_name).startswith("load_") and callable(parser)):
-            raise HypesError(f"{path}: yaml_parser {parser_name!r} is not a load_* function of OpenCOOD's yaml_utils")
-        hypes = parser(hypes)
-    return hypes
-
-
-def to_plain(value: Any) -> Any:
-    """numpy scalars/arrays and tuples -> plain Python, so yaml.safe_dump can write them."""
-    if isinstance(value, dict):
-        return {str(k): to_plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+    return run_yaml_parser(hypes, path)
 
 
 def save_hypes(hypes: dict[str, Any], path: str | os.PathLike) -> None:
     """Write a hypes dict as plain YAML (readable by both this loader and OpenCOOD's)."""
-    with open(path, "w") as handle:
-        yaml.safe_dump(to_plain(hypes), handle, sort_keys=False)
+    save_yaml_file(hypes, path)

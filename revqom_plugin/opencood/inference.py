@@ -9,14 +9,14 @@ Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` (with ``--tag``:
 ``eval_<tag>.yaml``, ``eval_summary_<tag>.json``) and prints a one-line table.
 Evaluation is repeatable: each frame's point shuffle (OpenCOOD's, which decides the
 points a full pillar keeps) is seeded by ``--frame_seed`` and the frame index.
-The channel options send the collaborators' messages through a
-:class:`~.channel.WireChannel` (stage prefix, entropy coding, tile packet loss).
+The link options send the collaborators' messages through a
+:class:`~revqom_plugin.codec.Link` (stage prefix, entropy coding, tile packet loss).
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
 OpenCOOD's frame-ordered variant is alongside (``ap30_per_frame`` ...). On data whose
 yamls carry ``num_lidar_hits_per_agent`` (the synthetic data) AP is also split into
 objects the ego sees and objects only collaborators see (``ap30_ego_visible``,
 ``ap30_collab_only`` ..., ``num_gt_ego_visible``, ``num_gt_collab_only``; see
-:mod:`.visibility` and :class:`.metrics.SplitDetectionStats`).
+:mod:`.frames` and :class:`.metrics.SplitDetectionStats`).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import math
 import re
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,18 +35,20 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from .bandwidth import BandwidthMeter
+from ..codec import PLAIN_LINK, Link
+from .batch import to_device
 from .builder import build_model
-from .channel import WireChannel, WireStatistics, fit_tables_on_split
 from .checkpoint import load_strict, resolve_checkpoint
-from .compat import apply_compat_shims, evaluation_gt_range
-from .config import settings_from_hypes, uses_revqom
+from .config import ReVQomSettings, revqom_settings
 from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
 from .metrics import DetectionStats, SplitDetectionStats
+from .meter import CommunicationMeter
+from .shims import apply_compat_shims
 from .slots import codec_slots, measuring_slots
-from .train import to_device
-from .visibility import frame_visibility_labels
+from .stack import evaluation_gt_range
+from .tables import fit_tables_on_split
+from .frames import frame_visibility_labels
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -58,7 +61,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--frame_seed", type=int, default=0,
                         help="seed of each frame's point shuffle, with the frame index (default 0)")
-    wire = parser.add_argument_group("channel (collaborators' messages; ReVQom models)")
+    wire = parser.add_argument_group("link (collaborators' messages; ReVQom models)")
     wire.add_argument("--coding", default="fixed", choices=["fixed", "entropy", "context", "auto"],
                       help="version-2 message coding (all but fixed need --table_frames)")
     wire.add_argument("--num_stages", type=int, help="stage prefix each collaborator sends (default: all)")
@@ -71,20 +74,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def channel_from_args(args: argparse.Namespace) -> WireChannel | None:
-    """The channel the options ask for; None when none of coding/num_stages/tile_loss is given."""
+def link_from_args(args: argparse.Namespace) -> Link:
+    """The link the options ask for: the plain link (version-1 messages) unless one of
+    ``--coding`` (other than fixed), ``--num_stages`` or ``--tile_loss`` is given."""
     if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None:
-        return None
-    return WireChannel(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
-                       tile_size=args.tile_size, seed=args.loss_seed)
+        return PLAIN_LINK
+    return Link(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
+                tile_size=args.tile_size, seed=args.loss_seed)
 
 
-def method_description(hypes: dict) -> dict[str, Any]:
+def method_description(hypes: dict, settings: ReVQomSettings | None) -> dict[str, Any]:
     """Method name, K, n_q and nominal bits per pixel of a hypes dict."""
     fusion = hypes.get("fusion", {}).get("core_method", "")
     core = hypes["model"]["core_method"]
-    if uses_revqom(hypes):
-        settings = settings_from_hypes(hypes)
+    if settings is not None:
         return {
             "method": f"{core} + ReVQom (K={settings.codebook_size}, n_q={settings.num_stages})",
             "codec": "revqom",
@@ -119,7 +122,8 @@ class _CommunicationRate:
         return found
 
 
-def _inference_fn(hypes: dict):
+def inference_function(hypes: dict):
+    """OpenCOOD's ``inference_utils.inference_{late,early,intermediate}_fusion`` for the hypes' fusion."""
     from opencood.tools import inference_utils
 
     fusion = hypes["fusion"]["core_method"].lower()
@@ -130,92 +134,115 @@ def _inference_fn(hypes: dict):
     return inference_utils.inference_intermediate_fusion
 
 
-def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None = None,
-             max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
-             channel: WireChannel | None = None, table_frames: int = 0, tag: str = "",
-             frame_seed: int = 0) -> dict[str, Any]:
-    """Run inference over a split; returns the summary written to ``eval_summary.json``.
-
-    Args:
-        channel: send the collaborators' messages through it (ReVQom models only).
-        table_frames: first fit the codecs' entropy tables on this many frames of the
-            training split (``root_dir``); required (> 0) when ``channel.coding`` is not
-            ``fixed``. The context model is fitted too for ``context`` and ``auto``.
-        tag: write ``eval_<tag>.yaml`` and ``eval_summary_<tag>.json`` instead.
-        frame_seed: with the frame index, seeds each frame's random draws in loading
-            (see :class:`~.datasets.FrameSeededDataset`); the same seed gives the same result.
-    """
-    apply_compat_shims()
-
+def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: int, tag: str) -> None:
+    """Refuse evaluation options that do not fit each other or the model."""
     if tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", tag):
         raise ValueError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
     if table_frames < 0:
         raise ValueError(f"table_frames must be >= 0, got {table_frames}")
-    if channel is not None and channel.coding != "fixed" and table_frames == 0:
-        raise ValueError(f"coding={channel.coding!r} needs entropy tables: pass table_frames > 0 "
+    if link.coding not in (None, "fixed") and table_frames == 0:
+        raise ValueError(f"coding={link.coding!r} needs entropy tables: pass table_frames > 0 "
                          "(frames of the training split to fit them on)")
-    model_path = Path(model_dir)
-    hypes = load_hypes(model_path / "config.yaml")
-    if dataset_dir:
-        hypes["validate_dir"] = dataset_dir
-    revqom = uses_revqom(hypes)
-    if (channel is not None or table_frames) and not revqom:
-        raise ValueError("a channel and entropy tables need a ReVQom model (compression: revqom)")
-    n_q = settings_from_hypes(hypes).num_stages if revqom else None
-    if channel is not None and channel.num_stages is not None and channel.num_stages > n_q:
-        raise ValueError(f"channel.num_stages = {channel.num_stages} exceeds the model's n_q = {n_q}")
-    device = torch.device("cuda" if torch.cuda.is_available() and device_name != "cpu" else "cpu")
-    checkpoint = resolve_checkpoint(str(model_path / f"net_epoch{epoch}.pth") if epoch else str(model_path))
-    model = build_model(hypes, probe_raw=True)
-    load_strict(model, checkpoint)
-    model.to(device).eval()
-    slots = codec_slots(model)
-    used_table_frames = 0
-    if table_frames:
-        context = channel is not None and channel.coding in {"context", "auto"}
-        used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
-    for slot in slots:
-        slot.channel = channel
+    if (link != PLAIN_LINK or table_frames) and settings is None:
+        raise ValueError("a link other than the plain one and entropy tables need a ReVQom model "
+                         "(compression: revqom)")
+    if settings is not None and link.num_stages is not None and link.num_stages > settings.num_stages:
+        raise ValueError(f"link.num_stages = {link.num_stages} exceeds the model's n_q = {settings.num_stages}")
 
-    with evaluation_gt_range(hypes) as gt_range:  # every method on the hypes' range, not OPV2V's
-        dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
-        loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
-                            collate_fn=dataset.collate_batch_test)
-        infer = _inference_fn(hypes)
-        description = method_description(hypes)
-        communication = _CommunicationRate()
-        model.register_forward_hook(communication)
-        stats, meter, wire = DetectionStats(), BandwidthMeter(), WireStatistics()
-        split: SplitDetectionStats | None = SplitDetectionStats()
-        total = len(loader) if max_frames is None else min(max_frames, len(loader))
-        start = time.perf_counter()
+
+@dataclass
+class FrameStats:
+    """Everything an evaluation accumulates over frames."""
+
+    detections: DetectionStats = field(default_factory=DetectionStats)
+    split: SplitDetectionStats | None = field(default_factory=SplitDetectionStats)
+    meter: CommunicationMeter = field(default_factory=CommunicationMeter)
+    seconds: float = 0.0
+
+
+def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: int | None, num_workers: int,
+               device: torch.device) -> FrameStats:
+    """Inference over the first ``max_frames`` frames of ``dataset`` (batch 1): AP, visibility split, bytes."""
+    loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
+                        collate_fn=dataset.collate_batch_test)
+    infer = inference_function(hypes)
+    communication = _CommunicationRate()
+    hook = model.register_forward_hook(communication)
+    stats = FrameStats()
+    slots = measuring_slots(model)
+    total = len(loader) if max_frames is None else min(max_frames, len(loader))
+    start = time.perf_counter()
+    try:
         with torch.no_grad():
             for i, batch in enumerate(tqdm(loader, total=total, desc="inference", leave=False)):
                 if i >= total:
                     break
                 batch = to_device(batch, device)
                 pred_box, pred_score, gt_box = infer(batch, model, dataset)
-                stats.add_frame(pred_box, pred_score, gt_box)
-                if split is not None:
+                stats.detections.add_frame(pred_box, pred_score, gt_box)
+                if stats.split is not None:
                     labels = frame_visibility_labels(dataset, i, batch, gt_box)
                     if labels is None:
-                        split = None  # the data carries no hit counts (not the synthetic data)
+                        stats.split = None  # the data carries no hit counts (not the synthetic data)
                     else:
-                        split.add_frame(pred_box, pred_score, gt_box, labels)
-                records = [slot.last for slot in measuring_slots(model) if slot.last is not None]
-                meter.add_frame(records, ego_rows=(0,), **communication.pop())
-                wire.add_frame(slots, ego_rows=(0,))
-    seconds = time.perf_counter() - start
-    summary: dict[str, Any] = {**description, **stats.summary(), **meter.summary()}
-    if split is not None and split.num_frames:
-        summary.update(split.summary())
-    summary.update(num_frames=stats.num_frames, checkpoint=Path(checkpoint).name,
-                   seconds_per_frame=seconds / max(1, stats.num_frames), dataset=hypes["validate_dir"],
-                   gt_range=gt_range, frame_seed=frame_seed)
+                        stats.split.add_frame(pred_box, pred_score, gt_box, labels)
+                stats.meter.add_frame([slot.last for slot in slots if slot.last is not None], **communication.pop())
+    finally:
+        hook.remove()
+    stats.seconds = time.perf_counter() - start
+    return stats
+
+
+def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None = None,
+             max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
+             link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
+             frame_seed: int = 0) -> dict[str, Any]:
+    """Run inference over a split; returns the summary written to ``eval_summary.json``.
+
+    Args:
+        link: what the collaborators' messages go through (ReVQom models only; default
+            version-1 fixed-rate messages, nothing lost).
+        table_frames: first fit the codecs' entropy tables on this many frames of the
+            training split (``root_dir``); required (> 0) for codings other than ``fixed``.
+            The context model is fitted too for ``context`` and ``auto``.
+        tag: write ``eval_<tag>.yaml`` and ``eval_summary_<tag>.json`` instead.
+        frame_seed: with the frame index, seeds each frame's random draws in loading
+            (see :class:`~.datasets.FrameSeededDataset`); the same seed gives the same result.
+    """
+    apply_compat_shims()
+    model_path = Path(model_dir)
+    hypes = load_hypes(model_path / "config.yaml")
+    if dataset_dir:
+        hypes["validate_dir"] = dataset_dir
+    settings = revqom_settings(hypes)
+    _check_request(settings, link, table_frames, tag)
+    device = torch.device("cuda" if torch.cuda.is_available() and device_name != "cpu" else "cpu")
+    checkpoint = resolve_checkpoint(str(model_path / f"net_epoch{epoch}.pth") if epoch else str(model_path))
+    model = build_model(hypes, settings, probe_raw=True)
+    load_strict(model, checkpoint)
+    model.to(device).eval()
+    slots = codec_slots(model)
+    used_table_frames = 0
+    if table_frames:
+        context = link.coding in {"context", "auto"}
+        used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
+    for slot in slots:
+        slot.link = link
+    with evaluation_gt_range(hypes) as gt_range:  # every method on the hypes' range, not OPV2V's
+        dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
+        stats = run_frames(model, hypes, dataset, max_frames, num_workers, device)
+    description = method_description(hypes, settings)
+    summary: dict[str, Any] = {**description, **stats.detections.summary(), **stats.meter.summary()}
+    if stats.split is not None and stats.split.num_frames:
+        summary.update(stats.split.summary())
+    summary.update(num_frames=stats.detections.num_frames, checkpoint=Path(checkpoint).name,
+                   seconds_per_frame=stats.seconds / max(1, stats.detections.num_frames),
+                   dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
-    if revqom:
-        summary.update(wire.summary(slots, channel))
+    if settings is not None:
+        tables = [slot.wire.entropy_tables for slot in slots]
+        summary.update(stats.meter.code_summary(tables, None if link == PLAIN_LINK else link))
     if table_frames:
         summary["table_frames"] = used_table_frames
     suffix = f"_{tag}" if tag else ""
@@ -243,7 +270,7 @@ TABLE_HEADER = (
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
-                       channel=channel_from_args(args), table_frames=args.table_frames, tag=args.tag,
+                       link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,
                        frame_seed=args.frame_seed)
     print(TABLE_HEADER)
     print(format_row(summary))

@@ -17,8 +17,10 @@ import os
 import random
 import statistics
 import sys
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,14 +28,16 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from .datasets import build_dataset
-from .compat import apply_compat_shims, create_opencood_loss, setup_lr_scheduler
+from .batch import to_device
 from .builder import build_model, resolved_hypes
 from .checkpoint import TRAIN_STATE_NAME, init_from_baseline, latest_checkpoint, load_strict
-from .config import settings_from_hypes, uses_revqom
+from .config import revqom_settings
+from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
 from .loss import ReVQomLoss
+from .shims import apply_compat_shims
 from .slots import codec_slots
+from .stack import create_opencood_loss, setup_lr_scheduler
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,6 +58,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+@dataclass
+class Run:
+    """One training run: where it writes, who this process is, and what it trains."""
+
+    out_dir: Path
+    rank: int
+    world_size: int
+    device: torch.device
+    model: torch.nn.Module
+    criterion: ReVQomLoss
+    optimizer: torch.optim.Optimizer
+    scheduler: Any
+    train_loader: DataLoader
+    val_loader: DataLoader
+    sampler: DistributedSampler | None
+    start_epoch: int
+    train_params: dict[str, Any]
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
 def _distributed_setup(device_name: str) -> tuple[int, int, torch.device]:
     """(rank, world size, device); initialises the process group under torchrun."""
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
@@ -68,17 +95,6 @@ def _distributed_setup(device_name: str) -> tuple[int, int, torch.device]:
     return 0, 1, torch.device("cuda" if use_cuda else "cpu")
 
 
-def to_device(batch: object, device: torch.device) -> object:
-    """Move every tensor of a (nested) OpenCOOD batch to ``device``."""
-    if isinstance(batch, torch.Tensor):
-        return batch.to(device)
-    if isinstance(batch, dict):
-        return {k: to_device(v, device) for k, v in batch.items()}
-    if isinstance(batch, list):
-        return [to_device(v, device) for v in batch]
-    return batch
-
-
 def _output_dir(args: argparse.Namespace, hypes: dict) -> Path:
     if args.model_dir:
         return Path(args.model_dir)
@@ -88,25 +104,9 @@ def _output_dir(args: argparse.Namespace, hypes: dict) -> Path:
     return Path("logs") / f"{hypes.get('name', 'model')}_{stamp}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    apply_compat_shims()
-    from opencood.tools import train_utils
-    from tensorboardX import SummaryWriter
-
-    rank, world_size, device = _distributed_setup(args.device)
-    torch.manual_seed(args.seed)  # also fixes the DataLoader workers' numpy seeds
-    np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
-    random.seed(args.seed)
-    hypes_path = Path(args.model_dir) / "config.yaml" if args.model_dir else Path(args.hypes_yaml)
-    hypes = load_hypes(hypes_path)
-    if uses_revqom(hypes):
-        settings_from_hypes(hypes)  # fail before building datasets on a bad revqom block
-    if args.epochs is not None:
-        hypes["train_params"]["epoches"] = args.epochs
-    out_dir = _output_dir(args, hypes)
-    is_main = rank == 0
-
+def _loaders(hypes: dict, args: argparse.Namespace, world_size: int) -> tuple[DataLoader, DataLoader,
+                                                                               DistributedSampler | None]:
+    """Training and validation loaders (OpenCOOD's datasets and collate functions)."""
     train_set = build_dataset(hypes, visualize=False, train=True)
     val_set = build_dataset(hypes, visualize=False, train=False)
     sampler = DistributedSampler(train_set, shuffle=True, seed=args.seed) if world_size > 1 else None
@@ -121,19 +121,34 @@ def main(argv: list[str] | None = None) -> int:
     )
     if len(train_loader) == 0:
         raise SystemExit(f"the training set has fewer samples ({len(train_set)}) than one batch ({batch_size})")
+    return train_loader, val_loader, sampler
 
-    model = build_model(hypes).to(device)
+
+def prepare_run(args: argparse.Namespace) -> Run:
+    """Parse the hypes once, build data, model, loss, optimizer and scheduler; resume or initialise."""
+    from opencood.tools import train_utils
+
+    rank, world_size, device = _distributed_setup(args.device)
+    torch.manual_seed(args.seed)  # also fixes the DataLoader workers' numpy seeds
+    np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
+    random.seed(args.seed)
+    hypes = load_hypes(Path(args.model_dir) / "config.yaml" if args.model_dir else Path(args.hypes_yaml))
+    settings = revqom_settings(hypes)  # fails before any data is loaded on a bad revqom block
+    if args.epochs is not None:
+        hypes["train_params"]["epoches"] = args.epochs
+    out_dir = _output_dir(args, hypes)
+    train_loader, val_loader, sampler = _loaders(hypes, args, world_size)
+    model = build_model(hypes, settings).to(device)
     criterion = ReVQomLoss(create_opencood_loss(hypes))
     start_epoch = 0
-    if args.model_dir:
-        latest = latest_checkpoint(args.model_dir)
-        if latest is not None:
-            path, start_epoch = latest
-            load_strict(model, path)
-            print(f"resuming from {path} (epoch {start_epoch})")
+    latest = latest_checkpoint(args.model_dir) if args.model_dir else None
+    if latest is not None:
+        path, start_epoch = latest
+        load_strict(model, path)
+        print(f"resuming from {path} (epoch {start_epoch})")
     elif args.init_from:
         report = init_from_baseline(model, args.init_from)
-        if is_main:
+        if rank == 0:
             print(report.summary())
     optimizer = train_utils.setup_optimizer(hypes, model)
     scheduler = setup_lr_scheduler(hypes, optimizer, len(train_loader))
@@ -147,63 +162,77 @@ def main(argv: list[str] | None = None) -> int:
             model, device_ids=[device.index] if device.type == "cuda" else None,
             broadcast_buffers=False, find_unused_parameters=True,
         )
-    if is_main:
+    if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         if not args.model_dir:
-            save_hypes(resolved_hypes(hypes), out_dir / "config.yaml")
-    writer = SummaryWriter(str(out_dir)) if is_main else None
+            save_hypes(resolved_hypes(hypes, settings), out_dir / "config.yaml")
+    return Run(out_dir, rank, world_size, device, model, criterion, optimizer, scheduler, train_loader, val_loader,
+               sampler, start_epoch, hypes["train_params"])
 
-    epochs = hypes["train_params"]["epoches"]
-    eval_freq = hypes["train_params"].get("eval_freq", 1)
-    save_freq = hypes["train_params"].get("save_freq", 1)
-    for epoch in range(start_epoch, max(epochs, start_epoch)):
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        model.train()
-        batches = len(train_loader) if args.max_batches is None else min(args.max_batches, len(train_loader))
-        progress = tqdm(train_loader, total=batches, desc=f"epoch {epoch}", disable=not is_main, leave=False)
-        for i, batch in enumerate(progress):
-            if i >= batches:
-                break
-            batch = to_device(batch, device)
-            optimizer.zero_grad()
-            loss = criterion(model(batch["ego"]), batch["ego"]["label_dict"])
-            loss.backward()
-            optimizer.step()
-            if hasattr(scheduler, "step_update"):  # per-iteration schedules (cosineannealwarm)
-                scheduler.step_update(epoch * batches + i + 1)
-            if is_main:
-                criterion.logging(epoch, i, batches, writer, pbar=progress)
-        progress.close()
-        if is_main and not args.no_validation and epoch % eval_freq == 0:
-            val_loss = _validation_loss(model, criterion, val_loader, device, args.max_batches)
+
+def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any) -> None:
+    """One pass over the training loader (at most ``max_batches`` steps), logging every step."""
+    if run.sampler is not None:
+        run.sampler.set_epoch(epoch)
+    run.model.train()
+    batches = len(run.train_loader) if max_batches is None else min(max_batches, len(run.train_loader))
+    progress = tqdm(run.train_loader, total=batches, desc=f"epoch {epoch}", disable=not run.is_main, leave=False)
+    for i, batch in enumerate(progress):
+        if i >= batches:
+            break
+        batch = to_device(batch, run.device)
+        run.optimizer.zero_grad()
+        loss = run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])
+        loss.backward()
+        run.optimizer.step()
+        if hasattr(run.scheduler, "step_update"):  # per-iteration schedules (cosineannealwarm)
+            run.scheduler.step_update(epoch * batches + i + 1)
+        if run.is_main:
+            run.criterion.logging(epoch, i, batches, writer, pbar=progress)
+    progress.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    apply_compat_shims()
+    from tensorboardX import SummaryWriter
+
+    run = prepare_run(args)
+    writer = SummaryWriter(str(run.out_dir)) if run.is_main else None
+    epochs = run.train_params["epoches"]
+    eval_freq = run.train_params.get("eval_freq", 1)
+    save_freq = run.train_params.get("save_freq", 1)
+    for epoch in range(run.start_epoch, max(epochs, run.start_epoch)):
+        train_epoch(run, epoch, args.max_batches, writer)
+        if run.is_main and not args.no_validation and epoch % eval_freq == 0:
+            val_loss = _validation_loss(run, args.max_batches)
             print(f"epoch {epoch}: validation loss {val_loss:.4f}")
             writer.add_scalar("Validate_Loss", val_loss, epoch)
-        if hasattr(scheduler, "step_update"):
-            scheduler.step(epoch + 1)
+        if hasattr(run.scheduler, "step_update"):
+            run.scheduler.step(epoch + 1)
         else:
-            scheduler.step()
-        if is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
-            _save(model, optimizer, scheduler, out_dir, epoch + 1)
+            run.scheduler.step()
+        if run.is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
+            _save(run, epoch + 1)
     if writer is not None:
         writer.close()
-    _check_codebooks_in_sync(model, out_dir, world_size, is_main)
-    if world_size > 1:
+    _check_codebooks_in_sync(run)
+    if run.world_size > 1:
         dist.destroy_process_group()
-    if is_main:
-        print(f"training finished; checkpoints in {out_dir}")
+    if run.is_main:
+        print(f"training finished; checkpoints in {run.out_dir}")
     return 0
 
 
-def _check_codebooks_in_sync(model, out_dir: Path, world_size: int, is_main: bool) -> None:
+def _check_codebooks_in_sync(run: Run) -> None:
     """Write every rank's codebook fingerprints to ``codebook_fingerprints.json``; differing ranks are an error."""
-    fingerprints = [slot.codec.fingerprint().hex() for slot in codec_slots(model)]
+    fingerprints = [slot.wire.fingerprint().hex() for slot in codec_slots(run.model)]
     gathered = [fingerprints]
-    if world_size > 1:
-        gathered = [None] * world_size
+    if run.world_size > 1:
+        gathered = [None] * run.world_size
         dist.all_gather_object(gathered, fingerprints)
-    if is_main:
-        (out_dir / "codebook_fingerprints.json").write_text(
+    if run.is_main:
+        (run.out_dir / "codebook_fingerprints.json").write_text(
             json.dumps({f"rank{r}": fps for r, fps in enumerate(gathered)}, indent=2)
         )
     if any(fps != gathered[0] for fps in gathered):
@@ -211,23 +240,23 @@ def _check_codebooks_in_sync(model, out_dir: Path, world_size: int, is_main: boo
 
 
 @torch.no_grad()
-def _validation_loss(model, criterion, loader, device, max_batches) -> float:
-    model.eval()
+def _validation_loss(run: Run, max_batches: int | None) -> float:
+    run.model.eval()
     losses = []
-    for i, batch in enumerate(loader):
+    for i, batch in enumerate(run.val_loader):
         if max_batches is not None and i >= max_batches:
             break
-        batch = to_device(batch, device)
-        losses.append(float(criterion(model(batch["ego"]), batch["ego"]["label_dict"])))
+        batch = to_device(batch, run.device)
+        losses.append(float(run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])))
     return statistics.mean(losses) if losses else float("nan")
 
 
-def _save(model, optimizer, scheduler, out_dir: Path, epoch: int) -> None:
-    target = getattr(model, "module", model)
-    torch.save(target.state_dict(), out_dir / f"net_epoch{epoch}.pth")
+def _save(run: Run, epoch: int) -> None:
+    target = getattr(run.model, "module", run.model)
+    torch.save(target.state_dict(), run.out_dir / f"net_epoch{epoch}.pth")
     torch.save(
-        {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch},
-        out_dir / TRAIN_STATE_NAME.format(epoch=epoch),
+        {"optimizer": run.optimizer.state_dict(), "scheduler": run.scheduler.state_dict(), "epoch": epoch},
+        run.out_dir / TRAIN_STATE_NAME.format(epoch=epoch),
     )
 
 

@@ -61,8 +61,6 @@ take them from there) and ``system_error_offset``.
 
 from __future__ import annotations
 
-import io
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -70,6 +68,25 @@ from typing import Any
 
 import numpy as np
 
+from ..formats.dair import (
+    CORNER_SIGNS,
+    DATA_INFO,
+    INFRA_ID,
+    INFRA_LIDAR_TO_WORLD,
+    LABEL_WORLD,
+    VEHICLE_ID,
+    VEHICLE_LIDAR_TO_NOVATEL,
+    VEHICLE_NOVATEL_TO_WORLD,
+    calib_json,
+    frame_entry,
+    label_limits,
+    layout_folders,
+    rigid_inverse,
+    split_file,
+    write_json,
+    write_pcd,
+    written_infra_calib,
+)
 from .geometry import pose_to_matrix
 from .presets import SimConfig, SplitConfig
 from .stats import frame_visibility
@@ -90,15 +107,8 @@ from .writer import (
 DAIR_RANGE = (-100.8, -40.0, -3.0, 100.8, 40.0, 1.0)
 #: ranges of the visibility statistics (and of the thinning to ``max_gt_per_frame``)
 VISIBILITY_RANGES = {"dair_range": DAIR_RANGE, "square_51m": (-51.2, -51.2, -3.0, 51.2, 51.2, 1.0)}
-#: metres the reader widens the z limits of the label range by (LABEL_Z_MARGIN there)
-LABEL_Z_MARGIN = 1.0
 #: DAIR object type of each simulator vehicle kind
 DAIR_TYPES = {"hatchback": "Car", "sedan": "Car", "suv": "Car", "van": "Van", "truck": "Truck"}
-#: the reader's agent ids (IntermediateFusionDatasetDAIR.VEHICLE_ID / INFRA_ID)
-VEHICLE_AGENT, INFRA_AGENT = 0, 1
-#: DAIR's corner order in the box frame (x = +l/2 forward, y = +w/2 left, z = +h/2 up)
-CORNER_SIGNS = np.array([[1, 1, -1], [1, -1, -1], [-1, -1, -1], [-1, 1, -1],
-                         [1, 1, 1], [1, -1, 1], [-1, -1, 1], [-1, 1, 1]], np.float64)
 #: rotation of the vehicle LiDAR (x forward, y left) in the INS frame (x right, y forward)
 LIDAR_IN_NOVATEL = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
@@ -127,11 +137,6 @@ LAYOUT = {
 }
 
 
-def split_file(split_name: str) -> str:
-    """DAIR's name of a split's id list: ``validate`` -> ``val.json``, else ``<name>.json``."""
-    return f"{'val' if split_name == 'validate' else split_name}.json"
-
-
 def output_paths(cfg: SimConfig, root: Path) -> list[Path]:
     """Everything this layout writes under ``root`` (but data_protocol.yaml)."""
     return [root / "cooperative", root / "vehicle-side", root / "infrastructure-side",
@@ -150,19 +155,6 @@ def frame_bases(cfg: SimConfig) -> dict[tuple[str, int], int]:
         raise ValueError(f"{k} frames do not fit the 6-digit vehicle / infrastructure frame ids "
                          f"(starts {cfg.dair.vehicle_frame_start} / {cfg.dair.infra_frame_start})")
     return bases
-
-
-def _calib(matrix: np.ndarray) -> dict[str, Any]:
-    """``{"rotation": 3x3, "translation": 3x1}``, rounded (1e-10, micrometres) for stable bytes."""
-    return {"rotation": [[round(float(v), 10) + 0.0 for v in row] for row in matrix[:3, :3]],
-            "translation": [[round(float(v), 6) + 0.0] for v in matrix[:3, 3]]}
-
-
-def _rigid_inverse(m: np.ndarray) -> np.ndarray:
-    inv = np.eye(4)
-    inv[:3, :3] = m[:3, :3].T
-    inv[:3, 3] = -m[:3, :3].T @ m[:3, 3]
-    return inv
 
 
 def lidar_to_novatel(sc: Scenario, cfg: SimConfig) -> np.ndarray:
@@ -208,40 +200,11 @@ def label_object(vid: int, entry: dict[str, Any], offset: dict[str, float], vehi
         "rotation": round(yaw, 6),
         "world_8_points": [[round(float(v), 4) + 0.0 for v in row] for row in world_8_points(entry)],
         "system_error_offset": dict(offset),
-        "num_lidar_hits_per_agent": {str(VEHICLE_AGENT): int(hits.get(vehicle_aid, 0)),
-                                     str(INFRA_AGENT): int(hits.get(infra_aid, 0))},
+        "num_lidar_hits_per_agent": {str(VEHICLE_ID): int(hits.get(vehicle_aid, 0)),
+                                     str(INFRA_ID): int(hits.get(infra_aid, 0))},
         "sim_id": int(vid),
         "sim_type": str(entry["type"]),
     }
-
-
-_PCD_HEADER = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\n"
-               "SIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
-               "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n")
-
-
-def write_pcd(path: Path, points: np.ndarray, ascii_data: bool = False) -> None:
-    """PCD v0.7 with fields x y z intensity (float32), binary or ascii (4 decimals for xyz)."""
-    points = np.ascontiguousarray(points, dtype=np.float32)
-    header = _PCD_HEADER.format(n=len(points), data="ascii" if ascii_data else "binary")
-    if not ascii_data:
-        path.write_bytes(header.encode("ascii") + points.tobytes())
-        return
-    buf = io.StringIO()
-    np.savetxt(buf, points.astype(np.float64), fmt=["%.4f", "%.4f", "%.4f", "%.0f"])
-    path.write_text(header + buf.getvalue(), encoding="ascii")
-
-
-def _dump(path: Path, value: Any) -> None:
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(value, f)
-
-
-def _widened(lidar_range: tuple[float, ...]) -> tuple[float, ...]:
-    lo, hi = list(lidar_range[:3]), list(lidar_range[3:])
-    lo[2] -= LABEL_Z_MARGIN
-    hi[2] += LABEL_Z_MARGIN
-    return (*lo, *hi)
 
 
 def cooperative_rows(params_by_folder: dict[str, dict[str, Any]], ego: str, rsu: str,
@@ -250,7 +213,7 @@ def cooperative_rows(params_by_folder: dict[str, dict[str, Any]], ego: str, rsu:
     vehicles with every corner in ``lidar_range`` (z widened as the reader does); ``fused``
     counts both scans, however far the RSU (no communication-range cut, as the reader)."""
     yamls = {ego: params_by_folder[ego], rsu: {**params_by_folder[rsu], "vehicles": {}}}
-    return frame_visibility(yamls, _widened(lidar_range), com_range=math.inf, ego=ego)
+    return frame_visibility(yamls, tuple(label_limits(lidar_range)), com_range=math.inf, ego=ego)
 
 
 def generate_dair_scenario(cfg: SimConfig, split: SplitConfig, index: int, root: Path, frame_base: int,
@@ -273,21 +236,39 @@ def generate_dair_scenario(cfg: SimConfig, split: SplitConfig, index: int, root:
     return summary
 
 
+def _write_calibration(root: Path, l2n: np.ndarray, veh_to_world: np.ndarray, inf_to_world: np.ndarray,
+                       offset: dict[str, float], veh_id: str, inf_id: str) -> None:
+    """The frame pair's three calibration files (rounded for stable bytes)."""
+    write_json(root / VEHICLE_LIDAR_TO_NOVATEL.format(veh_id), {"transform": calib_json(l2n, rounded=True)})
+    write_json(root / VEHICLE_NOVATEL_TO_WORLD.format(veh_id), calib_json(veh_to_world @ rigid_inverse(l2n), rounded=True))
+    write_json(root / INFRA_LIDAR_TO_WORLD.format(inf_id), calib_json(written_infra_calib(inf_to_world, offset),
+                                                                      rounded=True))
+
+
+def _write_scans(cfg: SimConfig, root: Path, scans: dict[str, Any], sides: list[tuple[Any, str, bool]]) -> int:
+    """Each (agent, pcd path, ascii) side's scan with 0..255 intensities (and its object ids); points written."""
+    written = 0
+    for agent, pcd_path, ascii_data in sides:
+        scan = scans[agent.folder]
+        points = scan.points.copy()
+        points[:, 3] = np.round(points[:, 3] * 255.0)
+        write_pcd(root / pcd_path, points, ascii_data)
+        if cfg.write_object_ids:
+            np.save(root / pcd_path.replace(".pcd", "_object_ids.npy"), scan.object_ids.astype(np.int16))
+        written += len(points)
+    return written
+
+
 def _write_dair_scenario(cfg: SimConfig, sc: Scenario, root: Path, on_frame: Callable[[], None] | None,
                          split: SplitConfig, index: int, frame_base: int,
                          offset: dict[str, float]) -> dict[str, Any]:
-    dirs = {name: root / name for name in (
-        "cooperative/label_world", "vehicle-side/velodyne", "vehicle-side/calib/lidar_to_novatel",
-        "vehicle-side/calib/novatel_to_world", "infrastructure-side/velodyne",
-        "infrastructure-side/calib/virtuallidar_to_world")}
-    for d in dirs.values():
-        d.mkdir(parents=True, exist_ok=True)
+    for folder in layout_folders(root):
+        folder.mkdir(parents=True, exist_ok=True)
     ego, rsu = sc.agents
     world = static_world(sc)
     by_id = {tr.vid: tr for tr in sc.tracks}
     rng = sensor_rng(split, index)
     l2n = lidar_to_novatel(sc, cfg)
-    n2l = _rigid_inverse(l2n)
     vis = new_tally(VISIBILITY_RANGES)
     worst: list[dict[str, Any]] = []
     data_info: list[dict[str, Any]] = []
@@ -295,36 +276,17 @@ def _write_dair_scenario(cfg: SimConfig, sc: Scenario, root: Path, on_frame: Cal
     for t in range(sc.frames):
         world.set_moving(moving_meshes(sc, t))
         params, scans = simulate_frame(cfg, sc, world, t, rng, by_id)
-        k = frame_base + t
-        veh_id = f"{cfg.dair.vehicle_frame_start + k:06d}"
-        inf_id = f"{cfg.dair.infra_frame_start + k:06d}"
-        veh_to_world = pose_to_matrix(params[ego.folder]["lidar_pose"])
-        inf_to_world = pose_to_matrix(params[rsu.folder]["lidar_pose"])
-        written_inf = inf_to_world.copy()
-        written_inf[0, 3] -= offset["delta_x"]
-        written_inf[1, 3] -= offset["delta_y"]
-        _dump(dirs["vehicle-side/calib/lidar_to_novatel"] / f"{veh_id}.json", {"transform": _calib(l2n)})
-        _dump(dirs["vehicle-side/calib/novatel_to_world"] / f"{veh_id}.json", _calib(veh_to_world @ n2l))
-        _dump(dirs["infrastructure-side/calib/virtuallidar_to_world"] / f"{inf_id}.json", _calib(written_inf))
-        labels = [label_object(vid, entry, offset, ego.aid, rsu.aid) for vid, entry in params[ego.folder]["vehicles"].items()]
-        _dump(dirs["cooperative/label_world"] / f"{veh_id}.json", labels)
-        for agent, side, stem, ascii_data in ((ego, "vehicle-side", veh_id, False),
-                                              (rsu, "infrastructure-side", inf_id, cfg.dair.infra_pcd_ascii)):
-            s = scans[agent.folder]
-            pts = s.points.copy()
-            pts[:, 3] = np.round(pts[:, 3] * 255.0)
-            write_pcd(root / side / "velodyne" / f"{stem}.pcd", pts, ascii_data)
-            if cfg.write_object_ids:
-                np.save(root / side / "velodyne" / f"{stem}_object_ids.npy", s.object_ids.astype(np.int16))
-            points_total += len(pts)
-        data_info.append({
-            "infrastructure_image_path": f"infrastructure-side/image/{inf_id}.jpg",
-            "infrastructure_pointcloud_path": f"infrastructure-side/velodyne/{inf_id}.pcd",
-            "vehicle_image_path": f"vehicle-side/image/{veh_id}.jpg",
-            "vehicle_pointcloud_path": f"vehicle-side/velodyne/{veh_id}.pcd",
-            "cooperative_label_path": f"cooperative/label_world/{veh_id}.json",
-            "system_error_offset": dict(offset),
-        })
+        veh_id = f"{cfg.dair.vehicle_frame_start + frame_base + t:06d}"
+        inf_id = f"{cfg.dair.infra_frame_start + frame_base + t:06d}"
+        entry = frame_entry(veh_id, inf_id, offset)
+        _write_calibration(root, l2n, pose_to_matrix(params[ego.folder]["lidar_pose"]),
+                           pose_to_matrix(params[rsu.folder]["lidar_pose"]), offset, veh_id, inf_id)
+        write_json(root / LABEL_WORLD.format(veh_id), [label_object(vid, v, offset, ego.aid, rsu.aid)
+                                                      for vid, v in params[ego.folder]["vehicles"].items()])
+        points_total += _write_scans(cfg, root, scans, [(ego, entry["vehicle_pointcloud_path"], False),
+                                                        (rsu, entry["infrastructure_pointcloud_path"],
+                                                         cfg.dair.infra_pcd_ascii)])
+        data_info.append(entry)
         for key, lidar_range in VISIBILITY_RANGES.items():
             rows = cooperative_rows(params, ego.folder, rsu.folder, lidar_range)
             if add_to_tally(vis, key, rows) and key == "dair_range":
@@ -352,7 +314,7 @@ def finish_dataset(cfg: SimConfig, root: Path, summaries: dict[str, list[dict[st
             entries = s.pop("data_info")
             info += entries
             ids += [Path(e["vehicle_pointcloud_path"]).stem for e in entries]
-        _dump(root / split_file(split.name), ids)
-    (root / "cooperative").mkdir(parents=True, exist_ok=True)
-    _dump(root / "cooperative" / "data_info.json", info)
+        write_json(root / split_file(split.name), ids)
+    (root / DATA_INFO).parent.mkdir(parents=True, exist_ok=True)
+    write_json(root / DATA_INFO, info)
 

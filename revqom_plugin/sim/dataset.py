@@ -20,6 +20,8 @@ from typing import Any
 
 import yaml
 
+from ..formats.dair import split_file
+from ..formats.yaml_files import load_yaml_file
 from . import dair
 from .presets import GENERATOR_VERSION, LAYOUTS, SimConfig, SplitConfig
 from .writer import EGO_ID, MOVING_ID, PARKED_ID, RSU_ID, VISIBILITY_RANGES, generate_scenario
@@ -52,8 +54,7 @@ def load_protocol(out: Path | str) -> dict[str, Any] | None:
     path = Path(out) / PROTOCOL
     if not path.is_file():
         return None
-    with open(path, encoding="utf-8") as f:
-        return yaml.safe_load(f)
+    return load_yaml_file(path)
 
 
 def _recorded_config(proto: dict[str, Any]) -> Any:
@@ -132,6 +133,24 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
         proto["cached"] = True
         return proto
     bases = dair.frame_bases(cfg) if cfg.layout == "dair" else {}
+    _clear_outputs(cfg, out, force)
+    start = time.perf_counter()
+    tasks = [(split, i) for split in cfg.splits for i in range(split.scenarios)]
+    workers = max(1, min(int(workers), len(tasks)))
+    results = _run_scenarios(cfg, out, tasks, bases, workers, progress)
+    if cfg.layout == "dair":  # data_info.json and the split files, from every scenario's frames
+        dair.finish_dataset(cfg, out, {split.name: [results[(split.name, i)] for i in range(split.scenarios)]
+                                       for split in cfg.splits})
+    proto = _protocol(cfg, results, time.perf_counter() - start, workers)
+    with open(out / PROTOCOL, "w", encoding="utf-8") as f:
+        yaml.safe_dump(proto, f, sort_keys=False, default_flow_style=None)
+    proto["cached"] = False
+    return proto
+
+
+def _clear_outputs(cfg: SimConfig, out: Path, force: bool) -> None:
+    """Remove what an earlier run wrote under ``out`` (of this or another layout) and the
+    protocol, so an interrupted run never looks complete; refuse folders that are not ours."""
     out.mkdir(parents=True, exist_ok=True)
     had_protocol = (out / PROTOCOL).is_file()
     paths = output_paths(cfg, out)
@@ -150,18 +169,20 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
                 shutil.rmtree(d)
             else:
                 d.unlink()
-    (out / PROTOCOL).unlink(missing_ok=True)  # an interrupted run never looks complete
+    (out / PROTOCOL).unlink(missing_ok=True)
 
-    tasks = [(split, i) for split in cfg.splits for i in range(split.scenarios)]
-    total = sum(s.scenarios * s.frames for s in cfg.splits)
-    start = time.perf_counter()
+
+def _run_scenarios(cfg: SimConfig, out: Path, tasks: list[tuple[SplitConfig, int]],
+                   bases: dict[tuple[str, int], int], workers: int,
+                   progress: bool) -> dict[tuple[str, int], dict[str, Any]]:
+    """Simulate and write every (split, scenario index) of ``tasks``; their summaries."""
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="frame", desc="revqom-make-data", file=sys.stderr)
+        bar = tqdm(total=sum(split.frames for split, _ in tasks), unit="frame", desc="revqom-make-data",
+                   file=sys.stderr)
     results: dict[tuple[str, int], dict[str, Any]] = {}
-    workers = max(1, min(int(workers), len(tasks)))
     if workers == 1:
         for split, i in tasks:
             results[(split.name, i)] = _generate_one(
@@ -178,11 +199,12 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
                     bar.update(split.frames)
     if bar:
         bar.close()
-    if cfg.layout == "dair":  # data_info.json and the split files, from every scenario's frames
-        dair.finish_dataset(cfg, out, {split.name: [results[(split.name, i)] for i in range(split.scenarios)]
-                                       for split in cfg.splits})
-    elapsed = time.perf_counter() - start
+    return results
 
+
+def _protocol(cfg: SimConfig, results: dict[tuple[str, int], dict[str, Any]], elapsed: float,
+              workers: int) -> dict[str, Any]:
+    """The data protocol written to ``PROTOCOL``: the request, the layout, every split's scenarios."""
     layout, ranges = layout_info(cfg)
     splits = {}
     for split in cfg.splits:
@@ -195,8 +217,8 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
             "visibility": _merge_stats(summaries, ranges),
         }
         if cfg.layout == "dair":
-            splits[split.name]["split_file"] = dair.split_file(split.name)
-    proto = {
+            splits[split.name]["split_file"] = split_file(split.name)
+    return {
         **_requested(cfg),
         "complete": True,
         "layout": layout,
@@ -204,7 +226,3 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
         "splits": splits,
         "run": {"seconds": round(elapsed, 1), "workers": workers},
     }
-    with open(out / PROTOCOL, "w", encoding="utf-8") as f:
-        yaml.safe_dump(proto, f, sort_keys=False, default_flow_style=None)
-    proto["cached"] = False
-    return proto

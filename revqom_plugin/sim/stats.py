@@ -12,11 +12,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import yaml
 
+from ..formats.yaml_files import load_yaml_file
 from .geometry import pose_to_matrix
 
-_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 #: OpenCOOD's PointPillar range for OPV2V
 OPV2V_RANGE = (-140.8, -40.0, -3.0, 140.8, 40.0, 1.0)
 COM_RANGE = 70.0
@@ -80,10 +79,7 @@ def split_visibility(split_dir: Path | str, lidar_range: Sequence[float] = OPV2V
         for stamp in stamps:
             if max_frames is not None and frames >= max_frames:
                 break
-            yamls = {}
-            for a in agents:
-                with open(scenario / a / f"{stamp}.yaml", encoding="utf-8") as f:
-                    yamls[a] = yaml.load(f, Loader=_LOADER)
+            yamls = {a: load_yaml_file(scenario / a / f"{stamp}.yaml") for a in agents}
             vis = frame_visibility(yamls, lidar_range)
             rows += vis
             counts.append(len(vis))

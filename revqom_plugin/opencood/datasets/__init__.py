@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset
 
-from ..compat import apply_compat_shims
+from ..shims import apply_compat_shims
 
 #: dataset class name -> our module (relative to this package) that defines it
 PROVIDED_DATASETS: dict[str, str] = {

@@ -29,7 +29,7 @@ Hypes keys (the convention of the Where2comm / HEAL DAIR loaders)
     voxelisation.
 ``postprocess.anchor_args.cav_lidar_range``
     The label range: a box is kept when its 8 corners, in the ego frame, lie inside it
-    with the z limits widened by :data:`LABEL_Z_MARGIN` on each side (as the public
+    with the z limits widened by ``LABEL_Z_MARGIN`` (1 m) on each side (as the public
     loaders do). ``postprocess.order`` (``hwl``/``lwh``) and ``max_num`` as in OpenCOOD.
     ``anchor_args`` W/H/D that OpenCOOD's ``load_point_pillar_params`` truncated by
     float error (DAIR's 201.6 m / 0.4 m gives 503 instead of 504) are corrected in place
@@ -85,8 +85,6 @@ knowledge-distillation outputs, no time delay from the DAIR timestamps.
 
 from __future__ import annotations
 
-import json
-import math
 import os
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
@@ -97,7 +95,26 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from revqom_plugin.opencood.compat import apply_compat_shims
+from revqom_plugin.formats.dair import (
+    DATA_INFO,
+    FRAME_KEYS,
+    INFRA_ID,
+    INFRA_LIDAR_TO_WORLD,
+    INTENSITY_SCALE,
+    VEHICLE_ID,
+    VEHICLE_LIDAR_TO_NOVATEL,
+    VEHICLE_NOVATEL_TO_WORLD,
+    DairFormatError,
+    frame_id,
+    infra_lidar_to_world,
+    label_limits,
+    load_split,
+    matrix_to_pose,
+    read_dair_pcd,
+    read_json,
+    vehicle_lidar_to_world,
+)
+from revqom_plugin.opencood.shims import apply_compat_shims
 
 apply_compat_shims()
 
@@ -115,159 +132,10 @@ from opencood.utils.pcd_utils import (  # noqa: E402
 
 __all__ = [
     "DairFormatError",
-    "INFRA_ID",
-    "INTENSITY_SCALE",
     "IntermediateFusionDatasetDAIR",
-    "LABEL_Z_MARGIN",
-    "VEHICLE_ID",
-    "infra_lidar_to_world",
-    "load_split",
-    "matrix_to_pose",
-    "read_dair_pcd",
-    "read_json",
-    "rigid_from_calib",
     "snap_anchor_grid",
-    "vehicle_lidar_to_world",
     "world_boxes_to_frame",
 ]
-
-#: agent id of the vehicle (the ego) and of the infrastructure
-VEHICLE_ID = 0
-INFRA_ID = 1
-#: default factor for DAIR's 0..255 intensities (the public loaders divide by 256)
-INTENSITY_SCALE = 1.0 / 256.0
-#: metres added below and above the label range's z limits (as the public loaders)
-LABEL_Z_MARGIN = 1.0
-
-_DATA_INFO = "cooperative/data_info.json"
-_VEH_LIDAR_TO_NOVATEL = "vehicle-side/calib/lidar_to_novatel/{}.json"
-_VEH_NOVATEL_TO_WORLD = "vehicle-side/calib/novatel_to_world/{}.json"
-_INF_LIDAR_TO_WORLD = "infrastructure-side/calib/virtuallidar_to_world/{}.json"
-_FRAME_KEYS = ("vehicle_pointcloud_path", "infrastructure_pointcloud_path", "cooperative_label_path")
-
-
-class DairFormatError(ValueError):
-    """A DAIR-V2X file is missing a key or holds a value of the wrong shape."""
-
-
-# --------------------------------------------------------------------------------------
-# file readers and geometry
-# --------------------------------------------------------------------------------------
-
-
-def read_json(path: str | os.PathLike[str], what: str = "file") -> Any:
-    """Load a JSON file; errors name ``what`` and the path."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"DAIR-V2X {what} not found: {path}")
-    try:
-        with open(path, encoding="utf-8") as handle:
-            return json.load(handle)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise DairFormatError(f"DAIR-V2X {what} {path} is not valid JSON: {error}") from error
-
-
-def rigid_from_calib(calib: Any, path: str | os.PathLike[str] = "<calib>") -> np.ndarray:
-    """4 x 4 matrix from a DAIR calib mapping with ``rotation`` (3x3) and ``translation``.
-
-    ``{"transform": {...}}`` (the ``lidar_to_novatel`` layout) is unwrapped. Raises
-    :class:`DairFormatError` naming ``path`` for missing keys or wrong shapes.
-    """
-    if isinstance(calib, Mapping) and "rotation" not in calib and isinstance(calib.get("transform"), Mapping):
-        calib = calib["transform"]
-    if not isinstance(calib, Mapping) or "rotation" not in calib or "translation" not in calib:
-        raise DairFormatError(f"{path}: expected 'rotation' and 'translation' (or 'transform' holding them)")
-    try:
-        rotation = np.asarray(calib["rotation"], dtype=np.float64).reshape(3, 3)
-        translation = np.asarray(calib["translation"], dtype=np.float64).reshape(3)
-    except (TypeError, ValueError) as error:
-        raise DairFormatError(f"{path}: rotation must be 3x3 and translation 3 values: {error}") from error
-    if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(translation))):
-        raise DairFormatError(f"{path}: non-finite rotation or translation")
-    matrix = np.eye(4)
-    matrix[:3, :3] = rotation
-    matrix[:3, 3] = translation
-    return matrix
-
-
-def vehicle_lidar_to_world(lidar_to_novatel: Any, novatel_to_world: Any,
-                           paths: Sequence[str | os.PathLike[str]] = ("<lidar_to_novatel>", "<novatel_to_world>")
-                           ) -> np.ndarray:
-    """Vehicle LiDAR -> world: ``T_world_novatel @ T_novatel_lidar``."""
-    return rigid_from_calib(novatel_to_world, paths[1]) @ rigid_from_calib(lidar_to_novatel, paths[0])
-
-
-def _offset(system_error_offset: Any, where: str) -> tuple[float, float]:
-    if system_error_offset in (None, ""):
-        return 0.0, 0.0
-    if not isinstance(system_error_offset, Mapping):
-        raise DairFormatError(f"{where}: system_error_offset must be a mapping or '', got {system_error_offset!r}")
-    try:
-        return float(system_error_offset.get("delta_x", 0.0)), float(system_error_offset.get("delta_y", 0.0))
-    except (TypeError, ValueError) as error:
-        raise DairFormatError(f"{where}: invalid system_error_offset {system_error_offset!r}") from error
-
-
-def infra_lidar_to_world(virtuallidar_to_world: Any, system_error_offset: Any = None,
-                         path: str | os.PathLike[str] = "<virtuallidar_to_world>") -> np.ndarray:
-    """Infrastructure LiDAR -> world, ``delta_x`` / ``delta_y`` added to the translation."""
-    matrix = rigid_from_calib(virtuallidar_to_world, path)
-    dx, dy = _offset(system_error_offset, str(path))
-    matrix[0, 3] += dx
-    matrix[1, 3] += dy
-    return matrix
-
-
-def matrix_to_pose(matrix: np.ndarray) -> list[float]:
-    """OpenCOOD pose ``[x, y, z, roll, yaw, pitch]`` (degrees) of a 4 x 4 rigid transform.
-
-    The inverse of ``opencood.utils.transformation_utils.x_to_world`` (for a proper
-    rotation; pitch within +-90 degrees).
-    """
-    m = np.asarray(matrix, dtype=np.float64)
-    yaw = math.degrees(math.atan2(m[1, 0], m[0, 0]))
-    pitch = math.degrees(math.atan2(m[2, 0], math.hypot(m[0, 0], m[1, 0])))
-    roll = math.degrees(math.atan2(-m[2, 1], m[2, 2]))
-    return [float(m[0, 3]), float(m[1, 3]), float(m[2, 3]), roll, yaw, pitch]
-
-
-def read_dair_pcd(path: str | os.PathLike[str], intensity_scale: float = INTENSITY_SCALE) -> np.ndarray:
-    """Points [N, 4] float32 (x, y, z, intensity * ``intensity_scale``) of a DAIR ``.pcd``.
-
-    Read with open3d's tensor API, which keeps the ``intensity`` field; a file without it
-    (or an open3d without the tensor API, which reads xyz only) gets intensity 0. Rows
-    with NaN/inf are dropped.
-
-    Raises:
-        FileNotFoundError: no such file.
-        DairFormatError: open3d reads no points from it.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"DAIR-V2X point cloud not found: {path}")
-    import open3d as o3d
-
-    xyz = intensity = None
-    tensor_io = getattr(getattr(o3d, "t", None), "io", None)
-    if tensor_io is not None:
-        cloud = tensor_io.read_point_cloud(str(path))
-        if "positions" in cloud.point:
-            xyz = cloud.point.positions.numpy()
-            if "intensity" in cloud.point:
-                intensity = cloud.point.intensity.numpy().reshape(-1)
-    else:  # pragma: no cover - open3d < 0.13
-        legacy = o3d.io.read_point_cloud(str(path))
-        if legacy.has_points():
-            xyz = np.asarray(legacy.points)
-    if xyz is None or len(xyz) == 0:
-        raise DairFormatError(f"no points could be read from {path} (not a valid .pcd file?)")
-    xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
-    if intensity is None:
-        intensity = np.zeros(len(xyz), dtype=np.float32)
-    else:
-        intensity = np.asarray(intensity, dtype=np.float32) * np.float32(intensity_scale)
-    points = np.concatenate([xyz, intensity[:, None]], axis=1)
-    return points[np.all(np.isfinite(points), axis=1)]
 
 
 def world_boxes_to_frame(objects: Any, world_to_frame: np.ndarray, label_range: Sequence[float],
@@ -278,7 +146,7 @@ def world_boxes_to_frame(objects: Any, world_to_frame: np.ndarray, label_range: 
     Each object's ``world_8_points`` are moved by ``world_to_frame`` (4 x 4) and turned
     into ``(x, y, z, <order>, yaw)`` by OpenCOOD's ``corner_to_center``; a box is kept when
     all 8 of its corners lie in ``label_range`` (z limits widened by
-    :data:`LABEL_Z_MARGIN`). ``types``, if given, keeps only those ``type`` values. Ids
+    ``LABEL_Z_MARGIN``). ``types``, if given, keeps only those ``type`` values. Ids
     are the objects' positions in ``objects``.
     """
     if not isinstance(objects, list):
@@ -302,29 +170,12 @@ def world_boxes_to_frame(objects: Any, world_to_frame: np.ndarray, label_range: 
         return np.zeros((0, 7)), []
     world = np.stack(corners)  # [n, 8, 3]
     local = world @ world_to_frame[:3, :3].T + world_to_frame[:3, 3]
-    limits = np.asarray(label_range, dtype=np.float64).copy()
-    limits[2] -= LABEL_Z_MARGIN
-    limits[5] += LABEL_Z_MARGIN
+    limits = label_limits(label_range)
     inside = np.all((local >= limits[:3]) & (local <= limits[3:]), axis=(1, 2))
     if not np.any(inside):
         return np.zeros((0, 7)), []
     boxes = box_utils.corner_to_center(local[inside], order=order)
     return boxes, [i for i, keep in zip(ids, inside) if keep]
-
-
-def load_split(path: str | os.PathLike[str], train: bool) -> list[str]:
-    """Vehicle frame ids of a split file: a JSON list, or DAIR's split-data mapping."""
-    data = read_json(path, "split file")
-    if isinstance(data, Mapping):
-        key = "train" if train else "val"
-        block = data.get("cooperative_split", data)
-        if not isinstance(block, Mapping) or key not in block:
-            raise DairFormatError(f"split file {path}: expected a list of frame ids or "
-                                  f"{{'cooperative_split': {{'{key}': [...]}}}}")
-        data = block[key]
-    if not isinstance(data, list) or not all(isinstance(x, (str, int)) for x in data):
-        raise DairFormatError(f"split file {path} must hold a list of frame ids")
-    return [str(x) for x in data]
 
 
 def snap_anchor_grid(params: dict) -> dict[str, tuple[int, int]]:
@@ -354,10 +205,6 @@ def snap_anchor_grid(params: dict) -> dict[str, tuple[int, int]]:
             changed[key] = (int(anchor[key]), nearest)
             anchor[key] = nearest
     return changed
-
-
-def _frame_id(relative_path: str) -> str:
-    return Path(str(relative_path)).stem
 
 
 # --------------------------------------------------------------------------------------
@@ -413,16 +260,16 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
                              "a split json file (a list of vehicle frame ids)")
         self.frame_ids = load_split(self.split_path, train)
 
-        info_path = self.root_dir / _DATA_INFO
+        info_path = self.root_dir / DATA_INFO
         info = read_json(info_path, "cooperative data_info")
         if not isinstance(info, list):
             raise DairFormatError(f"{info_path} must hold a list of frame pairs")
         self.co_data: OrderedDict[str, dict] = OrderedDict()
         for n, frame in enumerate(info):
-            missing = [k for k in _FRAME_KEYS if not isinstance(frame, Mapping) or k not in frame]
+            missing = [k for k in FRAME_KEYS if not isinstance(frame, Mapping) or k not in frame]
             if missing:
                 raise DairFormatError(f"{info_path}: entry {n} lacks {missing}")
-            self.co_data[_frame_id(frame["vehicle_pointcloud_path"])] = dict(frame)
+            self.co_data[frame_id(frame["vehicle_pointcloud_path"])] = dict(frame)
         unknown = [f for f in self.frame_ids if f not in self.co_data]
         if unknown:
             raise DairFormatError(f"{len(unknown)} frame ids of {self.split_path} are not in {info_path} "
@@ -449,15 +296,15 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
         """
         veh_id = self.frame_ids[idx]
         frame = self.co_data[veh_id]
-        inf_id = _frame_id(frame["infrastructure_pointcloud_path"])
+        inf_id = frame_id(frame["infrastructure_pointcloud_path"])
         root = self.root_dir
 
-        l2n_path = root / _VEH_LIDAR_TO_NOVATEL.format(veh_id)
-        n2w_path = root / _VEH_NOVATEL_TO_WORLD.format(veh_id)
+        l2n_path = root / VEHICLE_LIDAR_TO_NOVATEL.format(veh_id)
+        n2w_path = root / VEHICLE_NOVATEL_TO_WORLD.format(veh_id)
         veh_to_world = vehicle_lidar_to_world(read_json(l2n_path, "vehicle lidar_to_novatel calib"),
                                               read_json(n2w_path, "vehicle novatel_to_world calib"),
                                               (l2n_path, n2w_path))
-        inf_path = root / _INF_LIDAR_TO_WORLD.format(inf_id)
+        inf_path = root / INFRA_LIDAR_TO_WORLD.format(inf_id)
         inf_to_world = infra_lidar_to_world(read_json(inf_path, "infrastructure virtuallidar_to_world calib"),
                                             frame.get("system_error_offset"), inf_path)
         label_path, objects = self.cooperative_labels(idx)
@@ -469,8 +316,8 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
 
         world_to_ego = np.linalg.inv(veh_to_world)
         data = OrderedDict()
-        for agent, to_world, points, frame_id in ((VEHICLE_ID, veh_to_world, veh_points, veh_id),
-                                                   (INFRA_ID, inf_to_world, inf_points, inf_id)):
+        for agent, to_world, points, agent_frame in ((VEHICLE_ID, veh_to_world, veh_points, veh_id),
+                                                      (INFRA_ID, inf_to_world, inf_points, inf_id)):
             data[agent] = OrderedDict(
                 ego=agent == VEHICLE_ID,
                 time_delay=0.0,
@@ -481,7 +328,7 @@ class IntermediateFusionDatasetDAIR(IntermediateFusionDataset):
                     transformation_matrix=world_to_ego @ to_world,
                     ego_speed=0.0,
                     spatial_correction_matrix=np.eye(4),
-                    frame_id=frame_id,
+                    frame_id=agent_frame,
                     vehicles=objects if agent == VEHICLE_ID else [],
                 ),
             )

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from revqom_plugin.opencood.compat import apply_compat_shims
+from revqom_plugin.opencood.shims import apply_compat_shims
 
 
 def feature_channels(args: Mapping[str, Any]) -> int:

@@ -4,7 +4,7 @@ OpenCOOD main's ``opencood/models/point_pillar_cobevt.py`` interface for OpenCOO
 installs that lack it (opencoodx 0.1.19): same ``model.args`` keys, batch keys, output
 keys, parameter names and ``compression`` / ``naive_compressor`` / ``backbone_fix``
 behaviour. The per-agent layers are the installed OpenCOOD's own; the fusion is this
-package's :class:`~.fuse_modules.swap_fusion_modules.SwapFusionEncoder`.
+package's :class:`~revqom_plugin.fusion.swap_fusion_modules.SwapFusionEncoder`.
 
 Data flow (N = sum(record_len) agents in the batch, B samples, L = ``max_cav``)::
 
@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from .fuse_modules.swap_fusion_modules import SwapFusionEncoder
+from ...fusion.swap_fusion_modules import SwapFusionEncoder
 from .pillar_base import PillarAgentModel, regroup
 
 

@@ -30,7 +30,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from .fuse_modules.v2xvit_basic import PRIOR_CHANNELS, V2XTransformer
+from ...fusion.v2xvit_basic import PRIOR_CHANNELS, V2XTransformer
 from .pillar_base import PillarAgentModel, regroup
 
 __all__ = ["PointPillarTransformer", "V2XInputsWarning", "regroup"]

@@ -8,7 +8,7 @@ Same class name, hypes keys (``model.args``), batch keys and output keys as main
   ``record_len`` [B], ``pairwise_t_matrix`` [B, max_cav, max_cav, 4, 4];
 * output: ``psm`` [B, anchors, H, W], ``rm`` [B, 7 * anchors, H, W], ``com`` (0-dim
   tensor, the communication rate, see
-  :mod:`~revqom_plugin.opencood.models.fuse_modules.where2comm_attn`), plus
+  :mod:`~revqom_plugin.fusion.where2comm_attn`), plus
   ``comm_masks`` [sum(record_len), 1, H, W] (ours: the 0/1 masks multiplied into the
   features at the ``psm`` resolution, ego rows all ones; detached).
 
@@ -26,7 +26,7 @@ import warnings
 
 from torch import nn
 
-from .fuse_modules.where2comm_attn import Where2comm
+from ...fusion.where2comm_attn import Where2comm
 from .pillar_base import PillarAgentModel
 
 

@@ -1,1 +1,0 @@
-"""Fusion modules of the OpenCOOD-main models this package provides (same module names as main)."""
