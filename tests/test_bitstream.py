@@ -14,6 +14,7 @@ from revqom_plugin.bitstream import (
     MAGIC,
     OVERHEAD_BYTES,
     CodebookMismatchError,
+    CodebookSet,
     CorruptMessageError,
     InconsistentMessageError,
     Message,
@@ -24,6 +25,7 @@ from revqom_plugin.bitstream import (
     codebook_fingerprint,
     decode_message,
     encode_message,
+    index_dtype,
     message_size,
     pack_indices,
     unpack_indices,
@@ -52,7 +54,21 @@ def test_pack_unpack_round_trip(bits: int) -> None:
     packed = pack_indices(values, bits)
     assert len(packed) == (1001 * bits + 7) // 8
     restored, clean = unpack_indices(packed, 1001, bits)
+    assert clean and np.array_equal(restored, values) and restored.dtype == index_dtype(1 << bits)
+
+
+@pytest.mark.parametrize("bits", [1, 3, 12, 16])
+def test_unpack_across_blocks_and_at_the_largest_code(bits: int) -> None:
+    count = 8 * (1 << 16) * 2 + 5  # more than two blocks of 64 Ki groups, the last group cut short
+    values = np.random.default_rng(bits).integers(0, 1 << bits, size=count)
+    values[-1] = (1 << bits) - 1
+    restored, clean = unpack_indices(memoryview(pack_indices(values, bits)), count, bits)
     assert clean and np.array_equal(restored, values)
+
+
+def test_index_dtype_is_the_smallest_that_torch_reduces() -> None:
+    sizes = (2, 256, 512, 32768, 65536)
+    assert [index_dtype(k) for k in sizes] == [np.uint8, np.uint8, np.int16, np.int16, np.int32]
 
 
 def test_pack_is_msb_first() -> None:
@@ -75,7 +91,7 @@ def test_message_layout_and_round_trip() -> None:
     message = decode_message(data)
     assert (message.codebook_size, message.num_stages, message.dim) == (64, 3, 16)
     assert (message.height, message.width, message.fingerprint) == (128, 128, FINGERPRINT)
-    assert np.array_equal(message.indices, indices) and message.indices.dtype == np.int64
+    assert np.array_equal(message.indices, indices) and message.indices.dtype == np.uint8  # smallest for K = 64
 
 
 def test_specific_errors() -> None:
@@ -114,12 +130,42 @@ def test_specific_errors() -> None:
         decode_message("not bytes")  # type: ignore[arg-type]
 
 
+def test_message_errors_follow_the_package_error_convention() -> None:
+    """A bad message is the user's problem (UserError: one line from the tools) and a ValueError."""
+    from revqom_plugin.bitstream import BudgetExceededError, CodebookFileError
+    from revqom_plugin.cli import run_tool
+    from revqom_plugin.errors import UserError
+
+    for error_type in (MessageError, CodebookFileError, BudgetExceededError):
+        assert issubclass(error_type, UserError) and issubclass(error_type, ValueError)
+    with pytest.raises(UserError):
+        decode_message(b"XXXX" + make_message()[4:])
+
+    def tool(argv: list[str]) -> int:
+        decode_message(b"XXXX" + make_message()[4:])
+        return 0
+
+    assert run_tool("decode", tool, []) == 2
+
+
 def test_huge_declared_sizes_are_refused_without_allocation() -> None:
     data = bytearray(make_message())
     data[10:14] = struct.pack("<HH", 0xFFFF, 0xFFFF)  # H = W = 65535
     data[30:34] = struct.pack("<I", 0xFFFFFFF0)
     with pytest.raises(TruncatedMessageError):
         decode_message(refix_crc(data))
+
+
+def test_symbol_limit_and_receiver_codebooks_are_checked_before_unpacking() -> None:
+    data = make_message(4, 1, 3, 3)  # 9 symbols
+    with pytest.raises(MessageTooLargeError, match="9 symbols"):
+        decode_message(data, max_symbols=8)
+    assert decode_message(data, max_symbols=9).num_stages == 1
+    bad_padding = bytearray(encode_message(Message(4, 16, FINGERPRINT, np.array([[[1, 2, 3]]]))))
+    bad_padding[HEADER_BYTES] |= 0b01
+    receiver = CodebookSet(np.zeros((1, 8, 16), dtype=np.float32))  # K = 8, the message has K = 4
+    with pytest.raises(InconsistentMessageError, match="K, n_q, dim"):
+        decode_message(refix_crc(bad_padding), codebooks=receiver)
 
 
 def test_nonzero_padding_is_corruption() -> None:
@@ -156,9 +202,9 @@ def test_fingerprint_sensitivity() -> None:
 VALID = [make_message(4, 1, 3, 3), make_message(64, 3, 5, 7), make_message(1024, 2, 4, 9), make_message(2, 4, 1, 1)]
 
 
-def mutations() -> st.SearchStrategy[bytes]:
-    """Valid messages with bit flips, truncations, insertions, overwrites, header edits."""
-    base = st.sampled_from(VALID)
+def mutations(valid: list[bytes] = VALID) -> st.SearchStrategy[bytes]:
+    """``valid`` messages with bit flips, truncations, insertions, overwrites, header edits."""
+    base = st.sampled_from(valid)
 
     @st.composite
     def mutate(draw: st.DrawFn) -> bytes:

@@ -110,8 +110,8 @@ CASES = {
     "v1 4 MiB 1-bit": dict(kind="v1", n_q=8, h=2048, w=2048, bits=1, expect="MessageTooLargeError"),
     "v1 16 MiB 1-bit": dict(kind="v1", n_q=32, h=2048, w=2048, bits=1, expect="MessageTooLargeError"),
     # ... and with the limit lifted, unpacked straight into uint8 (8 bytes per payload byte)
-    "v1 16 MiB 1-bit, no symbol limit": dict(kind="v1", n_q=32, h=2048, w=2048, bits=1, max_symbols=1 << 30,
-                                             expect="decoded uint8"),
+    "v1 4 MiB 1-bit, no symbol limit": dict(kind="v1", n_q=8, h=2048, w=2048, bits=1, max_symbols=1 << 30,
+                                            expect="decoded uint8"),
     # the receiver's codebooks (K = 64, n_q = 3, dim = 16) are checked before unpacking
     "v1 4 MiB 1-bit, receiver codebooks": dict(kind="v1", n_q=8, h=2048, w=2048, bits=1, max_symbols=1 << 30,
                                                receiver=True, expect="InconsistentMessageError"),
@@ -120,11 +120,12 @@ CASES = {
                                         expect="decoded uint8"),
     "v2 fixed 4 MiB 1-bit, no symbol limit": dict(kind="v2", coding="fixed", ns=8, h=2048, w=2048, bits=1,
                                                   max_symbols=1 << 30, expect="decoded uint8"),
-    # entropy-coded, 1 MiB of random ANS words declaring 4 Mi symbols (K = 16)
-    "v2 order-0 1 MiB, 4 Mi symbols": dict(kind="v2", coding="entropy", ns=1, h=2048, w=2048, bits=4,
-                                           payload=MiB, expect=""),
-    "v2 context 1 MiB, rows of 65535": dict(kind="v2", coding="context", ns=1, h=64, w=0xFFFF, bits=4,
-                                            payload=MiB, expect=""),
+    # entropy-coded (K = 16), 256 KiB of random ANS words declaring 1 Mi symbols: whole
+    # stages, and rows of 65535 symbols x 16 probabilities (8 MiB of float64 per row)
+    "v2 order-0 256 KiB, 1 Mi symbols": dict(kind="v2", coding="entropy", ns=1, h=1024, w=1024, bits=4,
+                                             payload=MiB // 4, expect=""),
+    "v2 context 256 KiB, rows of 65535": dict(kind="v2", coding="context", ns=1, h=16, w=0xFFFF, bits=4,
+                                              payload=MiB // 4, expect=""),
 }
 
 

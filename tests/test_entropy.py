@@ -169,7 +169,7 @@ def test_fixed_and_entropy_round_trips_give_identical_indices(k: int, n_q: int, 
         assert bool(data[5] & FLAG_CONTEXT) == (coding == "context")
         message = decode_message(data, codebooks=code_set)
         assert isinstance(message, MessageV2) and (message.frame_id, message.agent_id) == (7, 3)
-        assert message.indices.dtype == np.int64
+        assert message.indices.dtype == (np.uint8 if k <= 256 else np.int16)  # the smallest that holds K
         decoded[coding] = message.indices
         assert encode_message(message, code_set) == data  # canonical
         assert encode_frame(target, code_set, coding=coding, frame_id=7, agent_id=3) == data  # deterministic
@@ -184,7 +184,8 @@ def test_large_codebook_order0() -> None:
     target = iid_map(rng, k, 1, 4, 4, p0=0.5)
     code_set = CodebookSet(codebooks(k, 1, 1), fit_tables(target, k, 1))
     data = encode_frame(target, code_set, coding="entropy")
-    assert np.array_equal(decode_message(data, codebooks=code_set).indices, target)
+    decoded = decode_message(data, codebooks=code_set).indices
+    assert np.array_equal(decoded, target) and decoded.dtype == np.int32  # codes up to 65535: no int16
     with pytest.raises(ValueError, match="K <= 1024"):
         fit_tables(target, k, 1, context=True)
 
@@ -269,6 +270,16 @@ def test_context_model_falls_back_on_uncorrelated_maps(iid_set) -> None:
         order0 = encode_frame(target, code_set, coding="entropy")
         context = encode_frame(target, code_set, coding="context")
         assert len(context) <= 1.02 * len(order0)
+
+
+def test_context_rows_wider_than_one_decoder_call_round_trip() -> None:
+    # 1100 columns x K = 256 probabilities exceed the 2**18 entries popped per coder call
+    rng = np.random.default_rng(9)
+    maps = [blob_map(rng, 256, 2, 3, 1100, foreground=0.2, blob=(1, 3)) for _ in range(4)]
+    code_set = CodebookSet(codebooks(256, 2, 4), fit_tables(maps[:3], 256, 2, context=True, min_context_count=4))
+    assert code_set.tables.num_context_rows > 0
+    data = encode_frame(maps[3], code_set, coding="context")
+    assert data[5] & FLAG_CONTEXT and np.array_equal(decode_message(data, codebooks=code_set).indices, maps[3])
 
 
 def test_auto_falls_back_to_fixed_rate_when_tables_do_not_fit(iid_set) -> None:

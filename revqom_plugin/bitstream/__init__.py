@@ -29,19 +29,17 @@ from .fingerprint import (
     codebook_fingerprint,
     codebook_set_fingerprint,
 )
+from .framing import DEFAULT_MAX_SYMBOLS, MAGIC
 from .message import (
     FORMAT_VERSION,
     HEADER_BYTES,
-    MAGIC,
     OVERHEAD_BYTES,
     Message,
-    bits_for_codebook_size,
     decode_message,
     encode_message,
     message_size,
 )
 from .message_v2 import (
-    DEFAULT_MAX_SYMBOLS,
     FLAG_CONTEXT,
     FLAG_ENTROPY,
     FLAG_TILED,
@@ -54,7 +52,13 @@ from .message_v2 import (
     decode_message_v2,
     encode_message_v2,
 )
-from .packing import pack_indices, packed_size, unpack_indices
+from .packing import (
+    bits_for_codebook_size,
+    index_dtype,
+    pack_indices,
+    packed_size,
+    unpack_indices,
+)
 from .registry import CodebookRegistry, RegistryEntry
 from .tables import (
     EntropyTables,
@@ -120,6 +124,7 @@ __all__ = [
     "encode_packet",
     "encode_tiles",
     "fit_tables",
+    "index_dtype",
     "load_codebooks",
     "load_codebooks_bytes",
     "message_size",

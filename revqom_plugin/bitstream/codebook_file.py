@@ -21,6 +21,7 @@ from .codebook_set import CodebookSet
 from .entropy import coder_canary
 from .errors import CodebookFileError, CodebookMismatchError
 from .fingerprint import FINGERPRINT_BYTES
+from .shapes import CodebookShape
 from .tables import EntropyTables
 
 FILE_FORMAT = "revqom-codebooks"
@@ -29,12 +30,13 @@ FILE_VERSION_TABLES = "2"
 DEFAULT_MAX_FILE_BYTES = 256 * 1024 * 1024
 _TENSOR_NAME = "codebooks"
 _TABLE_TENSORS = ("entropy_freqs", "context_keys", "context_freqs")
-_RESERVED_KEYS = ("format", "format_version", "fingerprint", "num_stages", "codebook_size", "dim",
-                  "entropy_precision", "context_rows", "entropy_canary")
+_SHAPE_KEYS = ("num_stages", "codebook_size", "dim")  # the axes of the codebooks [n_q, K, dim]
+_TABLE_KEYS = ("entropy_precision", "context_rows", "entropy_canary")
+_RESERVED_KEYS = ("format", "format_version", "fingerprint", *_SHAPE_KEYS, *_TABLE_KEYS)
 
 
 @dataclass
-class CodebookFile:
+class CodebookFile(CodebookShape):
     """Contents of a codebook file.
 
     Attributes:
@@ -50,18 +52,6 @@ class CodebookFile:
     tables: EntropyTables | None = None
 
     @property
-    def num_stages(self) -> int:
-        return int(self.codebooks.shape[0])
-
-    @property
-    def codebook_size(self) -> int:
-        return int(self.codebooks.shape[1])
-
-    @property
-    def dim(self) -> int:
-        return int(self.codebooks.shape[2])
-
-    @property
     def codebook_set(self) -> CodebookSet:
         return CodebookSet(self.codebooks, self.tables)
 
@@ -71,7 +61,11 @@ def codebook_file_bytes(
     metadata: dict[str, str] | None = None,
     tables: EntropyTables | None = None,
 ) -> tuple[bytes, bytes]:
-    """(safetensors bytes, fingerprint) of a codebook file; see :func:`save_codebooks`."""
+    """(safetensors bytes, fingerprint) of a codebook file; see :func:`save_codebooks`.
+
+    Reserved keys in ``metadata`` (format, fingerprint, sizes, table entries) are
+    replaced by the values of these codebooks and tables.
+    """
     if isinstance(codebooks, CodebookSet):
         if tables is not None and not tables.equals(codebooks.tables):
             raise ValueError("tables given twice (in the CodebookSet and as an argument) and they differ")
@@ -79,14 +73,12 @@ def codebook_file_bytes(
         codebooks = codebooks.codebooks
     array = np.ascontiguousarray(codebooks, dtype="<f4")
     code_set = CodebookSet(array, tables)
-    entries = {str(k): str(v) for k, v in (metadata or {}).items()}
+    entries = {str(k): str(v) for k, v in (metadata or {}).items() if str(k) not in _RESERVED_KEYS}
     entries.update(
         format=FILE_FORMAT,
         format_version=FILE_VERSION if tables is None else FILE_VERSION_TABLES,
         fingerprint=code_set.fingerprint.hex(),
-        num_stages=str(array.shape[0]),
-        codebook_size=str(array.shape[1]),
-        dim=str(array.shape[2]),
+        **{key: str(size) for key, size in zip(_SHAPE_KEYS, array.shape)},
     )
     tensors = {_TENSOR_NAME: array}
     if tables is not None:
@@ -116,61 +108,85 @@ def save_codebooks(
     return fingerprint
 
 
-def _header_metadata(data: bytes) -> dict[str, str]:
-    """The ``__metadata__`` of a safetensors buffer that safetensors already validated."""
-    (length,) = struct.unpack_from("<Q", data)
-    header = json.loads(data[8 : 8 + length].decode("utf-8"))
-    metadata = header.get("__metadata__") or {}
+def _read_safetensors(data: bytes, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """(tensors, ``__metadata__``) of a safetensors buffer; :class:`CodebookFileError` if unreadable."""
+    try:
+        tensors = load_safetensors(bytes(data))
+        (length,) = struct.unpack_from("<Q", data)
+        metadata = json.loads(bytes(data[8 : 8 + length]).decode("utf-8")).get("__metadata__") or {}
+    except Exception as error:  # safetensors raises its own error type (and others on odd input)
+        raise CodebookFileError(f"{name}: cannot read codebook file ({error})") from error
     if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
-        raise CodebookFileError("metadata must be a mapping of strings")
-    return dict(metadata)
+        raise CodebookFileError(f"{name}: metadata must be a mapping of strings")
+    return tensors, dict(metadata)
+
+
+def _required(metadata: dict[str, str], key: str, name: str) -> str:
+    """The metadata entry ``key``; :class:`CodebookFileError` if it is missing."""
+    if key not in metadata:
+        raise CodebookFileError(f"{name}: missing metadata entry {key!r}")
+    return metadata[key]
+
+
+def _required_int(metadata: dict[str, str], key: str, name: str) -> int:
+    """The metadata entry ``key`` as a non-negative integer written in canonical decimal."""
+    value = _required(metadata, key, name)
+    if not (value.isascii() and value.isdigit() and str(int(value)) == value):
+        raise CodebookFileError(f"{name}: metadata entry {key} = {value!r} is not a non-negative integer")
+    return int(value)
 
 
 def load_codebooks_bytes(data: bytes, name: str = "codebook file") -> CodebookFile:
     """Parse and verify the bytes of a codebook file (see :func:`load_codebooks`)."""
-    try:
-        tensors = load_safetensors(bytes(data))
-        metadata = _header_metadata(bytes(data))
-    except CodebookFileError:
-        raise
-    except Exception as error:  # safetensors raises its own error type (and others on odd input)
-        raise CodebookFileError(f"{name}: cannot read codebook file ({error})") from error
-    if _TENSOR_NAME not in tensors:
-        raise CodebookFileError(f"{name}: no '{_TENSOR_NAME}' tensor")
+    tensors, metadata = _read_safetensors(data, name)
     if metadata.get("format") != FILE_FORMAT:
         raise CodebookFileError(f"{name}: not a {FILE_FORMAT} file (format={metadata.get('format')!r})")
-    version = metadata.get("format_version")
+    version = _required(metadata, "format_version", name)
     if version not in (FILE_VERSION, FILE_VERSION_TABLES):
         raise CodebookFileError(f"{name}: unsupported format_version {version!r}")
+    _check_entries(tensors, metadata, version, name)
     array = tensors[_TENSOR_NAME]
     if array.ndim != 3 or array.dtype != np.float32 or 0 in array.shape:
         raise CodebookFileError(f"{name}: codebooks must be float32 [n_q, K, dim], got {array.dtype} {array.shape}")
     if not np.all(np.isfinite(array)):
         raise CodebookFileError(f"{name}: codebooks contain NaN or infinite values")
+    fingerprint_hex = _required(metadata, "fingerprint", name)
     try:
-        stored = bytes.fromhex(metadata["fingerprint"])
-    except (KeyError, ValueError) as error:
-        raise CodebookFileError(f"{name}: missing or malformed fingerprint") from error
+        stored = bytes.fromhex(fingerprint_hex)
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: malformed fingerprint {fingerprint_hex!r}") from error
     if len(stored) != FINGERPRINT_BYTES:
         raise CodebookFileError(f"{name}: the fingerprint must be {FINGERPRINT_BYTES} bytes")
-    tables = None
-    if version == FILE_VERSION_TABLES:
-        tables = _read_tables(tensors, metadata, array.shape, name)
-    elif any(key in tensors for key in _TABLE_TENSORS):
-        raise CodebookFileError(f"{name}: entropy tables in a format_version 1 file")
+    tables = _read_tables(tensors, metadata, array.shape, name) if version == FILE_VERSION_TABLES else None
     try:
         actual = CodebookSet(array, tables).fingerprint
     except ValueError as error:
         raise CodebookFileError(f"{name}: {error}") from error
     if stored != actual:
         raise CodebookMismatchError(expected=actual, received=stored, what=f"codebook file {name}")
+    for key, size in zip(_SHAPE_KEYS, array.shape):  # redundant with the tensor, so they must agree
+        if _required_int(metadata, key, name) != size:
+            raise CodebookFileError(
+                f"{name}: metadata {key} = {metadata[key]} does not match the codebooks [n_q, K, dim] = {array.shape}"
+            )
     return CodebookFile(codebooks=array, fingerprint=actual, metadata=metadata, tables=tables)
 
 
-def _read_tables(tensors: dict[str, np.ndarray], metadata: dict[str, str], shape: tuple, name: str) -> EntropyTables:
-    unknown = set(tensors) - {_TENSOR_NAME, *_TABLE_TENSORS}
+def _check_entries(tensors: dict[str, np.ndarray], metadata: dict[str, str], version: str, name: str) -> None:
+    """The ``codebooks`` tensor is there, and no tensor or table entry the version does not define."""
+    if _TENSOR_NAME not in tensors:
+        raise CodebookFileError(f"{name}: no '{_TENSOR_NAME}' tensor")
+    allowed = {_TENSOR_NAME, *_TABLE_TENSORS} if version == FILE_VERSION_TABLES else {_TENSOR_NAME}
+    unknown = sorted(set(tensors) - allowed)
     if unknown:
-        raise CodebookFileError(f"{name}: unknown tensors {sorted(unknown)}")
+        raise CodebookFileError(f"{name}: unknown tensors {unknown} in a format_version {version} file")
+    table_keys = sorted(set(_TABLE_KEYS) & set(metadata))
+    if version == FILE_VERSION and table_keys:
+        raise CodebookFileError(f"{name}: entropy-table entries {table_keys} in a format_version 1 file")
+
+
+def _read_tables(tensors: dict[str, np.ndarray], metadata: dict[str, str], shape: tuple, name: str) -> EntropyTables:
+    """The entropy tables of a version-2 file, checked against its metadata and ``shape`` [n_q, K, dim]."""
     if "entropy_freqs" not in tensors:
         raise CodebookFileError(f"{name}: format_version 2 without 'entropy_freqs'")
     freqs = tensors["entropy_freqs"]
@@ -181,18 +197,15 @@ def _read_tables(tensors: dict[str, np.ndarray], metadata: dict[str, str], shape
         raise CodebookFileError(f"{name}: entropy_freqs and context_freqs must be uint32, context_keys int32")
     if freqs.shape != tuple(shape[:2]):
         raise CodebookFileError(f"{name}: entropy_freqs {freqs.shape} do not fit codebooks {tuple(shape)}")
-    try:
-        precision = int(metadata.get("entropy_precision", ""))
-        context_rows = int(metadata.get("context_rows", ""))
-    except ValueError as error:
-        raise CodebookFileError(f"{name}: missing or malformed entropy_precision / context_rows") from error
+    precision = _required_int(metadata, "entropy_precision", name)
+    context_rows = _required_int(metadata, "context_rows", name)
     if context_rows != (0 if keys is None else len(keys)):
         raise CodebookFileError(f"{name}: context_rows = {context_rows} does not match the context tensors")
     try:
         tables = EntropyTables(freqs, precision, keys, rows)
     except ValueError as error:
         raise CodebookFileError(f"{name}: invalid entropy tables ({error})") from error
-    if metadata.get("entropy_canary") != coder_canary(tables):
+    if _required(metadata, "entropy_canary", name) != coder_canary(tables):
         raise CodebookFileError(
             f"{name}: entropy_canary does not match: the file is damaged, or this machine's constriction "
             "codes differently from the writer's (use the same constriction version on both sides)"
@@ -204,8 +217,9 @@ def load_codebooks(path: str | os.PathLike, max_bytes: int = DEFAULT_MAX_FILE_BY
     """Read and verify a codebook file (format version 1 or 2).
 
     Raises:
-        CodebookFileError: unreadable, larger than ``max_bytes``, not a codebook file,
-            missing entries, invalid tables.
+        CodebookFileError: unreadable, larger than ``max_bytes``, not a codebook file, a
+            missing reserved entry, sizes that disagree with the codebooks, a tensor or
+            entry the format version does not define, invalid tables.
         CodebookMismatchError: the stored fingerprint does not match the stored codewords
             and tables.
     """

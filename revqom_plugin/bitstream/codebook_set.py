@@ -7,8 +7,9 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import CodebookMismatchError
+from .errors import CodebookMismatchError, InconsistentMessageError
 from .fingerprint import FINGERPRINT_BYTES, codebook_set_fingerprint
+from .shapes import CodebookShape
 from .tables import EntropyTables
 
 #: Tiled packets carry only this many leading bytes of the fingerprint.
@@ -16,7 +17,7 @@ FINGERPRINT_PREFIX_BYTES = 8
 
 
 @dataclass(frozen=True, eq=False)
-class CodebookSet:
+class CodebookSet(CodebookShape):
     """Codebooks [n_q, K, dim] float32 and optional :class:`EntropyTables` of the same (n_q, K).
 
     ``fingerprint`` is the version-1 codebook fingerprint when there are no tables, else
@@ -43,18 +44,6 @@ class CodebookSet:
                     f"tables are for (n_q, K) = {(self.tables.num_stages, self.tables.codebook_size)}, "
                     f"codebooks are {array.shape[:2]}"
                 )
-
-    @property
-    def num_stages(self) -> int:
-        return int(self.codebooks.shape[0])
-
-    @property
-    def codebook_size(self) -> int:
-        return int(self.codebooks.shape[1])
-
-    @property
-    def dim(self) -> int:
-        return int(self.codebooks.shape[2])
 
     @cached_property
     def fingerprint(self) -> bytes:
@@ -105,7 +94,6 @@ def resolve_codebooks(source: object, fingerprint: bytes, shape: tuple[int, int,
         InconsistentMessageError: (K, n_q, dim) differ.
         CodebookMismatchError: unknown fingerprint.
     """
-    from .errors import InconsistentMessageError
 
     def check(code_set: CodebookSet) -> None:
         own = (code_set.codebook_size, code_set.num_stages, code_set.dim)

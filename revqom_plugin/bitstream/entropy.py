@@ -16,10 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import CorruptMessageError
+from .packing import index_dtype
 from .tables import EntropyTables, context_inputs
 
-# Rows x K probability entries built at once when encoding with the context model.
-_CHUNK_ELEMENTS = 1 << 20
+#: Symbols (order-0) or symbols x K probability entries (context model) handed to the
+#: coder at once: bounds the temporaries to a few MiB (2 MiB of float64 probabilities).
+_CHUNK_ELEMENTS = 1 << 18
 
 
 def _constriction():
@@ -95,44 +97,75 @@ def decode_indices(
     width: int,
     context: bool = False,
 ) -> np.ndarray:
-    """Inverse of :func:`encode_indices`: [num_stages, height, width] int64.
+    """Inverse of :func:`encode_indices`: [num_stages, height, width] of :func:`~.packing.index_dtype`.
 
-    The caller has checked the sizes against its limits. Any defect of the payload raises
+    The caller has checked the sizes against its limits. Symbols are popped in pieces of
+    at most ``2**18`` probability entries, so memory is the output plus a few MiB
+    whatever the declared size. Any defect of the payload raises
     :class:`CorruptMessageError`: a length that is not whole words, a zero last word
     (never produced by ANS), or data left over after the last symbol.
     """
     if len(payload) % 4:
         raise CorruptMessageError(f"entropy-coded payload of {len(payload)} bytes is not whole 32-bit words")
     words = np.frombuffer(payload, dtype="<u4").astype(np.uint32)
-    constriction = _constriction()
+    coder_type = _constriction().stream.stack.AnsCoder
     models = _models(tables)
-    out = np.empty((num_stages, height, width), dtype=np.int64)
+    out = np.empty((num_stages, height, width), dtype=index_dtype(tables.codebook_size))
     try:
-        coder = constriction.stream.stack.AnsCoder(words)
+        coder = coder_type(words)
         for local in range(num_stages):
-            stage = stage_start + local
-            if not context:
-                out[local] = coder.decode(models.order0[stage], height * width).reshape(height, width)
-                continue
-            row_map, probabilities = tables.context_model(stage)
-            size = tables.codebook_size
-            prev_rows = out[local - 1] if local > 0 else None
-            up = np.full(width, size, dtype=np.int64)
-            prev = np.full(width, size, dtype=np.int64)
-            for row in range(height):
-                if prev_rows is not None:
-                    prev = prev_rows[row]
-                symbols = coder.decode(models.family, probabilities[row_map[prev, up]])
-                out[local, row] = symbols
-                up = out[local, row]
+            if context:
+                _pop_context_stage(coder, models.family, tables, stage_start, local, out)
+            else:
+                _pop_order0_stage(coder, models.order0[stage_start + local], out[local].reshape(-1))
         empty = coder.is_empty()
     except Exception as error:  # constriction raises ValueError (and maybe others) on bad data
         raise CorruptMessageError(f"entropy-coded payload cannot be decoded ({error})") from error
     if not empty:
         raise CorruptMessageError("entropy-coded payload has data left after the last symbol")
-    if out.size and (out.min() < 0 or out.max() >= tables.codebook_size):  # pragma: no cover - defensive
-        raise CorruptMessageError("decoded symbol out of range")
     return out
+
+
+def _pop_order0_stage(coder: object, model: object, out: np.ndarray) -> None:
+    """Pop the symbols of one stage into ``out`` [h * w] with the stage's order-0 ``model``."""
+    for start in range(0, out.size, _CHUNK_ELEMENTS):
+        stop = min(out.size, start + _CHUNK_ELEMENTS)
+        out[start:stop] = coder.decode(model, stop - start)  # type: ignore[attr-defined]
+
+
+def _pop_context_stage(
+    coder: object, family: object, tables: EntropyTables, stage_start: int, local: int, out: np.ndarray
+) -> None:
+    """Pop stage ``local`` of ``out`` [ns, h, w] row by row with the context model (``family``).
+
+    A row's models depend only on the row above and the previous stage, so a row is one
+    coder call (pieces of at most ``2**18`` probability entries for very wide rows).
+    ``prev`` and ``up`` are converted to intp once per row: indexing with the uint8 output
+    directly costs about half as much again per row.
+    """
+    size = tables.codebook_size
+    row_map, probabilities = tables.context_model(stage_start + local)
+    width = out.shape[2]
+    columns = max(1, _CHUNK_ELEMENTS // size)
+    unavailable = np.full(width, size, dtype=np.intp)  # K: no previous stage in the packet, no row above
+    up = unavailable
+    for row in range(out.shape[1]):
+        prev = out[local - 1, row].astype(np.intp) if local > 0 else unavailable
+        rows = row_map[prev, up]
+        if width <= columns:
+            out[local, row] = coder.decode(family, probabilities.take(rows, axis=0))  # type: ignore[attr-defined]
+        else:
+            _pop_wide_row(coder, family, probabilities, rows, columns, out[local, row])
+        up = out[local, row].astype(np.intp)
+
+
+def _pop_wide_row(
+    coder: object, family: object, probabilities: np.ndarray, rows: np.ndarray, columns: int, out: np.ndarray
+) -> None:
+    """Pop one row ``out`` [w] left to right, ``columns`` symbols (models ``rows``) per call."""
+    for start in range(0, out.size, columns):
+        piece = slice(start, start + columns)
+        out[piece] = coder.decode(family, probabilities.take(rows[piece], axis=0))  # type: ignore[attr-defined]
 
 
 def coder_canary(tables: EntropyTables) -> str:

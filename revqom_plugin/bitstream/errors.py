@@ -1,7 +1,13 @@
-"""Errors raised for bad messages and bad codebook files. All are ``ValueError`` subclasses."""
+"""Errors raised for bad messages and bad codebook files.
+
+All derive from :class:`revqom_plugin.errors.UserError` (the package's "bad input, stated in
+one line" type, which imports nothing) and from ``ValueError``.
+"""
+
+from ..errors import UserError
 
 
-class MessageError(ValueError):
+class MessageError(UserError, ValueError):
     """A message could not be decoded: nothing from it may be used."""
 
 
@@ -41,7 +47,7 @@ class CodebookMismatchError(MessageError):
         )
 
 
-class CodebookFileError(ValueError):
+class CodebookFileError(UserError, ValueError):
     """A codebook file is unreadable, malformed or lacks required entries."""
 
 
@@ -49,5 +55,5 @@ class EntropyTablesRequiredError(MessageError):
     """An entropy-coded message cannot be decoded without the sender's codebooks and tables."""
 
 
-class BudgetExceededError(ValueError):
+class BudgetExceededError(UserError, ValueError):
     """Sender side: not even the smallest message (one stage) fits the byte budget."""

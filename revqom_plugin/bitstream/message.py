@@ -20,48 +20,36 @@ Layout (little-endian; see docs/bitstream.md)::
 from __future__ import annotations
 
 import struct
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import framing
 from .codebook_set import resolve_codebooks
-from .errors import (
-    CorruptMessageError,
-    InconsistentMessageError,
-    MessageError,
-    MessageTooLargeError,
-    TruncatedMessageError,
-    UnsupportedVersionError,
-)
+from .errors import UnsupportedVersionError
 from .fingerprint import FINGERPRINT_BYTES
-from .message_v2 import (
-    DEFAULT_MAX_SYMBOLS,
-    MessageV2,
-    decode_message_v2,
-    encode_message_v2,
-)
-from .packing import MAX_BITS, pack_indices, packed_size, unpack_indices
+from .framing import CRC, DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS, MAGIC
+from .message_v2 import FORMAT_VERSION_2, MessageV2, decode_message_v2, encode_message_v2
+from .packing import bits_for_codebook_size, pack_indices, packed_size
+from .shapes import StagedIndices, axis_length
 
-MAGIC = b"RVQM"
 FORMAT_VERSION = 1
 _HEADER = struct.Struct("<4sBBBBHHH16sI")
-_CRC = struct.Struct("<I")
 HEADER_BYTES = _HEADER.size
-OVERHEAD_BYTES = HEADER_BYTES + _CRC.size
-DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+OVERHEAD_BYTES = HEADER_BYTES + CRC.size
 _U16_MAX = 0xFFFF
 
 
 @dataclass(frozen=True, eq=False)
-class Message:
+class Message(StagedIndices):
     """A decoded (or to-be-encoded) message.
 
     Attributes:
         codebook_size: K, a power of two in 2..65536.
         dim: channels of the codewords (C_r).
         fingerprint: 16-byte identity of the codebooks that made the indices.
-        indices: [n_q, H, W] int64 codes in ``[0, K)``.
+        indices: [n_q, H, W] codes in ``[0, K)``; decoded ones are of
+            :func:`~.packing.index_dtype` (uint8 for K <= 256, int16 up to 32768, else int32).
     """
 
     codebook_size: int
@@ -69,28 +57,8 @@ class Message:
     fingerprint: bytes
     indices: np.ndarray
 
-    @property
-    def num_stages(self) -> int:
-        return int(self.indices.shape[0])
-
-    @property
-    def height(self) -> int:
-        return int(self.indices.shape[1])
-
-    @property
-    def width(self) -> int:
-        return int(self.indices.shape[2])
-
-    @property
-    def bits_per_index(self) -> int:
-        return self.codebook_size.bit_length() - 1
-
-
-def bits_for_codebook_size(codebook_size: int) -> int:
-    """log2(K) for a power-of-two K in 2..65536, else ``ValueError``."""
-    if codebook_size < 2 or codebook_size & (codebook_size - 1) or codebook_size > (1 << MAX_BITS):
-        raise ValueError(f"codebook_size must be a power of two in 2..{1 << MAX_BITS}, got {codebook_size}")
-    return codebook_size.bit_length() - 1
+    height = axis_length("indices", 1, "H, rows of the map.")
+    width = axis_length("indices", 2, "W, columns of the map.")
 
 
 def message_size(num_stages: int, height: int, width: int, codebook_size: int) -> int:
@@ -126,20 +94,16 @@ def encode_message(message: Message, codebooks: object | None = None) -> bytes:
         MAGIC, FORMAT_VERSION, 0, bits, num_stages, message.dim, height, width,
         bytes(message.fingerprint), len(payload),
     )
-    body = header + payload
-    return body + _CRC.pack(zlib.crc32(body))
+    return framing.with_crc(header + payload)
 
 
-def decode_message(
-    data: bytes,
-    max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
-    codebooks: object | None = None,
-    max_symbols: int | None = None,
-):
+def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, codebooks: object | None = None,
+                   max_symbols: int = DEFAULT_MAX_SYMBOLS) -> Message | MessageV2:
     """Parse and validate one message of format version 1 or 2.
 
-    Every check runs before anything is allocated from declared sizes, and any defect
-    raises a :class:`MessageError` subclass; nothing else escapes.
+    Every header field is checked (against the length, the limits and, when given, the
+    codebooks) before the payload is unpacked, straight into the smallest index dtype,
+    and any defect raises a :class:`MessageError` subclass; nothing else escapes.
 
     Args:
         data: the received bytes (bytes, bytearray or memoryview).
@@ -148,56 +112,27 @@ def decode_message(
             :class:`~.registry.CodebookRegistry`. When given, the fingerprint must be
             known (:class:`CodebookMismatchError`) and K, n_q, dim must match; version 2
             entropy-coded payloads cannot be decoded without it.
-        max_symbols: version 2 only: limit on the declared number of symbols
-            (default :data:`~.message_v2.DEFAULT_MAX_SYMBOLS`).
+        max_symbols: limit on the declared number of symbols (n_q * H * W in version 1,
+            ns * th * tw in version 2; :class:`MessageTooLargeError` above it).
 
     Returns:
         :class:`Message` for version 1, :class:`~.message_v2.MessageV2` for version 2.
     """
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise MessageError(f"a message must be bytes, got {type(data).__name__}")
-    data = bytes(data)
-    if len(data) > len(MAGIC) and data[: len(MAGIC)] == MAGIC and data[len(MAGIC)] == 2:
-        limit = DEFAULT_MAX_SYMBOLS if max_symbols is None else max_symbols
-        return decode_message_v2(data, max_bytes=max_bytes, codebooks=codebooks, max_symbols=limit)
-    if len(data) >= len(MAGIC) and data[: len(MAGIC)] != MAGIC:
-        raise CorruptMessageError("not a ReVQom message (bad magic)")
-    if len(data) < OVERHEAD_BYTES:
-        raise TruncatedMessageError(f"message of {len(data)} bytes is shorter than the {OVERHEAD_BYTES}-byte minimum")
-    if len(data) > max_bytes:
-        raise MessageTooLargeError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    data = framing.received_bytes(data, max_bytes)
+    if len(data) > len(MAGIC) and data[len(MAGIC)] == FORMAT_VERSION_2:
+        return decode_message_v2(data, max_bytes=max_bytes, codebooks=codebooks, max_symbols=max_symbols)
+    framing.check_min_length(data, OVERHEAD_BYTES)
     _, version, flags, bits, num_stages, dim, height, width, fingerprint, payload_len = _HEADER.unpack_from(data)
     if version != FORMAT_VERSION:
         raise UnsupportedVersionError(f"format version {version} is not supported (this decoder reads 1 and 2)")
-    expected_len = OVERHEAD_BYTES + payload_len
-    if len(data) < expected_len:
-        raise TruncatedMessageError(f"message declares {expected_len} bytes but has {len(data)}")
-    if len(data) > expected_len:
-        raise CorruptMessageError(f"{len(data) - expected_len} unexpected bytes after the message")
-    (crc,) = _CRC.unpack_from(data, expected_len - _CRC.size)
-    if zlib.crc32(data[: expected_len - _CRC.size]) != crc:
-        raise CorruptMessageError("CRC mismatch")
+    framing.check_length_and_crc(data, HEADER_BYTES, payload_len)
     if flags != 0:
         raise UnsupportedVersionError(f"flags {flags:#04x} are not supported in format version {FORMAT_VERSION}")
-    if not 1 <= bits <= MAX_BITS:
-        raise InconsistentMessageError(f"bits per index {bits} is outside 1..{MAX_BITS}")
-    if num_stages == 0 or dim == 0 or height == 0 or width == 0:
-        raise InconsistentMessageError(
-            f"zero-sized field: n_q={num_stages}, dim={dim}, H={height}, W={width}"
-        )
+    framing.check_field_ranges(bits, {"n_q": num_stages, "dim": dim, "H": height, "W": width})
     count = num_stages * height * width
-    if payload_len != packed_size(count, bits):
-        raise InconsistentMessageError(
-            f"payload of {payload_len} bytes does not match n_q={num_stages} x {height} x {width} at {bits} bits"
-        )
-    values, padding_clean = unpack_indices(data[HEADER_BYTES : HEADER_BYTES + payload_len], count, bits)
-    if not padding_clean:
-        raise CorruptMessageError("non-zero padding bits after the last index")
+    framing.check_symbol_limit(count, max_symbols)
+    framing.check_fixed_rate_length(payload_len, count, bits, f"n_q={num_stages} x {height} x {width}")
     if codebooks is not None:
         resolve_codebooks(codebooks, fingerprint, (1 << bits, num_stages, dim))
-    return Message(
-        codebook_size=1 << bits,
-        dim=dim,
-        fingerprint=fingerprint,
-        indices=values.reshape(num_stages, height, width),
-    )
+    indices = framing.unpack_payload(data, HEADER_BYTES, (num_stages, height, width), bits)
+    return Message(codebook_size=1 << bits, dim=dim, fingerprint=fingerprint, indices=indices)

@@ -25,26 +25,20 @@ Layout (little-endian; see docs/bitstream.md). ``F`` is 16 (whole map) or 8 (til
 from __future__ import annotations
 
 import struct
-import zlib
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import framing
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet, resolve_codebooks
 from .entropy import decode_indices, encode_indices
-from .errors import (
-    CorruptMessageError,
-    EntropyTablesRequiredError,
-    InconsistentMessageError,
-    MessageError,
-    MessageTooLargeError,
-    TruncatedMessageError,
-    UnsupportedVersionError,
-)
+from .errors import EntropyTablesRequiredError, InconsistentMessageError, UnsupportedVersionError
 from .fingerprint import FINGERPRINT_BYTES
-from .packing import MAX_BITS, pack_indices, packed_size, unpack_indices
+from .framing import CRC, DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS, MAGIC
+from .packing import bits_for_codebook_size, pack_indices
+from .shapes import StagedIndices, axis_length
 
-MAGIC = b"RVQM"
 FORMAT_VERSION_2 = 2
 FLAG_ENTROPY = 0x01
 FLAG_CONTEXT = 0x02
@@ -53,29 +47,31 @@ KNOWN_FLAGS = FLAG_ENTROPY | FLAG_CONTEXT | FLAG_TILED
 _PREFIX = "<4sBBBBBBHHHHHHHIH"
 _HEADER_FULL = struct.Struct(_PREFIX + f"{FINGERPRINT_BYTES}sI")
 _HEADER_TILE = struct.Struct(_PREFIX + f"{FINGERPRINT_PREFIX_BYTES}sI")
-_CRC = struct.Struct("<I")
 HEADER_BYTES_V2 = _HEADER_FULL.size  # 50
 TILE_HEADER_BYTES = _HEADER_TILE.size  # 42
-OVERHEAD_BYTES_V2 = HEADER_BYTES_V2 + _CRC.size  # 54
-TILE_OVERHEAD_BYTES = TILE_HEADER_BYTES + _CRC.size  # 46
-DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
-#: Decoders refuse messages declaring more symbols (ns * th * tw) than this: an
-#: entropy-coded payload of a few bytes can legitimately stand for millions of
-#: background symbols, so the declared size cannot be bounded by the length alone.
-DEFAULT_MAX_SYMBOLS = 1 << 22
+OVERHEAD_BYTES_V2 = HEADER_BYTES_V2 + CRC.size  # 54
+TILE_OVERHEAD_BYTES = TILE_HEADER_BYTES + CRC.size  # 46
 _U16_MAX = 0xFFFF
 _U32_MAX = 0xFFFFFFFF
 
+#: The header fields in wire order (see the module docstring).
+_Header = namedtuple(
+    "_Header",
+    "magic version flags bits total_stages stage_start stages dim height width row col "
+    "tile_height tile_width frame_id agent_id fingerprint payload_len",
+)
+
 
 @dataclass(frozen=True, eq=False)
-class MessageV2:
+class MessageV2(StagedIndices):
     """A decoded (or to-be-encoded) version-2 message: stages ``stage_start..`` of one tile.
 
     Attributes:
         codebook_size: K.
         dim: codeword channels.
         fingerprint: 16 bytes (whole map) or the first 8 bytes (tile) of the codebook set's fingerprint.
-        indices: [ns, th, tw] int64 codes.
+        indices: [ns, th, tw] codes in ``[0, K)``; decoded ones are of
+            :func:`~.packing.index_dtype` (uint8 for K <= 256, int16 up to 32768, else int32).
         total_stages: n_q of the codebooks.
         stage_start: first stage carried (0 for a prefix).
         height, width: size of the whole map.
@@ -100,30 +96,16 @@ class MessageV2:
     context_model: bool = False
     tiled: bool = False
 
+    tile_height = axis_length("indices", 1, "th, rows of the tile.")
+    tile_width = axis_length("indices", 2, "tw, columns of the tile.")
+
     @property
     def version(self) -> int:
         return FORMAT_VERSION_2
 
     @property
-    def num_stages(self) -> int:
-        """Stages carried by this message (``ns``)."""
-        return int(self.indices.shape[0])
-
-    @property
     def stage_stop(self) -> int:
         return self.stage_start + self.num_stages
-
-    @property
-    def tile_height(self) -> int:
-        return int(self.indices.shape[1])
-
-    @property
-    def tile_width(self) -> int:
-        return int(self.indices.shape[2])
-
-    @property
-    def bits_per_index(self) -> int:
-        return self.codebook_size.bit_length() - 1
 
     @property
     def flags(self) -> int:
@@ -140,9 +122,7 @@ def encode_message_v2(message: MessageV2, codebooks: CodebookSet | None = None) 
     Raises ``ValueError`` on fields the format cannot hold.
     """
     size = message.codebook_size
-    if size < 2 or size & (size - 1) or size > (1 << MAX_BITS):
-        raise ValueError(f"codebook_size must be a power of two in 2..{1 << MAX_BITS}, got {size}")
-    bits = size.bit_length() - 1
+    bits = bits_for_codebook_size(size)
     indices = np.asarray(message.indices)
     if indices.ndim != 3 or 0 in indices.shape:
         raise ValueError(f"indices must have shape [ns, th, tw] with no zero size, got {indices.shape}")
@@ -179,12 +159,11 @@ def encode_message_v2(message: MessageV2, codebooks: CodebookSet | None = None) 
         payload = encode_indices(indices, codebooks.tables, message.stage_start, message.context_model)
     else:
         payload = pack_indices(indices, bits)
-    body = header.pack(
+    return framing.with_crc(header.pack(
         MAGIC, FORMAT_VERSION_2, message.flags, bits, total, message.stage_start, stages, message.dim,
         height, width, message.row, message.col, tile_h, tile_w, message.frame_id, message.agent_id,
         fingerprint, len(payload),
-    ) + payload
-    return body + _CRC.pack(zlib.crc32(body))
+    ) + payload)
 
 
 def decode_message_v2(
@@ -204,84 +183,86 @@ def decode_message_v2(
             (:class:`CodebookMismatchError`) and so must K, n_q and dim.
         max_symbols: refuse messages declaring more than ``ns * th * tw`` symbols.
 
-    Only :class:`MessageError` subclasses escape; nothing is allocated from declared
-    sizes before they are checked against the length and the limits.
+    Only :class:`MessageError` subclasses escape. Every header field is checked against
+    the length, the limits and the codebooks before the payload is decoded, so memory
+    stays within the output (:func:`~.packing.index_dtype` per symbol) plus a few MiB.
     """
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise MessageError(f"a message must be bytes, got {type(data).__name__}")
-    data = bytes(data)
-    if len(data) >= len(MAGIC) and data[: len(MAGIC)] != MAGIC:
-        raise CorruptMessageError("not a ReVQom message (bad magic)")
-    if len(data) < TILE_OVERHEAD_BYTES:
-        raise TruncatedMessageError(f"message of {len(data)} bytes is shorter than the {TILE_OVERHEAD_BYTES}-byte minimum")
-    if len(data) > max_bytes:
-        raise MessageTooLargeError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    data = framing.received_bytes(data, max_bytes)
+    framing.check_min_length(data, TILE_OVERHEAD_BYTES)
+    layout = _header_layout(data)
+    framing.check_min_length(data, layout.size + CRC.size, "overhead")
+    header = _Header._make(layout.unpack_from(data))
+    framing.check_length_and_crc(data, layout.size, header.payload_len)
+    _check_header(header, max_symbols)
+    resolved: CodebookSet | None = None
+    if codebooks is not None:
+        resolved = resolve_codebooks(codebooks, header.fingerprint, (1 << header.bits, header.total_stages, header.dim))
+    shape = (header.stages, header.tile_height, header.tile_width)
+    if header.flags & FLAG_ENTROPY:
+        values = _decode_entropy_payload(data, layout.size, header, shape, resolved)
+    else:
+        values = framing.unpack_payload(data, layout.size, shape, header.bits)
+    return MessageV2(
+        codebook_size=1 << header.bits, dim=header.dim, fingerprint=header.fingerprint, indices=values,
+        total_stages=header.total_stages, stage_start=header.stage_start, height=header.height,
+        width=header.width, row=header.row, col=header.col, frame_id=header.frame_id, agent_id=header.agent_id,
+        entropy_coded=bool(header.flags & FLAG_ENTROPY), context_model=bool(header.flags & FLAG_CONTEXT),
+        tiled=bool(header.flags & FLAG_TILED),
+    )
+
+
+def _header_layout(data: bytes) -> struct.Struct:
+    """The header layout (whole map or tile) of a message whose version is 2 and flags known."""
     version, flags = data[4], data[5]
     if version != FORMAT_VERSION_2:
         raise UnsupportedVersionError(f"format version {version} is not version 2")
     if flags & ~KNOWN_FLAGS:
         raise UnsupportedVersionError(f"unknown flags {flags:#04x}")
-    tiled = bool(flags & FLAG_TILED)
-    header = _HEADER_TILE if tiled else _HEADER_FULL
-    overhead = header.size + _CRC.size
-    if len(data) < overhead:
-        raise TruncatedMessageError(f"message of {len(data)} bytes is shorter than its {overhead}-byte overhead")
-    (_, _, _, bits, total, stage_start, stages, dim, height, width, row, col, tile_h, tile_w,
-     frame_id, agent_id, fingerprint, payload_len) = header.unpack_from(data)
-    expected_len = overhead + payload_len
-    if len(data) < expected_len:
-        raise TruncatedMessageError(f"message declares {expected_len} bytes but has {len(data)}")
-    if len(data) > expected_len:
-        raise CorruptMessageError(f"{len(data) - expected_len} unexpected bytes after the message")
-    (crc,) = _CRC.unpack_from(data, expected_len - _CRC.size)
-    if zlib.crc32(data[: expected_len - _CRC.size]) != crc:
-        raise CorruptMessageError("CRC mismatch")
-    entropy = bool(flags & FLAG_ENTROPY)
-    context = bool(flags & FLAG_CONTEXT)
+    return _HEADER_TILE if flags & FLAG_TILED else _HEADER_FULL
+
+
+def _check_header(header: _Header, max_symbols: int) -> None:
+    """Field ranges, stage range, tile geometry, the symbol limit and the payload length."""
+    entropy, context, tiled = (bool(header.flags & flag) for flag in (FLAG_ENTROPY, FLAG_CONTEXT, FLAG_TILED))
     if context and not entropy:
         raise InconsistentMessageError("context-model flag without the entropy-coded flag")
-    if not 1 <= bits <= MAX_BITS:
-        raise InconsistentMessageError(f"bits per index {bits} is outside 1..{MAX_BITS}")
-    if 0 in (total, stages, dim, height, width, tile_h, tile_w):
+    framing.check_field_ranges(header.bits, {
+        "n_q": header.total_stages, "ns": header.stages, "dim": header.dim, "H": header.height,
+        "W": header.width, "th": header.tile_height, "tw": header.tile_width,
+    })
+    stage_stop = header.stage_start + header.stages
+    if stage_stop > header.total_stages:
         raise InconsistentMessageError(
-            f"zero-sized field: n_q={total}, ns={stages}, dim={dim}, H={height}, W={width}, tile={tile_h}x{tile_w}"
+            f"stages {header.stage_start}..{stage_stop - 1} exceed n_q = {header.total_stages}"
         )
-    if stage_start + stages > total:
-        raise InconsistentMessageError(f"stages {stage_start}..{stage_start + stages - 1} exceed n_q = {total}")
-    if row + tile_h > height or col + tile_w > width:
-        raise InconsistentMessageError(f"tile {tile_h}x{tile_w} at ({row}, {col}) leaves the {height}x{width} map")
-    if not tiled and (row, col, tile_h, tile_w) != (0, 0, height, width):
+    tile_h, tile_w = header.tile_height, header.tile_width
+    if header.row + tile_h > header.height or header.col + tile_w > header.width:
+        raise InconsistentMessageError(
+            f"tile {tile_h}x{tile_w} at ({header.row}, {header.col}) leaves the {header.height}x{header.width} map"
+        )
+    if not tiled and (header.row, header.col, tile_h, tile_w) != (0, 0, header.height, header.width):
         raise InconsistentMessageError("a message that is not tiled must cover the whole map")
-    count = stages * tile_h * tile_w
-    if count > max_symbols:
-        raise MessageTooLargeError(f"message declares {count} symbols, more than the limit of {max_symbols}")
-    payload = data[header.size : header.size + payload_len]
-    if not entropy and payload_len != packed_size(count, bits):
-        raise InconsistentMessageError(
-            f"payload of {payload_len} bytes does not match {stages} x {tile_h} x {tile_w} at {bits} bits"
-        )
-    if entropy and payload_len % 4:
-        raise InconsistentMessageError(f"entropy-coded payload of {payload_len} bytes is not whole 32-bit words")
-    resolved: CodebookSet | None = None
-    if codebooks is not None:
-        resolved = resolve_codebooks(codebooks, fingerprint, (1 << bits, total, dim))
-    if entropy:
-        if resolved is None:
-            raise EntropyTablesRequiredError("an entropy-coded message needs the sender's codebooks and tables")
-        tables = resolved.tables
-        if tables is None or (context and not tables.has_context):
-            raise InconsistentMessageError("the message needs entropy tables (or a context model) these codebooks lack")
-        values = decode_indices(payload, tables, stage_start, stages, tile_h, tile_w, context)
-    else:
-        flat, padding_clean = unpack_indices(payload, count, bits)
-        if not padding_clean:
-            raise CorruptMessageError("non-zero padding bits after the last index")
-        values = flat.reshape(stages, tile_h, tile_w)
-    return MessageV2(
-        codebook_size=1 << bits, dim=dim, fingerprint=fingerprint, indices=values, total_stages=total,
-        stage_start=stage_start, height=height, width=width, row=row, col=col, frame_id=frame_id,
-        agent_id=agent_id, entropy_coded=entropy, context_model=context, tiled=tiled,
-    )
+    count = header.stages * tile_h * tile_w
+    framing.check_symbol_limit(count, max_symbols)
+    if not entropy:
+        shape = f"{header.stages} x {tile_h} x {tile_w}"
+        framing.check_fixed_rate_length(header.payload_len, count, header.bits, shape)
+    elif header.payload_len % 4:
+        raise InconsistentMessageError(f"entropy-coded payload of {header.payload_len} bytes is not whole 32-bit words")
+
+
+def _decode_entropy_payload(
+    data: bytes, offset: int, header: _Header, shape: tuple[int, int, int], codebooks: CodebookSet | None
+) -> np.ndarray:
+    """``shape`` [ns, th, tw] indices of the ANS payload at ``data[offset:]``, with the sender's tables."""
+    if codebooks is None:
+        raise EntropyTablesRequiredError("an entropy-coded message needs the sender's codebooks and tables")
+    context = bool(header.flags & FLAG_CONTEXT)
+    tables = codebooks.tables
+    if tables is None or (context and not tables.has_context):
+        raise InconsistentMessageError("the message needs entropy tables (or a context model) these codebooks lack")
+    payload = memoryview(data)[offset : offset + header.payload_len]
+    return decode_indices(payload, tables, header.stage_start, *shape, context)
 
 
 def peek_header(data: bytes) -> dict[str, int] | None:

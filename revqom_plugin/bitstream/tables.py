@@ -28,6 +28,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .shapes import axis_length
+
 DEFAULT_PRECISION = 24
 MAX_PRECISION = 24
 MAX_CONTEXT_CODEBOOK_SIZE = 1024
@@ -137,13 +139,8 @@ class EntropyTables:
         object.__setattr__(self, "context_freqs", rows.astype(np.uint32))
 
     # ------------------------------------------------------------------ shape
-    @property
-    def num_stages(self) -> int:
-        return int(self.freqs.shape[0])
-
-    @property
-    def codebook_size(self) -> int:
-        return int(self.freqs.shape[1])
+    num_stages = axis_length("freqs", 0, "n_q, the number of stages.")
+    codebook_size = axis_length("freqs", 1, "K, codes per stage.")
 
     @property
     def has_context(self) -> bool:
@@ -177,7 +174,7 @@ class EntropyTables:
 
     @cached_property
     def _context_models(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per stage: (row map [K+1, K+1] int32 indexed [prev, up], probabilities [R_s + 1, K])."""
+        """Per stage: (row map [K+1, K+1] intp indexed [prev, up], probabilities [R_s + 1, K])."""
         size = self.codebook_size
         scale = float(1 << self.precision)
         models = []
@@ -190,7 +187,7 @@ class EntropyTables:
                 keys = np.zeros((0, 3), dtype=np.int64)
                 rows = np.zeros((0, size), dtype=np.uint32)
             order0_row = len(keys)
-            row_map = np.full((size + 1, size + 1), order0_row, dtype=np.int32)
+            row_map = np.full((size + 1, size + 1), order0_row, dtype=np.intp)
             for local, (_, prev, up) in enumerate(keys):  # coarse first, specific last
                 if prev == ANY:
                     row_map[:, up] = local
@@ -341,28 +338,58 @@ def fit_tables(
         raise ValueError("smoothing and context_prior must be > 0")
     if codebook_size < 2 or num_stages < 1:
         raise ValueError("need codebook_size >= 2 and num_stages >= 1")
-    size = codebook_size
-    array = None
-    if hasattr(data, "__array__") and not hasattr(data, "detach"):
-        array = np.asarray(data)
-    elif hasattr(data, "detach"):
-        array = data.detach().cpu().numpy()  # type: ignore[union-attr]
+    array = _as_array(data)
     if array is not None and array.ndim == 2:
         if context:
             raise ValueError("the context model needs index maps, not usage counts")
-        usage = np.asarray(array, dtype=np.float64)
-        if usage.shape != (num_stages, size):
-            raise ValueError(f"usage counts must have shape [{num_stages}, {size}], got {usage.shape}")
-        if not np.all(np.isfinite(usage)) or np.any(usage < 0):
-            raise ValueError("usage counts must be finite and >= 0")
-        probabilities = (usage + smoothing) / (usage.sum(axis=1, keepdims=True) + size * smoothing)
-        return EntropyTables(quantize_probabilities(probabilities, precision), precision)
+        usage = _usage_counts(array, num_stages, codebook_size)
+        return EntropyTables(quantize_probabilities(_smoothed(usage, smoothing), precision), precision)
+    if context and codebook_size > MAX_CONTEXT_CODEBOOK_SIZE:
+        raise ValueError(f"the context model supports K <= {MAX_CONTEXT_CODEBOOK_SIZE}, got {codebook_size}")
+    usage, counters = _count_codes(array if array is not None else data, codebook_size, num_stages, context)
+    order0 = _smoothed(usage, smoothing)
+    freqs = quantize_probabilities(order0, precision)
+    if not context:
+        return EntropyTables(freqs, precision)
+    min_count = max(32, 2 * codebook_size) if min_context_count is None else max(1, int(min_context_count))
+    keys, rows = _choose_contexts(counters, order0, min_count, max_contexts, context_prior)
+    context_freqs = quantize_probabilities(rows, precision) if len(rows) else rows.astype(np.uint32)
+    return EntropyTables(freqs, precision, context_keys=keys, context_freqs=context_freqs)
 
-    if context and size > MAX_CONTEXT_CODEBOOK_SIZE:
-        raise ValueError(f"the context model supports K <= {MAX_CONTEXT_CODEBOOK_SIZE}, got {size}")
+
+def _as_array(data: object) -> np.ndarray | None:
+    """``data`` as a numpy array if it is one (or a torch tensor, moved to the CPU), else None."""
+    if hasattr(data, "detach"):
+        return data.detach().cpu().numpy()  # type: ignore[union-attr]
+    if hasattr(data, "__array__"):
+        return np.asarray(data)
+    return None
+
+
+def _usage_counts(array: np.ndarray, num_stages: int, codebook_size: int) -> np.ndarray:
+    """Checked usage counts [n_q, K] float64 (finite, >= 0)."""
+    usage = np.asarray(array, dtype=np.float64)
+    if usage.shape != (num_stages, codebook_size):
+        raise ValueError(f"usage counts must have shape [{num_stages}, {codebook_size}], got {usage.shape}")
+    if not np.all(np.isfinite(usage)) or np.any(usage < 0):
+        raise ValueError("usage counts must be finite and >= 0")
+    return usage
+
+
+def _smoothed(usage: np.ndarray, smoothing: float) -> np.ndarray:
+    """Probabilities [n_q, K] from counts [n_q, K] with ``smoothing`` added to every count."""
+    return (usage + smoothing) / (usage.sum(axis=1, keepdims=True) + usage.shape[1] * smoothing)
+
+
+def _count_codes(
+    data: object, codebook_size: int, num_stages: int, context: bool
+) -> tuple[np.ndarray, list[_SparseCounter]]:
+    """(usage [n_q, K] int64, per stage the counts of (prev, up, symbol) keys when ``context``)
+    of index maps (see :func:`_as_index_maps`)."""
+    size = codebook_size
     usage = np.zeros((num_stages, size), dtype=np.int64)
     counters = [_SparseCounter() for _ in range(num_stages)] if context else []
-    for index_map in _as_index_maps(array if array is not None else data):
+    for index_map in _as_index_maps(data):
         if index_map.shape[0] != num_stages:
             raise ValueError(f"index map has {index_map.shape[0]} stages, expected {num_stages}")
         index_map = index_map.astype(np.int64, copy=False)
@@ -374,50 +401,56 @@ def fit_tables(
                 prev, up = context_inputs(index_map, stage, size)
                 keys = (prev * (size + 1) + up) * size + index_map[stage]
                 counters[stage].add(keys.ravel())
-    order0 = (usage + smoothing) / (usage.sum(axis=1, keepdims=True) + size * smoothing)
-    freqs = quantize_probabilities(order0, precision)
-    if not context:
-        return EntropyTables(freqs, precision)
+    return usage, counters
 
-    min_count = max(32, 2 * size) if min_context_count is None else max(1, int(min_context_count))
-    all_keys, all_rows = [], []
-    for stage in range(num_stages):
-        counter = counters[stage]
-        symbols = counter.keys % size
-        pair = counter.keys // size
-        prev, up = pair // (size + 1), pair % (size + 1)
-        candidates: list[tuple[float, int, int, np.ndarray]] = []
-        for kind_prev, kind_up in ((prev, up), (prev, None), (None, up)):
-            a = kind_prev if kind_prev is not None else np.full_like(prev, ANY)
-            b = kind_up if kind_up is not None else np.full_like(up, ANY)
-            key = (a + 1) * (size + 2) + (b + 1)
-            unique, inverse = np.unique(key, return_inverse=True)
-            hist = np.zeros((len(unique), size), dtype=np.float64)
-            np.add.at(hist, (inverse, symbols), counter.counts)
-            totals = hist.sum(axis=1)
-            for row in np.flatnonzero(totals >= min_count):
-                counts = hist[row]
-                q = (counts + context_prior * order0[stage]) / (totals[row] + context_prior)
-                p_hat = counts / totals[row]
-                nz = p_hat > 0
-                gain = float(totals[row] * (p_hat[nz] * np.log2(p_hat[nz] / order0[stage][nz])).sum())
-                key_a, key_b = int(unique[row] // (size + 2)) - 1, int(unique[row] % (size + 2)) - 1
-                # MDL: keep a row only if it saves more than describing it costs,
-                # (K - 1) / 2 * log2(n) bits; pure noise gains ~ (K - 1) / (2 ln 2) bits.
-                if gain > 0.5 * (size - 1) * math.log2(max(totals[row], 2.0)):
-                    candidates.append((gain, key_a, key_b, q))
+
+def _choose_contexts(
+    counters: list[_SparseCounter], order0: np.ndarray, min_count: int, max_contexts: int, context_prior: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(keys [R, 3] int32 sorted by (stage, prev, up), probabilities [R, K]) of the context
+    rows: per stage the ``max_contexts`` candidates with the largest gain."""
+    size = order0.shape[1]
+    keys, rows = [], []
+    for stage, counter in enumerate(counters):
+        candidates = _context_candidates(counter, order0[stage], size, min_count, context_prior)
         candidates.sort(key=lambda c: (-c[0], c[1], c[2]))
         chosen = sorted([c for c in candidates[:max_contexts] if c[0] > 0], key=lambda c: (c[1], c[2]))
-        for _, key_a, key_b, q in chosen:
-            all_keys.append((stage, key_a, key_b))
-            all_rows.append(q)
-    return EntropyTables(
-        freqs,
-        precision,
-        context_keys=np.array(all_keys, dtype=np.int32).reshape(-1, 3),
-        context_freqs=(quantize_probabilities(np.array(all_rows), precision) if all_rows
-                       else np.zeros((0, size), dtype=np.uint32)),
-    )
+        keys += [(stage, key_prev, key_up) for _, key_prev, key_up, _ in chosen]
+        rows += [q for *_, q in chosen]
+    return np.array(keys, dtype=np.int32).reshape(-1, 3), np.array(rows, dtype=np.float64).reshape(-1, size)
+
+
+def _context_candidates(
+    counter: _SparseCounter, order0: np.ndarray, size: int, min_count: int, context_prior: float
+) -> list[tuple[float, int, int, np.ndarray]]:
+    """(gain in bits, prev key, up key, smoothed row [K]) of each context of one stage that
+    occurs at least ``min_count`` times and saves more than its description costs.
+
+    Contexts are ``(prev, up)``, ``(prev, any)`` and ``(any, up)``; ``order0`` [K] is the
+    stage's order-0 row, the prior of every context row.
+    """
+    symbols = counter.keys % size
+    pair = counter.keys // size
+    prev, up = pair // (size + 1), pair % (size + 1)
+    any_key = np.full_like(prev, ANY)
+    candidates: list[tuple[float, int, int, np.ndarray]] = []
+    for key_prev, key_up in ((prev, up), (prev, any_key), (any_key, up)):
+        key = (key_prev + 1) * (size + 2) + (key_up + 1)
+        unique, inverse = np.unique(key, return_inverse=True)
+        hist = np.zeros((len(unique), size), dtype=np.float64)
+        np.add.at(hist, (inverse, symbols), counter.counts)
+        totals = hist.sum(axis=1)
+        for row in np.flatnonzero(totals >= min_count):
+            counts = hist[row]
+            q = (counts + context_prior * order0) / (totals[row] + context_prior)
+            p_hat = counts / totals[row]
+            nz = p_hat > 0
+            gain = float(totals[row] * (p_hat[nz] * np.log2(p_hat[nz] / order0[nz])).sum())
+            # MDL: keep a row only if it saves more than describing it costs,
+            # (K - 1) / 2 * log2(n) bits; pure noise gains ~ (K - 1) / (2 ln 2) bits.
+            if gain > 0.5 * (size - 1) * math.log2(max(totals[row], 2.0)):
+                candidates.append((gain, int(unique[row] // (size + 2)) - 1, int(unique[row] % (size + 2)) - 1, q))
+    return candidates
 
 
 def order0_entropy_bits(indices: np.ndarray, codebook_size: int) -> float:

@@ -17,20 +17,15 @@ Bad, foreign, duplicate or overlapping packets are counted and ignored; nothing 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
 from .errors import BudgetExceededError, MessageError
-from .message_v2 import (
-    DEFAULT_MAX_MESSAGE_BYTES,
-    DEFAULT_MAX_SYMBOLS,
-    MessageV2,
-    decode_message_v2,
-    encode_message_v2,
-)
+from .framing import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS
+from .message_v2 import MessageV2, decode_message_v2, encode_message_v2
 
 CODINGS = ("fixed", "entropy", "context", "auto")
 
@@ -229,32 +224,45 @@ def encode_tiles(
             height=height, width=width, row=r, col=c, tiled=True, frame_id=frame_id, agent_id=agent_id,
         )
 
-    if stages_per_packet is None:
-        if max_bytes is None:
-            return [packet(t, 0, stages) for t in range(len(tiles))]
-        sizes: dict[tuple[int, int], bytes] = {}
-        level = [0] * len(tiles)
-        used = 0
-        order = _priority(indices, tiles, codebooks)
-        for count in range(1, stages + 1):
-            for t in order:
-                if level[t] != count - 1:
-                    continue
-                data = sizes.setdefault((t, count), packet(t, 0, count))
-                delta = len(data) - (len(sizes[(t, count - 1)]) if count > 1 else 0)
-                if used + delta <= max_bytes:
-                    level[t] = count
-                    used += delta
-        return [sizes[(t, level[t])] for t in range(len(tiles)) if level[t]]
-
-    if stages_per_packet < 1:
+    if stages_per_packet is not None and stages_per_packet < 1:
         raise ValueError(f"stages_per_packet must be >= 1, got {stages_per_packet}")
-    groups = [(s, min(stages, s + stages_per_packet)) for s in range(0, stages, stages_per_packet)]
+    group = stages if stages_per_packet is None else stages_per_packet
+    groups = [(s, min(stages, s + group)) for s in range(0, stages, group)]
     if max_bytes is None:
         return [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
+    order = _priority(indices, tiles, codebooks)
+    if stages_per_packet is None:
+        return _fill_budget_with_prefixes(packet, order, stages, max_bytes)
+    return _fill_budget_with_groups(packet, order, groups, max_bytes)
+
+
+def _fill_budget_with_prefixes(
+    packet: Callable[[int, int, int], bytes], order: list[int], stages: int, max_bytes: int
+) -> list[bytes]:
+    """One packet per tile (stages ``0..level-1``), levels raised stage by stage in tile
+    ``order`` while the total stays within ``max_bytes``; in tile order."""
+    sizes: dict[tuple[int, int], bytes] = {}
+    level = [0] * len(order)
+    used = 0
+    for count in range(1, stages + 1):
+        for t in order:
+            if level[t] != count - 1:
+                continue
+            data = sizes.setdefault((t, count), packet(t, 0, count))
+            delta = len(data) - (len(sizes[(t, count - 1)]) if count > 1 else 0)
+            if used + delta <= max_bytes:
+                level[t] = count
+                used += delta
+    return [sizes[(t, level[t])] for t in range(len(order)) if level[t]]
+
+
+def _fill_budget_with_groups(
+    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int
+) -> list[bytes]:
+    """Packets of stage ``groups``, group by group in tile ``order``, each only if it fits
+    ``max_bytes`` and its tile's previous group is in; in tile, then stage order."""
     chosen: dict[tuple[int, int], bytes] = {}
     used = 0
-    order = _priority(indices, tiles, codebooks)
     for g, (start, stop) in enumerate(groups):
         for t in order:
             if g and (t, g - 1) not in chosen:
@@ -318,7 +326,8 @@ class TileAssembler:
         codebooks: a :class:`CodebookSet` or a registry (``resolve(fingerprint)``).
         height, width: the receiver's BEV grid; packets for another size are refused.
         frame_id, agent_id: accept only these (default: those of the first accepted packet).
-        max_bytes, max_symbols: limits passed to the decoder.
+        max_bytes, max_symbols: limits passed to the decoder (``max_symbols`` at most
+            n_q * H * W: no packet of this map holds more).
     """
 
     def __init__(
@@ -351,7 +360,7 @@ class TileAssembler:
         try:
             message = decode_message_v2(
                 data, max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
-                max_symbols=self.max_symbols,
+                max_symbols=self._symbol_limit(),
             )
         except MessageError as error:
             self.rejected.append(f"{type(error).__name__}: {error}")
@@ -389,6 +398,13 @@ class TileAssembler:
         self.accepted += 1
         self.received_bytes += len(data)
         return True
+
+    def _symbol_limit(self) -> int:
+        """``max_symbols``, lowered to what a packet of this map can hold: n_q * H * W
+        (n_q <= 255 until the codebooks are known), so a forged packet costs at most
+        the decode of one whole frame."""
+        stages = self.codebooks.num_stages if self.codebooks is not None else 0xFF
+        return min(self.max_symbols, stages * self.height * self.width)
 
     def result(self) -> Assembly:
         stages = self.codebooks.num_stages if self.codebooks is not None else 0

@@ -28,10 +28,11 @@ from ..bitstream.codebook_file import load_codebooks, reserved_metadata_keys, sa
 from ..bitstream.codebook_set import CodebookSet
 from ..bitstream.errors import CodebookFileError, MessageError
 from ..bitstream.tables import fit_tables
+from ..errors import UsageError
 
 
-class CliError(Exception):
-    """A user error: printed, exit status 2."""
+class CliError(UsageError):
+    """A bad argument or input file of ``revqom-codebook``: printed, exit status 2."""
 
 
 # ----------------------------------------------------------------------- export
@@ -267,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exit_.code or 0)
     try:
         return int(args.run(args))
-    except (CliError, CodebookFileError, MessageError, ValueError) as error:
+    except (UsageError, CodebookFileError, MessageError, ValueError) as error:
         print(f"revqom-codebook {args.command}: error: {error}", file=sys.stderr)
         return 2
 
