@@ -31,7 +31,7 @@ from revqom_plugin.fusion.swap_fusion_modules import (  # noqa: E402
 from revqom_plugin.opencood.models.point_pillar_cobevt import PointPillarCoBEVT  # noqa: E402
 from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
 
-from support.opv2v import tiny_hypes  # noqa: E402
+from support.opv2v import tiny_cobevt_hypes  # noqa: E402
 from support.batches import first_batch, synthetic_pillars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -132,14 +132,18 @@ def test_encoder_refuses_bad_shapes_and_configs() -> None:
         SwapFusionEncoder(fax(agent_reduce="max"))
 
 
-def test_parameter_names_are_main_s() -> None:
-    """Same state-dict keys and shapes as OpenCOOD main's SwapFusionEncoder (mask: true)."""
-    state = SwapFusionEncoder(fax(depth=1)).state_dict()
+@pytest.mark.parametrize("mask", [True, False])
+def test_parameter_names_are_main_s(mask: bool) -> None:
+    """Same state-dict keys and shapes as OpenCOOD main's SwapFusionEncoder: its
+    SwapFusionBlockMask (mask: true) or SwapFusionBlock, units in ``block`` (mask: false)."""
+    state = SwapFusionEncoder(fax(depth=1, mask=mask)).state_dict()
     heads, table = 32 // 8, (2 * AGENTS - 1) * (2 * 4 - 1) ** 2
     expected = {"mlp_head.2.weight": (32,), "mlp_head.2.bias": (32,), "mlp_head.3.weight": (32, 32),
                 "mlp_head.3.bias": (32,)}
-    for name in ("window", "grid"):
+    for name, index in (("window", 1), ("grid", 5)):
         att, ffd = f"layers.0.{name}_attention", f"layers.0.{name}_ffd"
+        if not mask:
+            att, ffd = f"layers.0.block.{index}", f"layers.0.block.{index + 1}"
         expected.update({
             f"{att}.norm.weight": (32,), f"{att}.norm.bias": (32,), f"{att}.fn.to_qkv.weight": (96, 32),
             f"{att}.fn.to_out.0.weight": (32, 32), f"{att}.fn.relative_position_bias_table.weight": (table, heads),
@@ -148,6 +152,32 @@ def test_parameter_names_are_main_s() -> None:
             f"{ffd}.fn.net.0.bias": (48,), f"{ffd}.fn.net.3.weight": (32, 48), f"{ffd}.fn.net.3.bias": (32,),
         })
     assert {k: tuple(v.shape) for k, v in state.items()} == expected
+
+
+def test_mask_false_is_the_same_block_under_main_s_other_names() -> None:
+    """mask: false only renames (block.1/2/5/6) and stops masking; with every agent real and
+    the same weights, both layouts give the same result."""
+    masked = SwapFusionEncoder(fax(drop_out=0.0, agent_reduce="mean")).eval()
+    plain = SwapFusionEncoder(fax(drop_out=0.0, agent_reduce="mean", mask=False)).eval()
+    renamed = {}
+    for key, value in masked.state_dict().items():
+        for unit, index in (("window_attention", 1), ("window_ffd", 2), ("grid_attention", 5), ("grid_ffd", 6)):
+            key = key.replace(f".{unit}.", f".block.{index}.")
+        renamed[key] = value
+    plain.load_state_dict(renamed, strict=True)
+    assert plain.layers[0].grid_ffd is plain.layers[0].block[6]
+    x = torch.randn(2, AGENTS, 32, 8, 8)
+    with torch.no_grad():
+        reference = masked(x, agent_mask([AGENTS, AGENTS]))
+        torch.testing.assert_close(plain(x, agent_mask([AGENTS, AGENTS])), reference)
+        # without the mask, padding agents are keys (main's behaviour for mask: false): with
+        # the reduction over real agents only, their values still change the result
+        plain.agent_reduce = masked.agent_reduce = "masked_mean"
+        noisy = x.clone()
+        noisy[1, 2:] = 10 * torch.randn_like(noisy[1, 2:])
+        short = agent_mask([AGENTS, 2])
+        assert torch.allclose(masked(noisy, short)[1], masked(x, short)[1], atol=1e-6)
+        assert not torch.allclose(plain(noisy, short)[1], plain(x, short)[1], atol=1e-3)
 
 
 # ---------------------------------------------------------------- PointPillarCoBEVT on synthetic voxels
@@ -203,24 +233,8 @@ def test_model_compression_slot_backbone_fix_and_errors() -> None:
 # ---------------------------------------------------------------- through OpenCOOD, on the tiny fixture
 
 
-def cobevt_hypes(opv2v_root: Path, revqom: bool = False) -> dict:
-    """tiny_hypes('point_pillar_fcooper') turned into main's CoBEVT layout (32 x 32 fused map)."""
-    hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)
-    hypes["name"] = "point_pillar_cobevt_tiny"
-    hypes["model"]["core_method"] = "point_pillar_cobevt"
-    args = hypes["model"]["args"]
-    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [256], "input_dim": 384}
-    args["fax_fusion"] = {"input_dim": 256, "mlp_dim": 256, "agent_size": args["max_cav"], "window_size": 4,
-                          "dim_head": 32, "drop_out": 0.1, "depth": 1, "mask": True}
-    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4
-    if revqom:
-        args["compression"] = "revqom"
-        args["revqom"] = {"codebook_size": 16, "num_stages": 2}
-    return hypes
-
-
 def test_resolver_provides_the_model_and_it_trains(opv2v_root: Path) -> None:
-    hypes = cobevt_hypes(opv2v_root)
+    hypes = tiny_cobevt_hypes(opv2v_root)
     model = build_model(hypes)
     assert type(model).__name__ == "PointPillarCoBEVT"
     if resolve_model("point_pillar_cobevt") == "revqom_plugin":  # opencoodx: ours
@@ -239,7 +253,7 @@ def test_resolver_provides_the_model_and_it_trains(opv2v_root: Path) -> None:
 
 
 def test_revqom_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
-    hypes = cobevt_hypes(opv2v_root, revqom=True)
+    hypes = tiny_cobevt_hypes(opv2v_root, revqom=True)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert model.naive_compressor is slot and model.compression is True
@@ -262,7 +276,7 @@ def test_revqom_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
 
 
 def test_revqom_backbone_fix_trains_only_the_fusion(opv2v_root: Path) -> None:
-    hypes = cobevt_hypes(opv2v_root, revqom=True)
+    hypes = tiny_cobevt_hypes(opv2v_root, revqom=True)
     hypes["model"]["args"]["backbone_fix"] = True
     model = build_model(hypes)
     trainable = {name.split(".")[0] for name, p in model.named_parameters() if p.requires_grad}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import warnings
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.models import resolve_model  # noqa: E402
-from revqom_plugin.fusion.hmsa import HGTCavAttention  # noqa: E402
+from revqom_plugin.fusion.hmsa import CavAttention, HGTCavAttention  # noqa: E402
 from revqom_plugin.fusion.mswin import PyramidWindowAttention  # noqa: E402
 from revqom_plugin.fusion.split_attn import SplitAttn  # noqa: E402
 from revqom_plugin.fusion.v2xvit_basic import (  # noqa: E402
@@ -36,7 +35,7 @@ from revqom_plugin.opencood.models.point_pillar_transformer import (  # noqa: E4
 )
 from revqom_plugin.opencood.slots import codec_slots  # noqa: E402
 
-from support.opv2v import tiny_hypes  # noqa: E402
+from support.opv2v import tiny_v2xvit_hypes, v2xvit_encoder_args  # noqa: E402
 from support.batches import first_batch, synthetic_pillars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,21 +49,6 @@ def _own_models(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("REVQOM_FORCE_OWN_MODELS", "1")
 
 
-def encoder_args(dim: int = 16, windows: tuple[int, ...] = (2, 4), use_roi_mask: bool = True,
-                 fusion_method: str = "split_attn") -> dict:
-    """A small ``transformer.encoder`` block in OpenCOOD main's layout (no dropout)."""
-    return {
-        "num_blocks": 1, "depth": 1, "use_roi_mask": use_roi_mask, "use_RTE": True, "RTE_ratio": 2,
-        "cav_att_config": {"dim": dim, "use_hetero": True, "use_RTE": True, "RTE_ratio": 2, "heads": 2,
-                           "dim_head": 8, "dropout": 0.0},
-        "pwindow_att_config": {"dim": dim, "heads": [2] * len(windows), "dim_head": [8] * len(windows),
-                               "dropout": 0.0, "window_size": list(windows), "relative_pos_embedding": True,
-                               "fusion_method": fusion_method},
-        "feed_forward": {"mlp_dim": 2 * dim, "dropout": 0.0},
-        "sttf": {"voxel_size": list(VOXEL), "downsample_rate": 4},
-    }
-
-
 def model_args(max_cav: int = 3, dim: int = 16, compression: float = 0) -> dict:
     """``model.args`` for a 32 x 32 pillar grid -> 8 x 8 fused map (small channels)."""
     return {
@@ -75,13 +59,24 @@ def model_args(max_cav: int = 3, dim: int = 16, compression: float = 0) -> dict:
         "base_bev_backbone": {"layer_nums": [1, 1, 1], "layer_strides": [2, 2, 2], "num_filters": [16, 16, 16],
                               "upsample_strides": [1, 2, 4], "num_upsample_filter": [8, 8, 8]},
         "shrink_header": {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [dim], "input_dim": 24},
-        "transformer": {"encoder": encoder_args(dim)},
+        "transformer": {"encoder": v2xvit_encoder_args(dim)},
     }
 
 
 def synthetic_batch(record_len: list[int], seed: int = 0) -> dict:
     """Random pillars on the 32 x 32 grid of :func:`model_args`."""
     return synthetic_pillars(record_len, grid=32, pillars=40, points=4, seed=seed)
+
+
+#: parameters main builds but never uses (``V2XTEncoder.prior_feed``) and the fixed sinusoid
+#: table of the delay encoding (``requires_grad=False``): they get no gradient
+UNUSED = ("prior_feed.",)
+FIXED = ("rte.emb.emb.weight",)
+
+
+def trained(name: str) -> bool:
+    """A parameter that training updates (everything but UNUSED and FIXED)."""
+    return not any(part in name for part in UNUSED) and not name.endswith(FIXED)
 
 
 def fusion_inputs(b: int = 2, l: int = 4, h: int = 8, w: int = 8, dim: int = 16) -> tuple:
@@ -97,8 +92,11 @@ def fusion_inputs(b: int = 2, l: int = 4, h: int = 8, w: int = 8, dim: int = 16)
 # --------------------------------------------------------------------------------------
 
 
-def test_padding_agents_do_not_change_the_ego_output() -> None:
-    fusion = V2XTransformer({"encoder": encoder_args()}).eval()
+@pytest.mark.parametrize("use_hetero", [True, False])
+def test_padding_agents_do_not_change_the_ego_output(use_hetero: bool) -> None:
+    args = v2xvit_encoder_args()
+    args["cav_att_config"]["use_hetero"] = use_hetero
+    fusion = V2XTransformer({"encoder": args}).eval()
     x, mask, scm = fusion_inputs()
     x[0, 1, ..., -1] = 1.0  # the real collaborator of sample 0 is infrastructure, 2 frames late
     x[0, 1, ..., -2] = 2.0
@@ -112,7 +110,7 @@ def test_padding_agents_do_not_change_the_ego_output() -> None:
         other_scm[0, 2, :2, 3] = torch.tensor([5.0, -3.0])
         assert torch.equal(fusion(other, mask, other_scm)[0], out[0])
         # a real collaborator does matter: features, node type and time delay
-        for change in ("features", "infra", "delay"):
+        for change in ("features", "infra", "delay") if use_hetero else ("features", "delay"):
             moved = x.clone()
             if change == "features":
                 moved[0, 1, ..., :4] += 1.0
@@ -123,7 +121,7 @@ def test_padding_agents_do_not_change_the_ego_output() -> None:
 
 @pytest.mark.parametrize("fusion_method", ["split_attn", "naive"])
 def test_fusion_forward_backward_for_1_to_max_cav_agents(fusion_method: str) -> None:
-    fusion = V2XTransformer({"encoder": encoder_args(fusion_method=fusion_method, windows=(2, 4, 8))})
+    fusion = V2XTransformer({"encoder": v2xvit_encoder_args(fusion_method=fusion_method, windows=(2, 4, 8))})
     max_cav = 4
     for agents in range(1, max_cav + 1):
         x, _, scm = fusion_inputs(b=1, l=max_cav)
@@ -137,7 +135,9 @@ def test_fusion_forward_backward_for_1_to_max_cav_agents(fusion_method: str) -> 
         assert x.grad[0, :agents].abs().sum() > 0
         assert x.grad[0, agents:].abs().sum() == 0, "no gradient may reach padding agents"
         grads = {n: p.grad for n, p in fusion.named_parameters()}
-        assert all(g is not None and torch.isfinite(g).all() for g in grads.values())
+        assert all(g is not None and torch.isfinite(g).all() for n, g in grads.items() if trained(n))
+        assert all(g is None for n, g in grads.items() if not trained(n))
+        assert any(n.endswith(FIXED) for n in grads) and any(UNUSED[0] in n for n in grads)
 
 
 def test_sttf_identity_translation_rotation_and_ego() -> None:
@@ -179,11 +179,81 @@ def test_hetero_attention_uses_node_and_edge_types() -> None:
     assert homogeneous.node_types(infra).tolist() == [[0, 0]]
 
 
+def test_hetero_attention_has_main_s_layers_and_maths() -> None:
+    """One nn.Linear per node type (main's names); score q^T W_att k, message W_msg^T v."""
+    heads, d, dim = 2, 4, 8
+    attention = HGTCavAttention(dim, heads=heads, dim_head=d, dropout=0.0)
+    shapes = {k: tuple(v.shape) for k, v in attention.state_dict().items()}
+    assert list(shapes)[:2] == ["relation_att", "relation_msg"]
+    for kind in ("k", "q", "v"):
+        for t in (0, 1):
+            assert shapes[f"{kind}_linears.{t}.weight"] == (heads * d, dim)
+    assert shapes["a_linears.1.weight"] == (dim, heads * d) and len(shapes) == 2 + 4 * 2 * 2
+    x = torch.randn(1, 3, 1, 2, dim)
+    prior = torch.zeros(1, 3, 3)
+    prior[0, 2, 2] = 1.0  # agent 2 is infrastructure
+    mask = torch.ones(1, 1, 2, 3, dtype=torch.bool)
+    mask[0, 0, 1, 1] = False  # agent 1 is no key at pixel (0, 1)
+    with torch.no_grad():
+        out = attention(x, mask, prior)
+        types = [0, 0, 1]
+        expected = torch.zeros_like(out)
+        for p in range(2):
+            for i in range(3):
+                q = attention.q_linears[types[i]](x[0, i, 0, p]).view(heads, d)
+                heads_out = []
+                for m in range(heads):
+                    scores, messages = [], []
+                    for j in range(3):
+                        e = types[i] * 2 + types[j]
+                        k = attention.k_linears[types[j]](x[0, j, 0, p]).view(heads, d)[m]
+                        v = attention.v_linears[types[j]](x[0, j, 0, p]).view(heads, d)[m]
+                        scores.append(q[m] @ attention.relation_att[e, m] @ k * d ** -0.5)
+                        messages.append(attention.relation_msg[e, m].T @ v)
+                    scores = torch.stack(scores)
+                    scores[~mask[0, 0, p]] = -float("inf")
+                    heads_out.append(scores.softmax(0) @ torch.stack(messages))
+                expected[0, i, 0, p] = attention.a_linears[types[i]](torch.cat(heads_out))
+        torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_cav_attention_for_use_hetero_false_has_main_s_names() -> None:
+    fusion = V2XTransformer({"encoder": {**v2xvit_encoder_args(), "cav_att_config": {
+        **v2xvit_encoder_args()["cav_att_config"], "use_hetero": False}}})
+    attention = fusion.encoder.layers[0][0].layers[0][0].fn
+    assert isinstance(attention, CavAttention)
+    assert {k: tuple(v.shape) for k, v in attention.state_dict().items()} == {
+        "to_qkv.weight": (48, 16), "to_out.0.weight": (16, 16), "to_out.0.bias": (16,)}
+
+
+def test_window_position_bias_is_one_table_for_all_heads_indexed_like_main() -> None:
+    w = 4
+    attention = PyramidWindowAttention(16, [2, 4], [8, 4], 0.0, [w, 2])
+    names = {k: tuple(v.shape) for k, v in attention.state_dict().items()}
+    assert names["pwmsa.0.pos_embedding"] == (2 * w - 1, 2 * w - 1)
+    assert names["pwmsa.1.pos_embedding"] == (3, 3)
+    assert "split_attn.fc1.weight" in names and "split_attn.fc2.weight" in names
+    branch = attention.pwmsa[0]
+    bias = branch.position_bias()
+    assert bias.shape == (w * w, w * w)
+    for i in range(w * w):  # query i, key j: table entry at (row_j - row_i, col_j - col_i) + w - 1
+        for j in range(w * w):
+            dr, dc = j // w - i // w, j % w - i % w
+            assert bias[i, j] == branch.pos_embedding[dr + w - 1, dc + w - 1]
+    free = PyramidWindowAttention(16, [2], [8], 0.0, [w], relative_pos_embedding=False)
+    assert tuple(free.pwmsa[0].pos_embedding.shape) == (w * w, w * w)
+
+
 def test_temporal_encoding_and_split_attention_shapes() -> None:
     rte = RelTemporalEncoding(16, RTE_ratio=2)
     assert rte.index(torch.tensor([0.0, 1.0, 2.4, 1000.0])).tolist() == [0, 2, 5, 99]
     assert rte(torch.tensor([[0.0, 3.0]])).shape == (1, 2, 16)
-    assert "table" not in dict(rte.named_parameters())
+    # main's names (emb.weight, lin), but the sinusoid table stays fixed
+    assert set(dict(rte.named_parameters())) == {"emb.weight", "lin.weight", "lin.bias"}
+    assert not rte.emb.weight.requires_grad and rte.lin.weight.requires_grad
+    assert torch.equal(rte.table[0, 0::2], torch.zeros(8)) and torch.allclose(rte.table[0, 1::2], torch.full((8,), 0.25))
+    rte(torch.tensor([[1.0, 3.0]])).sum().backward()
+    assert rte.emb.weight.grad is None and rte.lin.weight.grad is not None
     split = SplitAttn(16, 3)
     branches = [torch.randn(2, 3, 4, 4, 16) for _ in range(3)]
     assert split(branches).shape == (2, 3, 4, 4, 16)
@@ -196,7 +266,7 @@ def test_window_sizes_must_divide_the_map() -> None:
     assert attention(torch.randn(1, 1, 16, 32, 16)).shape == (1, 1, 16, 32, 16)
     with pytest.raises(ValueError, match=r"divisible by every window size \[4, 8, 16\].*H=8, W=32"):
         attention(torch.randn(1, 1, 8, 32, 16))
-    fusion = V2XTransformer({"encoder": encoder_args(windows=(4,))})
+    fusion = V2XTransformer({"encoder": v2xvit_encoder_args(windows=(4,))})
     with pytest.raises(ValueError, match="largest window being 4"):
         fusion(torch.randn(1, 2, 6, 8, 19), torch.ones(1, 2), torch.eye(4).repeat(1, 2, 1, 1))
     with pytest.raises(ValueError, match="same length"):
@@ -206,7 +276,7 @@ def test_window_sizes_must_divide_the_map() -> None:
 
 
 def test_bad_fusion_inputs_and_configs() -> None:
-    fusion = V2XTransformer({"encoder": encoder_args()})
+    fusion = V2XTransformer({"encoder": v2xvit_encoder_args()})
     x, mask, scm = fusion_inputs()
     no_ego = mask.clone()
     no_ego[0, 0] = 0
@@ -216,12 +286,12 @@ def test_bad_fusion_inputs_and_configs() -> None:
         fusion(x[..., :-1], mask, scm)
     with pytest.raises(ValueError, match="spatial_correction_matrix"):
         fusion(x, mask, scm[:, :2])
-    bad = encoder_args()
+    bad = v2xvit_encoder_args()
     bad["pwindow_att_config"]["dim"] = 32
     with pytest.raises(ValueError, match="must be equal"):
         V2XTransformer({"encoder": bad})
     with pytest.raises(ValueError, match="must equal the feature channels"):
-        PointPillarTransformer({**model_args(), "transformer": {"encoder": encoder_args(dim=32)}})
+        PointPillarTransformer({**model_args(), "transformer": {"encoder": v2xvit_encoder_args(dim=32)}})
 
 
 # --------------------------------------------------------------------------------------
@@ -252,7 +322,7 @@ def test_model_forward_backward(record_len: list[int]) -> None:
     assert out["psm"].shape == (len(record_len), 2, 8, 8) and out["rm"].shape == (len(record_len), 14, 8, 8)
     (out["psm"].mean() + out["rm"].mean()).backward()
     for name in ("pillar_vfe", "shrink_conv", "fusion_net", "cls_head"):
-        grads = [p.grad for n, p in model.named_parameters() if n.startswith(name)]
+        grads = [p.grad for n, p in model.named_parameters() if n.startswith(name) and trained(n)]
         assert grads and all(g is not None for g in grads), name
     with pytest.raises(ValueError, match="max_cav=3"):
         model(synthetic_batch([4]))
@@ -288,7 +358,7 @@ def test_compression_number_and_backbone_fix() -> None:
     assert model.compression and model.naive_compressor.encoder[0].out_channels == 8
     frozen = ("pillar_vfe", "backbone", "shrink_conv", "naive_compressor", "cls_head", "reg_head")
     for name, parameter in model.named_parameters():
-        assert parameter.requires_grad == (not name.startswith(frozen)), name
+        assert parameter.requires_grad == (not name.startswith(frozen) and not name.endswith(FIXED)), name
     with pytest.raises(ValueError, match="build_model"):
         PointPillarTransformer(model_args(compression="revqom"))
 
@@ -298,28 +368,10 @@ def test_compression_number_and_backbone_fix() -> None:
 # --------------------------------------------------------------------------------------
 
 
-def v2xvit_hypes(opv2v_root: Path, **revqom) -> dict:
-    """tiny_hypes('point_pillar_fcooper') turned into OpenCOOD main's V2X-ViT layout (small)."""
-    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", opv2v_root))
-    hypes["name"] = "point_pillar_transformer_tiny"
-    hypes["fusion"]["args"]["cur_ego_pose_flag"] = False
-    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4  # 128 pillars -> 32 x 32 features
-    args = hypes["model"]["args"]
-    hypes["model"]["core_method"] = "point_pillar_transformer"
-    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [32], "input_dim": 384}
-    encoder = encoder_args(dim=32, windows=(4, 8, 16))
-    encoder["sttf"]["voxel_size"] = list(args["voxel_size"])
-    args["transformer"] = {"encoder": encoder}
-    if revqom:
-        args["compression"] = "revqom"
-        args["revqom"] = dict(revqom)
-    return hypes
-
-
 def test_main_format_hypes_build_through_the_builder(opv2v_root: Path) -> None:
     import opencood.models
 
-    hypes = v2xvit_hypes(opv2v_root)
+    hypes = tiny_v2xvit_hypes(opv2v_root)
     model = build_model(hypes)
     assert resolve_model("point_pillar_transformer") == "revqom_plugin"
     assert isinstance(model, PointPillarTransformer)
@@ -328,7 +380,7 @@ def test_main_format_hypes_build_through_the_builder(opv2v_root: Path) -> None:
 
 
 def test_revqom_codec_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
-    hypes = v2xvit_hypes(opv2v_root, codebook_size=16, num_stages=2, channel_reduction_ratio=8)
+    hypes = tiny_v2xvit_hypes(opv2v_root, codebook_size=16, num_stages=2, channel_reduction_ratio=8)
     model = build_model(hypes)
     (slot,) = codec_slots(model)
     assert model.naive_compressor is slot and model.compression is True
@@ -336,10 +388,17 @@ def test_revqom_codec_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
     criterion = ReVQomLoss(create_opencood_loss(hypes))
     assert type(criterion.task_loss).__name__ == "PointPillarLoss"
     batch = first_batch(hypes)["ego"]
-    assert "prior_encoding" not in batch and "spatial_correction_matrix" not in batch  # opencoodx's collate
+    # OpenCOOD main's collate provides both (then no warning), opencoodx's neither
+    from_main = "prior_encoding" in batch
+    assert ("spatial_correction_matrix" in batch) == from_main
     model.train()
-    with pytest.warns(V2XInputsWarning):
-        output = model(batch)
+    if from_main:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", V2XInputsWarning)
+            output = model(batch)
+    else:
+        with pytest.warns(V2XInputsWarning):
+            output = model(batch)
     assert {"psm", "rm", "revqom_losses"} <= set(output)
     assert output["psm"].shape == (1, 2, 32, 32) and output["rm"].shape == (1, 14, 32, 32)
     record = slot.last
@@ -349,7 +408,7 @@ def test_revqom_codec_in_the_naive_compressor_slot(opv2v_root: Path) -> None:
     assert torch.isfinite(loss)
     loss.backward()
     assert float(slot.codec.encoder[0].weight.grad.abs().sum()) > 0
-    fusion_grads = [p.grad for p in model.fusion_net.parameters()]
+    fusion_grads = [p.grad for n, p in model.fusion_net.named_parameters() if trained(n)]
     assert all(g is not None for g in fusion_grads)
     model.eval()
     with torch.no_grad():

@@ -32,7 +32,7 @@ from revqom_plugin.fusion.where2comm_attn import (  # noqa: E402
     gaussian_kernel,
 )
 from revqom_plugin.opencood.models.point_pillar_where2comm import PointPillarWhere2comm  # noqa: E402
-from revqom_plugin.opencood.slots import CodecSlot, codec_slots  # noqa: E402
+from revqom_plugin.opencood.slots import codec_slots  # noqa: E402
 
 from support.opv2v import tiny_where2comm_hypes  # noqa: E402
 from support.batches import first_batch, synthetic_pillars  # noqa: E402
@@ -264,7 +264,7 @@ def test_backbone_fix_leaves_only_the_fusion() -> None:
 
 
 @pytest.mark.parametrize("name, multi_scale, bits", [("point_pillar_where2comm", True, None),
-                                                     ("point_pillar_where2comm_revqom", False, 18)])
+                                                     ("point_pillar_where2comm_revqom", True, 18)])
 def test_shipped_hypes_build(name: str, multi_scale: bool, bits: int | None) -> None:
     hypes = load_hypes(REPO / "hypes_yaml" / f"{name}.yaml")
     assert hypes["model"]["core_method"] == "point_pillar_where2comm"
@@ -274,8 +274,8 @@ def test_shipped_hypes_build(name: str, multi_scale: bool, bits: int | None) -> 
     if bits is None:
         assert not slots and not model.compression
     else:
-        assert [s.codec.bits_per_pixel for s in slots] == [bits] and model.naive_compressor is slots[0]
-        assert slots[0].codec.channels == 256
+        assert [s.codec.bits_per_pixel for s in slots] == [bits] * 3 and not model.compression
+        assert [s.codec.channels for s in slots] == [64, 128, 256]  # one codec per fused scale
 
 
 def test_resolver_registers_ours_under_opencood() -> None:
@@ -291,11 +291,15 @@ def batch(opv2v_root: Path) -> dict:
     return first_batch(tiny_where2comm_hypes(opv2v_root, multi_scale=False, revqom=False))
 
 
-def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(opv2v_root: Path, batch: dict) -> None:
-    hypes = tiny_where2comm_hypes(opv2v_root, multi_scale=False, revqom=True)
+@pytest.mark.parametrize("multi_scale", [False, True])
+def test_revqom_codes_what_each_scale_sends_on_opencood_batches(opv2v_root: Path, batch: dict,
+                                                                multi_scale: bool) -> None:
+    hypes = tiny_where2comm_hypes(opv2v_root, multi_scale=multi_scale, revqom=True)
     model = build_model(hypes)
-    (slot,) = codec_slots(model)
-    assert isinstance(model.naive_compressor, CodecSlot) and model.naive_compressor is slot and model.compression
+    slots = codec_slots(model)
+    levels = len(hypes["model"]["args"]["where2comm_fusion"]["num_filters"]) if multi_scale else 1
+    assert len(slots) == levels and not model.compression  # one codec per fused scale, not the naive slot
+    assert all(slot.sparse_input for slot in slots)
     ego = batch["ego"]
     agents = int(ego["record_len"].sum())
     assert agents == 2 and ego["pairwise_t_matrix"].dim() == 5
@@ -304,19 +308,25 @@ def test_revqom_in_the_naive_compressor_slot_trains_on_opencood_batches(opv2v_ro
     labels = ego["label_dict"]
     assert out["psm"].shape[-2:] == labels["pos_equal_one"].shape[1:3]
     assert {"psm", "rm", "com", "comm_masks", "revqom_losses"} <= set(out)
-    assert slot.last.num_agents == agents, "every agent, ego included, goes through the codec"
-    assert (slot.last.height, slot.last.width) == tuple(out["comm_masks"].shape[-2:])
+    for slot in slots:  # one call per sample, ego first: every agent goes through the codec
+        assert [r.num_agents for r in slot.records] == [agents] and slot.last.senders == [1]
     criterion = ReVQomLoss(create_opencood_loss(hypes))
     loss = criterion(out, labels)
     assert torch.isfinite(loss)
     loss.backward()
-    assert float(slot.codec.encoder[0].weight.grad.abs().sum()) > 0
+    assert all(float(slot.codec.encoder[0].weight.grad.abs().sum()) > 0 for slot in slots)
     assert float(model.pillar_vfe.pfn_layers[0].linear.weight.grad.abs().sum()) > 0
     model.eval()
     with torch.no_grad():
         out = model(ego)
-    assert 0.0 <= float(out["com"]) <= 1.0 and slot.last.sent_bytes is not None
-    assert list(slot.last.sent_bytes) == list(range(1, agents))  # every collaborator sends
+    first = slots[0].last
+    assert 0.0 <= float(out["com"]) <= 1.0 and first.sent_bytes is not None and list(first.sent_bytes) == [1]
+    # the finest scale sees Where2comm's selection: only the collaborator's selected pixels are sent
+    mask = out["comm_masks"][1, 0]
+    selected = first.selected_pixels[1]
+    assert 0 <= selected <= first.height * first.width
+    if (first.height, first.width) == tuple(mask.shape):
+        assert selected <= int((mask > 0).sum())
 
 
 def test_multi_scale_forward_loss_backward_on_opencood_batches(opv2v_root: Path, batch: dict) -> None:

@@ -5,7 +5,10 @@ branch splits the map into non-overlapping ``w x w`` windows and runs multi-head
 self-attention inside each window with a learned position bias; the branches (e.g.
 windows 4, 8 and 16, with fewer heads of larger size for larger windows) are fused by
 :class:`~revqom_plugin.fusion.split_attn.SplitAttn` or averaged.
-Same hypes keys as OpenCOOD main's ``opencood/models/fuse_modules/mswin.py``.
+Same hypes keys, parameter names and shapes as OpenCOOD main's
+``opencood/models/fuse_modules/mswin.py`` (branches ``pwmsa.<i>``, each with ``to_qkv``,
+``to_out.0`` and one ``pos_embedding`` table shared by its heads; ``split_attn``), so
+main's checkpoints load; the attention itself is computed without Python loops.
 """
 
 from __future__ import annotations
@@ -37,14 +40,18 @@ def check_window_divisible(height: int, width: int, window_sizes: Sequence[int])
 class BaseWindowAttention(nn.Module):
     """Multi-head self-attention inside non-overlapping ``window_size`` squares.
 
+    Parameter names and shapes are OpenCOOD main's: ``to_qkv`` (no bias), ``to_out.0``,
+    and one position-bias table ``pos_embedding`` shared by all heads.
+
     Args:
         dim: channels C in and out.
         heads: attention heads M.
         dim_head: channels per head.
         dropout: dropout on the output projection.
         window_size: window side ``w`` in pixels.
-        relative_pos_embedding: learned bias per head indexed by the relative offset of the
-            two pixels ([M, 2w-1, 2w-1] table); else a free bias per pixel pair ([M, w^2, w^2]).
+        relative_pos_embedding: a learned bias indexed by the relative offset (rows,
+            columns) of the two pixels, a [2w-1, 2w-1] table; else a free bias per pixel
+            pair, [w^2, w^2]. Either way one table for all heads, as in main.
     """
 
     def __init__(self, dim: int, heads: int, dim_head: int, dropout: float, window_size: int,
@@ -59,24 +66,24 @@ class BaseWindowAttention(nn.Module):
         self.scale = dim_head ** -0.5
         self.relative_pos_embedding = relative_pos_embedding
         self.to_qkv = nn.Linear(dim, 3 * inner, bias=False)
-        self.to_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(dropout))
         w = window_size
         if relative_pos_embedding:
             ys, xs = torch.meshgrid(torch.arange(w), torch.arange(w), indexing="ij")
-            coords = torch.stack([ys.flatten(), xs.flatten()], dim=-1)  # [w^2, 2]
-            offsets = coords[:, None, :] - coords[None, :, :] + (w - 1)  # [w^2, w^2, 2] in [0, 2w-2]
-            self.register_buffer("relative_index", offsets[..., 0] * (2 * w - 1) + offsets[..., 1],
-                                 persistent=False)
-            self.pos_bias = nn.Parameter(torch.zeros(heads, (2 * w - 1) ** 2))
+            coords = torch.stack([ys.flatten(), xs.flatten()], dim=-1)  # [w^2, 2] (row, column)
+            # offset of key j from query i, shifted to [0, 2w-2] (main's convention: j - i)
+            offsets = coords[None, :, :] - coords[:, None, :] + (w - 1)  # [w^2, w^2, 2]
+            self.register_buffer("relative_index", offsets, persistent=False)
+            self.pos_embedding = nn.Parameter(torch.zeros(2 * w - 1, 2 * w - 1))
         else:
-            self.pos_bias = nn.Parameter(torch.zeros(heads, w * w, w * w))
-        nn.init.trunc_normal_(self.pos_bias, std=0.02)
+            self.pos_embedding = nn.Parameter(torch.zeros(w * w, w * w))
+        nn.init.trunc_normal_(self.pos_embedding, std=0.02)
+        self.to_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(dropout))
 
     def position_bias(self) -> torch.Tensor:
-        """[M, w^2, w^2] bias added to the attention logits of every window."""
+        """[w^2, w^2] bias added to the attention logits of every window and head."""
         if self.relative_pos_embedding:
-            return self.pos_bias[:, self.relative_index]
-        return self.pos_bias
+            return self.pos_embedding[self.relative_index[..., 0], self.relative_index[..., 1]]
+        return self.pos_embedding
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: [B, L, H, W, C] -> [B, L, H, W, C]; H and W must be multiples of ``window_size``."""
@@ -89,7 +96,7 @@ class BaseWindowAttention(nn.Module):
         qkv = qkv.permute(6, 0, 1, 7, 2, 4, 3, 5, 8).reshape(3, b, l, m, nh * nw, ws * ws, d)
         q, k, v = qkv.unbind(0)
         logits = torch.matmul(q, k.transpose(-1, -2)) * self.scale
-        logits = logits + self.position_bias()[None, None, :, None]
+        logits = logits + self.position_bias()
         out = torch.matmul(logits.softmax(dim=-1), v)  # [B, L, M, nh*nw, ws*ws, d]
         out = out.view(b, l, m, nh, nw, ws, ws, d).permute(0, 1, 3, 5, 4, 6, 2, 7)
         return self.to_out(out.reshape(b, l, h, w_, m * d))
@@ -123,11 +130,14 @@ class PyramidWindowAttention(nn.Module):
                              f"got {fusion_method!r}")
         self.window_sizes = [int(w) for w in window_size]
         self.fusion_method = fusion_method
-        self.branches = nn.ModuleList(
+        self.pwmsa = nn.ModuleList(
             BaseWindowAttention(dim, int(m), int(d), dropout, int(w), relative_pos_embedding)
             for m, d, w in zip(heads, dim_heads, window_size)
         )
-        self.split_attn = SplitAttn(dim, len(self.branches)) if fusion_method == "split_attn" else None
+        if fusion_method == "split_attn":  # (main: always SplitAttn(256), three branches)
+            self.split_attn = SplitAttn(dim, len(self.pwmsa))
+        else:
+            self.split_attn = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: [B, L, H, W, C] -> [B, L, H, W, C].
@@ -136,7 +146,7 @@ class PyramidWindowAttention(nn.Module):
             ValueError: H or W is not divisible by every window size.
         """
         check_window_divisible(x.shape[2], x.shape[3], self.window_sizes)
-        outputs = [branch(x) for branch in self.branches]
+        outputs = [branch(x) for branch in self.pwmsa]
         if self.split_attn is not None:
             return self.split_attn(outputs)
         return torch.stack(outputs, dim=0).mean(dim=0)

@@ -18,7 +18,13 @@ Masks: ``mask`` says which agents are real. Masked (padding) agents are removed 
 the keys of every attention and from the final reduction over agents, so the output is
 the same whatever the padding agents' features hold. (Main masks the keys too, but then
 averages over all ``max_cav`` agent slots, padding included; ``agent_reduce: mean``
-selects that behaviour.)
+selects that behaviour.) With ``mask: false`` the attention masks nothing, as main's
+``SwapFusionBlock`` (padding agents then take part as keys).
+
+State dicts are main's for both values of ``mask`` (main builds ``SwapFusionBlockMask``
+for ``mask: true`` and ``SwapFusionBlock``, whose units sit in an ``nn.Sequential``,
+for ``mask: false``; :class:`SwapFusionBlockMask` and :class:`SwapFusionBlock` here have
+those names and compute the same thing).
 """
 
 from __future__ import annotations
@@ -151,35 +157,84 @@ def _from_groups(t: torch.Tensor, batch: int, height: int, width: int, grid: boo
     return t.reshape(batch, l, height, width, c)
 
 
-class SwapFusionBlock(nn.Module):
+class SwapFusionBlockMask(nn.Module):
     """Window attention + MLP, then grid attention + MLP, on channels-last maps.
 
     ``x`` [B, L, H, W, C], ``valid`` [B, L, H, W] bool or None -> [B, L, H, W, C].
+    Parameter names are those of main's block for ``mask: true`` (``SwapFusionBlockMask``):
+    ``window_attention``, ``window_ffd``, ``grid_attention``, ``grid_ffd``.
     """
 
     def __init__(self, input_dim: int, mlp_dim: int, dim_head: int, window_size: int, agent_size: int,
                  drop_out: float) -> None:
         super().__init__()
         self.window_size = window_size
+        units = _swap_units(input_dim, mlp_dim, dim_head, window_size, agent_size, drop_out)
+        self.window_attention, self.window_ffd, self.grid_attention, self.grid_ffd = units
 
-        def attention() -> PreNormResidual:
-            return PreNormResidual(input_dim, AgentWindowAttention(input_dim, dim_head, drop_out, agent_size,
-                                                                   window_size))
-
-        self.window_attention = attention()
-        self.window_ffd = PreNormResidual(input_dim, FeedForward(input_dim, mlp_dim, drop_out))
-        self.grid_attention = attention()
-        self.grid_ffd = PreNormResidual(input_dim, FeedForward(input_dim, mlp_dim, drop_out))
+    def units(self) -> tuple[nn.Module, nn.Module, nn.Module, nn.Module]:
+        """(window attention, window MLP, grid attention, grid MLP)."""
+        return self.window_attention, self.window_ffd, self.grid_attention, self.grid_ffd
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         b, _, h, w, _ = x.shape
-        for grid, attn, ffd in ((False, self.window_attention, self.window_ffd),
-                                (True, self.grid_attention, self.grid_ffd)):
+        window_attention, window_ffd, grid_attention, grid_ffd = self.units()
+        for grid, attn, ffd in ((False, window_attention, window_ffd), (True, grid_attention, grid_ffd)):
             groups = _to_groups(x, self.window_size, grid)
             group_valid = None if valid is None else _to_groups(valid, self.window_size, grid)
             groups = ffd(attn(groups, valid=group_valid))
             x = _from_groups(groups, b, h, w, grid)
         return x
+
+
+class SwapFusionBlock(SwapFusionBlockMask):
+    """The same block with the parameter names of main's block for ``mask: false``.
+
+    Main keeps that block in an ``nn.Sequential`` named ``block`` whose entries 1, 2, 5, 6
+    are the four units (the others are layout changes without parameters; here
+    ``nn.Identity``), so its keys are ``block.1.*``, ``block.2.*``, ``block.5.*``,
+    ``block.6.*``. The computation is :class:`SwapFusionBlockMask`'s.
+    """
+
+    def __init__(self, input_dim: int, mlp_dim: int, dim_head: int, window_size: int, agent_size: int,
+                 drop_out: float) -> None:
+        nn.Module.__init__(self)
+        self.window_size = window_size
+        wa, wf, ga, gf = _swap_units(input_dim, mlp_dim, dim_head, window_size, agent_size, drop_out)
+        self.block = nn.Sequential(nn.Identity(), wa, wf, nn.Identity(), nn.Identity(), ga, gf, nn.Identity())
+
+    def units(self) -> tuple[nn.Module, nn.Module, nn.Module, nn.Module]:
+        return self.block[1], self.block[2], self.block[5], self.block[6]
+
+    @property
+    def window_attention(self) -> nn.Module:
+        return self.block[1]
+
+    @property
+    def window_ffd(self) -> nn.Module:
+        return self.block[2]
+
+    @property
+    def grid_attention(self) -> nn.Module:
+        return self.block[5]
+
+    @property
+    def grid_ffd(self) -> nn.Module:
+        return self.block[6]
+
+
+def _swap_units(input_dim: int, mlp_dim: int, dim_head: int, window_size: int, agent_size: int,
+                drop_out: float) -> tuple[nn.Module, nn.Module, nn.Module, nn.Module]:
+    """Window attention, window MLP, grid attention, grid MLP (pre-norm residual units)."""
+
+    def attention() -> PreNormResidual:
+        return PreNormResidual(input_dim, AgentWindowAttention(input_dim, dim_head, drop_out, agent_size,
+                                                               window_size))
+
+    def ffd() -> PreNormResidual:
+        return PreNormResidual(input_dim, FeedForward(input_dim, mlp_dim, drop_out))
+
+    return attention(), ffd(), attention(), ffd()
 
 
 class SwapFusionEncoder(nn.Module):
@@ -213,9 +268,11 @@ class SwapFusionEncoder(nn.Module):
         self.agent_reduce = cfg["agent_reduce"]
         if self.window_size < 1 or self.agent_size < 1 or self.depth < 0:
             raise ValueError("fax_fusion: window_size and agent_size must be >= 1 and depth >= 0")
+        # main's two block classes (mask true / false) differ only in their parameter names
+        block = SwapFusionBlockMask if self.mask else SwapFusionBlock
         self.layers = nn.ModuleList(
-            SwapFusionBlock(self.input_dim, int(cfg["mlp_dim"]), int(cfg["dim_head"]), self.window_size,
-                            self.agent_size, float(cfg["drop_out"]))
+            block(self.input_dim, int(cfg["mlp_dim"]), int(cfg["dim_head"]), self.window_size,
+                  self.agent_size, float(cfg["drop_out"]))
             for _ in range(self.depth)
         )
         # Entries 0 and 1 hold no parameters (main's agent reduction and layout change;

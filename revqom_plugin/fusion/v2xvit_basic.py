@@ -20,7 +20,11 @@ Padding agents (mask 0) and pixels outside a collaborator's warped field of view
 serve as keys in the agent attention, and window attention, split attention, the
 temporal encoding and the feed-forward act on each agent alone, so they cannot change
 the ego output. Same hypes keys as OpenCOOD main's
-``opencood/models/fuse_modules/v2xvit_basic.py`` (``transformer.encoder``).
+``opencood/models/fuse_modules/v2xvit_basic.py`` (``transformer.encoder``), and the same
+state-dict keys, shapes and order (checked against lists taken from main in
+tests/test_main_parameter_names.py), so checkpoints load either way. That includes
+main's ``prior_feed`` (a Linear C+3 -> C that main builds and never uses, nor do we) and
+the delay table ``rte.emb.emb.weight`` (kept fixed here, see :class:`RelTemporalEncoding`).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from torch import nn
 
 from .swap_fusion_modules import FeedForward
 
-from .hmsa import HGTCavAttention
+from .hmsa import CavAttention, HGTCavAttention
 from .mswin import PyramidWindowAttention, check_window_divisible
 
 __all__ = [
@@ -188,7 +192,12 @@ class STTF(nn.Module):
 
 
 class RelTemporalEncoding(nn.Module):
-    """Fixed sinusoid table of time steps, followed by a learned linear map.
+    """Sinusoid table of time steps (``emb``, an ``nn.Embedding``), then a learned linear map.
+
+    Names and shapes are OpenCOOD main's (``emb.weight`` [max_len, C], ``lin``). The table
+    keeps its sinusoid values: its weight has ``requires_grad=False`` (main means to freeze
+    it, but sets the flag on the module, so main trains it). A table loaded from a state
+    dict is used as loaded.
 
     Args:
         dim: channels C.
@@ -204,10 +213,18 @@ class RelTemporalEncoding(nn.Module):
         table = torch.zeros(max_len, dim)
         table[:, 0::2] = torch.sin(steps * freqs) / math.sqrt(dim)
         table[:, 1::2] = torch.cos(steps * freqs)[:, : dim // 2] / math.sqrt(dim)
-        self.register_buffer("table", table, persistent=False)
         self.RTE_ratio = RTE_ratio
         self.max_len = max_len
+        self.emb = nn.Embedding(max_len, dim)
+        with torch.no_grad():
+            self.emb.weight.copy_(table)
+        self.emb.weight.requires_grad_(False)
         self.lin = nn.Linear(dim, dim)
+
+    @property
+    def table(self) -> torch.Tensor:
+        """[max_len, C] the sinusoid table (``emb.weight``)."""
+        return self.emb.weight
 
     def index(self, time_delay: torch.Tensor) -> torch.Tensor:
         """Table index of a time delay: round(delay x RTE_ratio), clamped to the table."""
@@ -215,7 +232,7 @@ class RelTemporalEncoding(nn.Module):
 
     def forward(self, time_delay: torch.Tensor) -> torch.Tensor:
         """time_delay: [...] -> encoding [..., C]."""
-        return self.lin(self.table[self.index(time_delay)])
+        return self.lin(self.emb(self.index(time_delay)))
 
 
 class RTE(nn.Module):
@@ -223,6 +240,7 @@ class RTE(nn.Module):
 
     def __init__(self, dim: int, RTE_ratio: float = 2) -> None:  # noqa: N803 (hypes name)
         super().__init__()
+        self.RTE_ratio = RTE_ratio
         self.emb = RelTemporalEncoding(dim, RTE_ratio)
 
     def forward(self, x: torch.Tensor, time_delay: torch.Tensor) -> torch.Tensor:
@@ -240,7 +258,7 @@ class V2XFusionBlock(nn.Module):
     Args:
         num_blocks: repeats.
         cav_att_config: ``dim``, ``heads``, ``dim_head``, ``dropout``, ``use_hetero``
-            (False: one node type, i.e. homogeneous agent attention).
+            (True: :class:`HGTCavAttention`; False: :class:`CavAttention`, homogeneous).
         pwindow_config: ``dim``, ``heads``, ``dim_head``, ``dropout``, ``window_size``,
             ``relative_pos_embedding``, ``fusion_method``.
     """
@@ -248,12 +266,15 @@ class V2XFusionBlock(nn.Module):
     def __init__(self, num_blocks: int, cav_att_config: Mapping[str, Any], pwindow_config: Mapping[str, Any]) -> None:
         super().__init__()
         dim = int(cav_att_config["dim"])
+        self.num_blocks = num_blocks
         self.layers = nn.ModuleList()
         for _ in range(num_blocks):
-            agent_attention = HGTCavAttention(
-                dim, heads=int(cav_att_config["heads"]),
-                num_types=2 if cav_att_config.get("use_hetero", True) else 1,
-                dim_head=int(cav_att_config["dim_head"]), dropout=float(cav_att_config["dropout"]))
+            heads, dim_head = int(cav_att_config["heads"]), int(cav_att_config["dim_head"])
+            dropout = float(cav_att_config["dropout"])
+            if cav_att_config.get("use_hetero", True):
+                agent_attention: nn.Module = HGTCavAttention(dim, heads=heads, dim_head=dim_head, dropout=dropout)
+            else:
+                agent_attention = CavAttention(dim, heads=heads, dim_head=dim_head, dropout=dropout)
             window_attention = PyramidWindowAttention(
                 dim, heads=pwindow_config["heads"], dim_heads=pwindow_config["dim_head"],
                 dropout=float(pwindow_config["dropout"]), window_size=pwindow_config["window_size"],
@@ -302,13 +323,16 @@ class V2XTEncoder(nn.Module):
         self.use_RTE = bool(_setting(cav, args, "use_RTE", True))
         self.RTE_ratio = float(_setting(cav, args, "RTE_ratio", 2))
         self.window_sizes = [int(w) for w in pwindow["window_size"]]
+        # registration order is main's, so state dicts list the same keys in the same order
         self.sttf = STTF(sttf)
-        self.rte = RTE(self.dim, self.RTE_ratio) if self.use_RTE else None
+        # main's ``prior_feed`` (C+3 -> C): built, never used in main's forward nor here
+        self.prior_feed = nn.Linear(self.dim + PRIOR_CHANNELS, self.dim)
         self.layers = nn.ModuleList(
             nn.ModuleList([V2XFusionBlock(num_blocks, cav, pwindow),
                            PreNorm(self.dim, FeedForward(self.dim, int(feed["mlp_dim"]), float(feed["dropout"])))])
             for _ in range(depth)
         )
+        self.rte = RTE(self.dim, self.RTE_ratio) if self.use_RTE else None
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, spatial_correction_matrix: torch.Tensor) -> torch.Tensor:
         """Encode all agents.

@@ -4,7 +4,8 @@ Registered as ``opencood.models.point_pillar_transformer`` by
 :func:`revqom_plugin.opencood.models.resolve_model` when the installed OpenCOOD lacks it
 (opencoodx 0.1.19 does), so ``create_model`` finds class :class:`PointPillarTransformer`
 for ``model.core_method: point_pillar_transformer``. Same hypes keys (``model.args``),
-batch keys and output keys as OpenCOOD main.
+batch keys, output keys and state-dict keys and shapes as OpenCOOD main, so main's
+checkpoints load strictly (tests/test_main_parameter_names.py).
 
 Per agent: PillarVFE -> PointPillarScatter -> BaseBEVBackbone -> ``shrink_conv`` ->
 ``naive_compressor`` (when ``self.compression``; the slot where ``compression: revqom``
