@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.revqom-installed
 
-.PHONY: setup test demo sweep bench clean-venv
+.PHONY: setup test test-opencood-main demo sweep bench clean-venv
 
 setup: $(STAMP)
 
@@ -17,13 +17,30 @@ $(STAMP): pyproject.toml setup.py
 	fi
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[opencoodx,dev]"
+	$(PY) -m pip install -q -e ".[opencoodx,sim,dev]" spconv==2.3.8
 	@touch $(STAMP)
 
 # The architecture contract (pyproject.toml [tool.importlinter], docs/architecture.md), then the tests.
 test: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest
+
+# The opt-in suite against OpenCOOD main (never in CI: its license forbids redistributing
+# it). REVQOM_OPENCOOD_SRC is a folder with OpenCOOD main's git source, outside this
+# repository. The venv is built with the install steps of docs/opencood.md ("OpenCOOD
+# main"); OPENCOOD_MAIN_TORCH is a torch + torchvision pair that import together.
+MAIN_VENV ?= .venv-opencood-main
+MAIN_PY := $(MAIN_VENV)/bin/python
+OPENCOOD_MAIN_TORCH ?= torch==2.14.1 torchvision==0.29.1
+test-opencood-main:
+	@test -n "$(REVQOM_OPENCOOD_SRC)" || { echo "set REVQOM_OPENCOOD_SRC=/path/to/OpenCOOD (OpenCOOD main's source)"; exit 2; }
+	@test -x $(MAIN_PY) || $(PYTHON) -m venv $(MAIN_VENV)
+	$(MAIN_PY) -m pip install -q $(OPENCOOD_MAIN_TORCH)
+	$(MAIN_PY) -m pip install -q -e ".[dev,sim]"
+	$(MAIN_PY) -m pip install -q -e "$(REVQOM_OPENCOOD_SRC)" --no-deps
+	$(MAIN_PY) -m pip install -q spconv==2.3.8 cython einops timm easydict scipy "shapely>=2.0.2" opencv-python-headless
+	cd "$(REVQOM_OPENCOOD_SRC)" && $(abspath $(MAIN_PY)) opencood/utils/setup.py build_ext --inplace
+	REVQOM_OPENCOOD_SRC="$(REVQOM_OPENCOOD_SRC)" $(MAIN_PY) -m pytest -p no:cacheprovider tests/test_opencood_main.py tests/test_main_parameter_names.py
 
 # The synthetic benchmark (revqom-demo): data, raw CoBEVT, ReVQom-S, Where2comm, no
 # collaboration, evaluated into results/demo/. Resumable; see docs/results.md.

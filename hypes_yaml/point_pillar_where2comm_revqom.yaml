@@ -1,5 +1,6 @@
-# Where2comm (PointPillar backbone) with the ReVQom codec in the naive_compressor slot
-# (single scale: the codec compresses the map that Where2comm sparsifies and fuses).
+# Where2comm (PointPillar backbone) as OpenCOOD main ships it (multi scale), with one ReVQom
+# codec per fused scale: each codes what a collaborator sends at that scale, after
+# Where2comm's selection (only the selected pixels' indices are counted).
 # On opencoodx 0.1.19 the model is provided by revqom-plugin (opencood.models.point_pillar_where2comm).
 name: point_pillar_where2comm_revqom
 root_dir: 'opv2v_data_dumping/train'
@@ -112,7 +113,7 @@ model:
       voxel_size: *voxel_size
       downsample_rate: 4
       in_channels: 256
-      multi_scale: false # the codec sits after shrink_conv; multi scale would bypass it
+      multi_scale: true
       layer_nums: *layer_nums
       num_filters: *num_filters
       communication:

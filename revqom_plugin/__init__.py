@@ -1,10 +1,15 @@
 """revqom-plugin: residual-VQ feature compression for collaborative perception (OpenCOOD plug-in).
 
-Layers:
-    revqom_plugin.codec      the codec in pure torch
-    revqom_plugin.bitstream  bytes on the wire (numpy only)
-    revqom_plugin.opencood   everything that touches OpenCOOD
-    revqom_plugin.sim        synthetic OPV2V-format data
+Rooms, from the top down (a room imports only from rooms below it; docs/architecture.md):
+    revqom_plugin.experiments  demo, sweep, compare, figures
+    revqom_plugin.opencood     everything that touches OpenCOOD: bridge, shims, models, datasets
+    revqom_plugin.deploy       codebook files tool, loopback sender/receiver
+    revqom_plugin.sim          synthetic OPV2V/DAIR-format data (ray-cast LiDAR)
+    revqom_plugin.codec        the codec in pure torch, its wire and link models
+    revqom_plugin.fusion       pure-torch fusion networks
+    revqom_plugin.plots        matplotlib figures
+    revqom_plugin.formats      YAML and DAIR file layouts
+    revqom_plugin.bitstream    bytes on the wire (numpy only)
 
 The codec classes below are imported on first use, so a receiver that only needs
 ``revqom_plugin.bitstream`` does not import torch.

@@ -66,21 +66,19 @@ def test_meter_counts_collaborators_messages_raw_and_selected_pixels() -> None:
     alone.add_frame([SlotRecord(1, 256, 4, 8, 32.0 * 256)])
     assert alone.summary()["bytes_per_agent_frame"] == 0.0 and alone.frames == 1
 
-    rate = CommunicationMeter()
-    rate.add_frame([SlotRecord(2, 256, 4, 8, 32.0 * 256, senders=[1])], selected_fraction=0.25)
-    assert rate.summary()["compression_ratio"] == pytest.approx(4.0)
-
     masks = torch.zeros(3, 1, 4, 8)
     masks[0] = 1  # the ego keeps everything: not transmitted
     masks[1, 0, :2, :4] = 1  # 8 selected pixels
     masks[2, 0, 0, 0] = 1  # 1 selected pixel
+    selected = {1: int(masks[1].sum()), 2: int(masks[2].sum())}
     where2comm = CommunicationMeter()
-    where2comm.add_frame([SlotRecord(3, 256, 4, 8, 32.0 * 256, senders=[1, 2])], selection_masks=masks)
+    where2comm.add_frame([SlotRecord(3, 256, 4, 8, 32.0 * 256, senders=[1, 2], selected_pixels=selected)])
     assert where2comm.summary()["bytes_per_agent_frame"] == pytest.approx(9 * 256 * 4 / 2)
     assert where2comm.summary()["where2comm_selected_raw_bytes_per_agent_frame"] == pytest.approx(9 * 256 * 4 / 2)
 
     both = CommunicationMeter()
-    both.add_frame([SlotRecord(3, 256, 4, 8, 18.0, senders=[1, 2], sent_bytes={1: 110, 2: 110})], selection_masks=masks)
+    both.add_frame([SlotRecord(3, 256, 4, 8, 18.0, senders=[1, 2], sent_bytes={1: 110, 2: 110},
+                               selected_pixels=selected)])
     expected_bits = 9 * 18 + 2 * (32 + 8 * 38)
     assert both.summary()["bytes_per_agent_frame"] == pytest.approx(expected_bits / 8 / 2)
     assert both.summary()["dense_message_bytes_per_agent_frame"] == 110

@@ -16,7 +16,7 @@ import torch
 
 opencood = pytest.importorskip("opencood")
 
-from revqom_plugin.opencood.shims import apply_compat_shims, box_overlaps, numpy_aliases, safe_yaml  # noqa: E402
+from revqom_plugin.opencood.shims import apply_compat_shims, box_overlaps, numpy_aliases, rsu_ego_order, safe_yaml  # noqa: E402
 from revqom_plugin.opencood.shims.common import MARKER  # noqa: E402
 
 SHIPPED_HYPES = Path(opencood.__file__).parent / "hypes_yaml"
@@ -56,10 +56,13 @@ def test_detection_matches_this_environment(_shims: list[str]) -> None:
     cmap_removed = cmap_fn is None or getattr(cmap_fn, MARKER, False)
     aliases_removed = not hasattr(np, "int") or not hasattr(np, "Inf")
     full_loader = "yaml.Loader" in (Path(opencood.__file__).parent / "hypes_yaml" / "yaml_utils.py").read_text()
+    base_source = (Path(opencood.__file__).parent / "data_utils" / "datasets" / "basedataset.py").read_text()
+    rsu_first = "int(cav_list[0]) < 0" not in base_source
     expected = [name for name, needed in [("box_overlaps", not compiled),
                                           ("matplotlib_cm_get_cmap", cmap_removed),
                                           ("numpy_aliases", aliases_removed),
-                                          ("safe_yaml", full_loader)] if needed]
+                                          ("safe_yaml", full_loader),
+                                          ("rsu_ego_order", rsu_first)] if needed]
     assert _shims == expected
 
 
@@ -80,6 +83,14 @@ def test_nothing_patched_when_features_present(monkeypatch: pytest.MonkeyPatch) 
         return None
 
     monkeypatch.setattr(yaml_utils, "load_yaml", safe_load_yaml)
+    from opencood.data_utils.datasets.basedataset import BaseDataset
+
+    def main_like_init(self, params, visualize, train=True):  # OpenCOOD main orders the RSU itself
+        cav_list = sorted(params)
+        if int(cav_list[0]) < 0:
+            cav_list = cav_list[1:] + [cav_list[0]]
+
+    monkeypatch.setattr(BaseDataset, "__init__", main_like_init)
     assert apply_compat_shims() == []
     assert sys.modules[box_overlaps.MODULE] is compiled
     assert matplotlib.cm.get_cmap is real_like
@@ -310,3 +321,28 @@ def test_safe_yaml_refuses_python_tags_and_unknown_parsers(tmp_path: Path) -> No
     with pytest.raises(ValueError, match="yaml_parser"):
         safe_yaml.safe_load_yaml(str(parser))
 
+
+
+def test_rsu_ego_order_follows_main() -> None:
+    assert rsu_ego_order.main_agent_order(["-1", "1000", "1001"]) == ["1000", "1001", "-1"]
+    assert rsu_ego_order.main_agent_order(["1000", "1001", "9000"]) == ["1000", "1001", "9000"]
+    assert rsu_ego_order.main_agent_order(["-12"]) == ["-12"] and rsu_ego_order.main_agent_order([]) == []
+
+
+def test_rsu_ego_order_makes_the_first_cav_the_ego(tmp_path: Path) -> None:
+    """V2XSet naming: the RSU folder -1 sorts first; as on main, a CAV is the ego, the RSU comes last."""
+    from opencood.data_utils.datasets import build_dataset
+    from support.opv2v import tiny_hypes, write_tiny_opv2v
+
+    write_tiny_opv2v(tmp_path, "train", scenarios=1, frames=1, cavs=3, seed=0)
+    scenario = next((tmp_path / "train").iterdir())
+    (scenario / sorted(p.name for p in scenario.iterdir())[-1]).rename(scenario / "-1")  # the last agent: an RSU id
+    hypes = tiny_hypes("point_pillar_intermediate", tmp_path)
+    configured = (hypes.get("train_params") or {}).get("max_cav", 7)  # opencoodx's default: 7
+    dataset = build_dataset(hypes, visualize=False, train=True)
+    database = dataset.scenario_database[0]
+    assert list(database)[-1] == "-1" and database["-1"]["ego"] is False
+    assert database[next(iter(database))]["ego"] is True and sum(c["ego"] for c in database.values()) == 1
+    hypes["train_params"]["max_cav"] = 2  # main keeps the first max_cav agents of its order: the RSU goes
+    database = build_dataset(hypes, visualize=False, train=True).scenario_database[0]
+    assert "-1" not in database and len(database) == 2 and dataset.max_cav == configured  # the real limit is back

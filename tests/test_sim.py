@@ -248,8 +248,9 @@ def test_share_of_cars_the_ego_barely_sees(tmp_path: Path) -> None:
     assert v["share_ego_below_5"] == pytest.approx(stats["share_ego_below"], abs=1e-3)
 
 
-def test_negative_rsu_id_is_opencoodx_ego(tmp_path: Path) -> None:
-    """V2XSet naming (RSU '-1'): opencoodx 0.1.19 sorts it first and makes the RSU the ego."""
+def test_negative_rsu_id_is_never_the_ego(tmp_path: Path) -> None:
+    """V2XSet naming (RSU '-1'): it sorts first; with the rsu_ego_order shim on opencoodx, as on
+    OpenCOOD main, the CAV 1000 is the ego and the RSU comes last."""
     from opencood.data_utils.datasets import build_dataset
 
     cfg = _train_only(3, frames=1)
@@ -260,4 +261,4 @@ def test_negative_rsu_id_is_opencoodx_ego(tmp_path: Path) -> None:
     hypes = tiny_hypes("point_pillar_intermediate", tmp_path)
     dataset = build_dataset(hypes, visualize=False, train=True)
     db = dataset.scenario_database[0]
-    assert list(db)[0] == "-1" and db["-1"]["ego"] is True and db["1000"]["ego"] is False
+    assert list(db)[0] == "1000" and list(db)[-1] == "-1" and db["1000"]["ego"] is True and db["-1"]["ego"] is False

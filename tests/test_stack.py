@@ -140,7 +140,11 @@ def test_evaluation_gt_range_scores_on_the_hypes_range(_shims: list[str]) -> Non
     centres = torch.tensor([[30.0, 0, -1, 1.5, 1.8, 4.5, 0], [100.0, 0, -1, 1.5, 1.8, 4.5, 0]])
     corners = box_utils.boxes_to_corners_3d(centres, order="hwl")[None]
     assert box_utils.get_mask_for_boxes_within_range_torch(corners[0]).tolist() == [True, True]
-    hypes = {"preprocess": {"cav_lidar_range": [-48, -48, -3, 48, 48, 1]}, "postprocess": {}}
+    # without postprocess.gt_range OpenCOOD's own range stays (as OpenCOOD's tools score)
+    with evaluation_gt_range({"preprocess": {"cav_lidar_range": [-48, -48, -3, 48, 48, 1]}, "postprocess": {}}) as used:
+        assert used == original == datasets.GT_RANGE
+    hypes = {"preprocess": {"cav_lidar_range": [-140, -40, -3, 140, 40, 1]},
+             "postprocess": {"gt_range": [-48, -48, -3, 48, 48, 1]}}
     with evaluation_gt_range(hypes) as used:
         assert used == [-48.0, -48.0, -3.0, 48.0, 48.0, 1.0] == datasets.GT_RANGE
         assert box_utils.get_mask_for_boxes_within_range_torch(corners[0]).tolist() == [True, False]

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..bitstream.tiles import CODINGS
+from ..errors import UsageError
 from .resilience import fallback_invalid
 from .wire import CodecWire
 
@@ -45,15 +46,15 @@ class Link:
 
     def __post_init__(self) -> None:
         if self.coding is not None and self.coding not in CODINGS:
-            raise ValueError(f"coding must be None (version 1) or one of {CODINGS}, got {self.coding!r}")
+            raise UsageError(f"coding must be None (version 1) or one of {CODINGS}, got {self.coding!r}")
         if self.num_stages is not None and self.num_stages < 1:
-            raise ValueError(f"num_stages must be >= 1 (or None for all), got {self.num_stages}")
+            raise UsageError(f"num_stages must be >= 1 (or None for all), got {self.num_stages}")
         if not 0.0 <= self.tile_loss < 1.0:
-            raise ValueError(f"tile_loss must be in [0, 1), got {self.tile_loss}")
+            raise UsageError(f"tile_loss must be in [0, 1), got {self.tile_loss}")
         if self.tile_size < 1:
-            raise ValueError(f"tile_size must be >= 1, got {self.tile_size}")
+            raise UsageError(f"tile_size must be >= 1, got {self.tile_size}")
         if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
+            raise UsageError(f"seed must be >= 0, got {self.seed}")
 
     @property
     def version(self) -> int:
@@ -131,7 +132,7 @@ def transmit(wire: CodecWire, features: torch.Tensor, link: Link = PLAIN_LINK, *
     n_q = codec.quantizer.num_stages
     stages = n_q if link.num_stages is None else link.num_stages
     if stages > n_q:
-        raise ValueError(f"link.num_stages = {link.num_stages} exceeds the codec's n_q = {n_q}")
+        raise UsageError(f"link.num_stages = {link.num_stages} exceeds the codec's n_q = {n_q}")
     owner = sample_egos(features.shape[0], ego_rows)
     senders = [row for row, ego in enumerate(owner) if row != ego]
     start = time.perf_counter()

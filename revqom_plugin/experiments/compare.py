@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..cli import run_tool
+from ..errors import UsageError
 from ..plots import rate_accuracy_plot
 
 
@@ -23,7 +25,7 @@ def load_summaries(model_dirs: list[str]) -> list[dict[str, Any]]:
     for model_dir in model_dirs:
         path = Path(model_dir) / "eval_summary.json"
         if not path.is_file():
-            raise SystemExit(f"{path} not found: run revqom-infer --model_dir {model_dir} first")
+            raise UsageError(f"{path} not found: run revqom-infer --model_dir {model_dir} first")
         summary = json.loads(path.read_text())
         summary["model_dir"] = model_dir
         summaries.append(summary)
@@ -68,6 +70,11 @@ def markdown_table(summaries: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``revqom-compare``; user errors end in one line (exit 2)."""
+    return run_tool("revqom-compare", compare_main, argv)
+
+
+def compare_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model_dirs", nargs="+")
     parser.add_argument("--out", default="results/compare")

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..cli import run_tool
 from ..opencood.hypes import load_hypes, save_hypes
 from ..shipped_hypes import shipped_hypes_file
 from .compare import format_value
@@ -106,9 +107,9 @@ def train_model(hypes_path: Path, model_dir: Path, epochs: int, quick: bool, dev
         if init_from is not None:
             argv += ["--init_from", str(init_from)]
     print(f"[demo] training {model_dir.name}: revqom-train {' '.join(argv)}")
-    code = train.main(argv)
-    if code != 0 or not (model_dir / f"net_epoch{epochs}.pth").is_file():
-        raise RuntimeError(f"training {model_dir} failed (exit code {code})")
+    train.train_main(argv)
+    if not (model_dir / f"net_epoch{epochs}.pth").is_file():
+        raise RuntimeError(f"training {model_dir} wrote no net_epoch{epochs}.pth")
     return True
 
 
@@ -160,6 +161,11 @@ def _figures(model_dirs: dict[str, Path], out: Path, dataset_dir: Path) -> list[
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``revqom-demo``; user errors end in one line (exit 2)."""
+    return run_tool("revqom-demo", demo_main, argv)
+
+
+def demo_main(argv: list[str]) -> int:
     args = parse_args(argv)
     from ..opencood import inference
     from ..opencood.shims import apply_compat_shims

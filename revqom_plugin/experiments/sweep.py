@@ -39,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from ..bitstream import OVERHEAD_BYTES_V2
+from ..cli import run_tool
+from ..errors import UsageError
 from ..codec import PLAIN_LINK, Link
 from ..opencood.config import ReVQomSettings
 from ..opencood.hypes import load_hypes, save_hypes
@@ -262,6 +264,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``revqom-sweep``; user errors end in one line (exit 2)."""
+    return run_tool("revqom-sweep", sweep_main, argv)
+
+
+def sweep_main(argv: list[str]) -> int:
     args = parse_args(argv)
     from ..opencood.shims import apply_compat_shims
 
@@ -270,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     data = Path(args.data or ("data/synthetic_opv2v_ci" if args.quick else "data/synthetic_opv2v"))
     test_dir = data / "test"
     if not (data / "train").is_dir() or not test_dir.is_dir():
-        raise SystemExit(f"{data} has no train/ and test/ split: run revqom-make-data --preset small --out {data}")
+        raise UsageError(f"{data} has no train/ and test/ split: run revqom-make-data --preset small --out {data}")
     out.mkdir(parents=True, exist_ok=True)
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {"train_seconds": {}}

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import UserError
+
 #: agent id of the vehicle (the ego) and of the infrastructure
 VEHICLE_ID = 0
 INFRA_ID = 1
@@ -56,7 +58,7 @@ CORNER_SIGNS = np.array([[1, 1, -1], [1, -1, -1], [-1, -1, -1], [-1, 1, -1],
                          [1, 1, 1], [1, -1, 1], [-1, -1, 1], [-1, 1, 1]], np.float64)
 
 
-class DairFormatError(ValueError):
+class DairFormatError(UserError, ValueError):
     """A DAIR-V2X file is missing a key or holds a value of the wrong shape."""
 
 

@@ -8,7 +8,14 @@ own, a fork's). The stock model is built from a deep copy of the hypes with
   ``naive_compressor`` slot, right after ``shrink_conv`` and before fusion, applied to
   every agent (ego included) exactly as OpenCOOD's NaiveCompressor;
 * attentive fusion (``point_pillar_intermediate``): one codec per scale, applied to the
-  input of each ``backbone.fuse_modules[i]``; bandwidth is the sum over scales.
+  input of each ``backbone.fuse_modules[i]``; bandwidth is the sum over scales;
+* Where2comm (``point_pillar_where2comm``, single or multi scale): one codec per fused
+  scale, on the input of each ``fusion_net.fuse_modules`` (called once per sample, after
+  Where2comm's selection): what the collaborators really send, the selected pixels only.
+
+Any other model is refused (:data:`VERIFIED_MODELS`): the codec is attached only where a
+test has shown that the model's fusion uses it (tests/test_codec_on_path.py: the task
+loss reaches every codec parameter, and zeroing the codec's output changes the head's).
 
 A forward hook adds ``revqom_losses`` (``commit``, ``ortho`` and, with ``recon_weight >
 0``, ``recon``) to the model's output dict, and a pre-hook shares each batch's ego rows
@@ -36,13 +43,17 @@ from .models.pillar_base import feature_channels
 from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, ShareEgoRows, codec_slots, measuring_slots
 from .stack import create_opencood_model
 
-# An attacher places slots in a stock model: make_slot(channels, where) -> nn.Module.
-SlotFactory = Callable[[int, str], nn.Module]
+# An attacher places slots in a stock model: make_slot(channels, where[, sparse_input]) -> nn.Module.
+SlotFactory = Callable[..., nn.Module]
 Attacher = Callable[[nn.Module, dict, SlotFactory], None]
 _ATTACHERS: dict[str, Attacher] = {}
 
 #: marker of "not given" for the settings argument (None means "no codec")
 _PARSE = object()
+
+#: the ``model.core_method`` values whose fusion is tested to use the codec's output
+VERIFIED_MODELS = ("point_pillar_intermediate", "point_pillar_fcooper", "point_pillar_v2vnet",
+                   "point_pillar_cobevt", "point_pillar_transformer", "point_pillar_where2comm")
 
 
 def register_attacher(core_method: str) -> Callable[[Attacher], Attacher]:
@@ -94,15 +105,20 @@ def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, 
         model = create_opencood_model(copy.deepcopy(hypes))
         if probe_raw and (core_method in _ATTACHERS or hasattr(model, "compression")):
             if not getattr(model, "compression", False):
-                attacher(model, args, lambda channels, where: RawProbeSlot())
+                attacher(model, args, lambda channels, where, sparse_input=False: RawProbeSlot(sparse_input))
         _share_ego_rows(model)
         return model
     assert isinstance(settings, ReVQomSettings)
+    if core_method not in VERIFIED_MODELS:
+        raise ReVQomConfigError(
+            f"compression: revqom is not verified for model.core_method {core_method!r}: nothing has shown that "
+            "its fusion uses OpenCOOD's compressor slot (a fusion that bypasses it would silently send raw "
+            f"features); supported: {', '.join(VERIFIED_MODELS)} (docs/architecture.md: adding a model)")
     model = create_opencood_model(stock_hypes(hypes))
 
-    def make_slot(channels: int, where: str) -> nn.Module:
+    def make_slot(channels: int, where: str, sparse_input: bool = False) -> nn.Module:
         return CodecSlot(settings.make_codec(channels, where), settings.wire_in_eval,
-                         keep_ego_features=settings.keep_ego_features)
+                         keep_ego_features=settings.keep_ego_features, sparse_input=sparse_input)
 
     attacher(model, args, make_slot)
     if args.get("backbone_fix"):
@@ -141,3 +157,23 @@ def _attach_per_fusion_scale(model: nn.Module, args: dict, make_slot: SlotFactor
     backbone.revqom_slots = slots
     for fuse, slot in zip(backbone.fuse_modules, slots):
         fuse.register_forward_pre_hook(CompressBeforeFusion(slot))
+
+
+@register_attacher("point_pillar_where2comm")
+def _attach_per_where2comm_scale(model: nn.Module, args: dict, make_slot: SlotFactory) -> None:
+    """One codec per fused scale of Where2comm (one with ``multi_scale: false``), on what each
+    collaborator sends: the input of ``fusion_net.fuse_modules`` after the selection, per
+    sample (so pixels Where2comm did not select are not sent)."""
+    fusion = model.fusion_net
+    config = args["where2comm_fusion"]
+    if bool(config.get("multi_scale", False)):
+        modules = list(fusion.fuse_modules)
+        channels = [int(c) for c in config["num_filters"][: len(modules)]]
+    else:
+        modules = [fusion.fuse_modules]
+        channels = [int(config.get("in_channels", 256))]
+    slots = nn.ModuleList(make_slot(c, f"where2comm fuse_modules[{i}] ({c} channels)", sparse_input=True)
+                          for i, c in enumerate(channels))
+    fusion.revqom_slots = slots
+    for fuse, slot in zip(modules, slots):
+        fuse.register_forward_pre_hook(CompressBeforeFusion(slot, per_sample=True))

@@ -6,16 +6,21 @@ import glob
 import os
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
+
+from ..errors import UserError
+from .run_dir import atomic_write
 
 CHECKPOINT_PATTERN = re.compile(r"net_epoch(\d+)\.pth$")
 TRAIN_STATE_NAME = "train_state_epoch{epoch}.pth"
 CODEC_KEY_MARKERS = ("naive_compressor.codec.", "revqom_slots.")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint is missing, unreadable, or does not fit the model."""
 
 
@@ -146,3 +151,45 @@ def load_strict(model: nn.Module, path: str) -> str:
     _check_shapes(model_state, state, path)
     target.load_state_dict(state, strict=True)
     return path
+
+
+def save_checkpoint(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any, folder: Path,
+                    epoch: int) -> Path:
+    """Write ``train_state_epochN.pth`` (optimizer, scheduler), then ``net_epochN.pth``
+    (the model's state dict, as OpenCOOD writes it), each atomically.
+
+    The model file is written last: it is what marks epoch N as saved, so a crash at any
+    point leaves epoch N-1 resumable (its two files untouched) or epoch N complete.
+    Returns the model file.
+    """
+    target = getattr(model, "module", model)
+    state = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch}
+    atomic_write(folder / TRAIN_STATE_NAME.format(epoch=epoch), lambda path: torch.save(state, path))
+    return atomic_write(folder / f"net_epoch{epoch}.pth", lambda path: torch.save(target.state_dict(), path))
+
+
+def read_train_state(folder: Path, epoch: int, reset: bool = False) -> dict[str, Any] | None:
+    """The optimizer and scheduler state saved with ``net_epoch<epoch>.pth``.
+
+    Args:
+        reset: the user asked for a fresh optimizer and scheduler (``--reset_optimizer``):
+            None is returned, whatever is on disk.
+
+    Raises:
+        CheckpointError: the file is missing or unreadable (resuming with a silently fresh
+            optimizer would change the learning rate and the moments).
+    """
+    if reset:
+        return None
+    path = Path(folder) / TRAIN_STATE_NAME.format(epoch=epoch)
+    hint = "pass --reset_optimizer to resume the model with a fresh optimizer and scheduler"
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing: the optimizer and scheduler of epoch {epoch} cannot be resumed; "
+                              f"{hint}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for truncated or foreign files
+        raise CheckpointError(f"cannot read {path} ({type(error).__name__}: {error}); {hint}") from error
+    if not isinstance(state, dict) or not {"optimizer", "scheduler"} <= set(state):
+        raise CheckpointError(f"{path} does not hold an optimizer and a scheduler state; {hint}")
+    return state

@@ -7,13 +7,14 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from ..codec import ReVQomCodec
+from ..errors import UserError
 
 COMPRESSION_KEY = "compression"
 COMPRESSION_VALUE = "revqom"
 BLOCK_KEY = "revqom"
 
 
-class ReVQomConfigError(ValueError):
+class ReVQomConfigError(UserError, ValueError):
     """A `compression: revqom` hypes file has an unknown key or an invalid value."""
 
 

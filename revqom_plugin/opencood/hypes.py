@@ -14,10 +14,11 @@ from typing import Any
 
 import yaml
 
+from ..errors import UserError
 from ..formats.yaml_files import load_yaml_file, save_yaml_file
 
 
-class HypesError(ValueError):
+class HypesError(UserError, ValueError):
     """A hypes file cannot be read or names an unknown parser."""
 
 

@@ -35,7 +35,9 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from ..cli import run_tool
 from ..codec import PLAIN_LINK, Link
+from ..errors import UsageError, UserError
 from .batch import to_device
 from .builder import build_model
 from .checkpoint import load_strict, resolve_checkpoint
@@ -47,6 +49,7 @@ from .meter import CommunicationMeter
 from .shims import apply_compat_shims
 from .slots import codec_slots, measuring_slots
 from .stack import evaluation_gt_range
+from .stack.evaluation import opencood_eval_results
 from .tables import fit_tables_on_split
 from .frames import frame_visibility_labels
 
@@ -71,7 +74,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
     wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for flag in ("max_frames", "epoch"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            parser.error(f"--{flag} must be >= 1, got {value}")
+    return args
 
 
 def link_from_args(args: argparse.Namespace) -> Link:
@@ -105,21 +113,14 @@ def method_description(hypes: dict, settings: ReVQomSettings | None) -> dict[str
 
 
 class _CommunicationRate:
-    """Forward hook keeping the ``com`` rate and ``comm_masks`` a (Where2comm) model reports."""
+    """Forward hook keeping the ``com`` rates a (Where2comm) model reports, for the summary."""
 
     def __init__(self) -> None:
-        self.rate: float | None = None
-        self.masks: torch.Tensor | None = None
+        self.rates: list[float] = []
 
     def __call__(self, module: torch.nn.Module, inputs: tuple, output: dict) -> None:
-        if isinstance(output, dict):
-            self.rate = float(output["com"]) if "com" in output else None
-            self.masks = output.get("comm_masks")
-
-    def pop(self) -> dict[str, Any]:
-        found = {"selected_fraction": self.rate, "selection_masks": self.masks}
-        self.rate, self.masks = None, None
-        return found
+        if isinstance(output, dict) and "com" in output:
+            self.rates.append(float(output["com"]))
 
 
 def inference_function(hypes: dict):
@@ -137,17 +138,34 @@ def inference_function(hypes: dict):
 def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: int, tag: str) -> None:
     """Refuse evaluation options that do not fit each other or the model."""
     if tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", tag):
-        raise ValueError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
+        raise UsageError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
     if table_frames < 0:
-        raise ValueError(f"table_frames must be >= 0, got {table_frames}")
+        raise UsageError(f"table_frames must be >= 0, got {table_frames}")
     if link.coding not in (None, "fixed") and table_frames == 0:
-        raise ValueError(f"coding={link.coding!r} needs entropy tables: pass table_frames > 0 "
+        raise UsageError(f"coding={link.coding!r} needs entropy tables: pass table_frames > 0 "
                          "(frames of the training split to fit them on)")
     if (link != PLAIN_LINK or table_frames) and settings is None:
-        raise ValueError("a link other than the plain one and entropy tables need a ReVQom model "
+        raise UsageError("a link other than the plain one and entropy tables need a ReVQom model "
                          "(compression: revqom)")
     if settings is not None and link.num_stages is not None and link.num_stages > settings.num_stages:
-        raise ValueError(f"link.num_stages = {link.num_stages} exceeds the model's n_q = {settings.num_stages}")
+        raise UsageError(f"link.num_stages = {link.num_stages} exceeds the model's n_q = {settings.num_stages}")
+
+
+class EvaluationError(UserError, ValueError):
+    """An evaluation that cannot give a meaningful number (for example no ground truth at all)."""
+
+
+def _check_ground_truth(stats: FrameStats, hypes: dict, gt_range: list[float]) -> None:
+    """Refuse an evaluation without ground truth (its AP would be NaN), naming the likely causes."""
+    if stats.detections.num_gt:
+        return
+    raise EvaluationError(
+        f"no ground-truth box in the {stats.detections.num_frames} evaluated frames of {hypes['validate_dir']} "
+        f"inside the ground-truth range {gt_range}: AP is undefined. Likely causes: the ego is not the agent "
+        "you expect (OpenCOOD takes the first string-sorted agent folder of each scenario as the ego; an RSU "
+        "folder with a negative id such as -1 sorts first and is moved last only by OpenCOOD main or this "
+        "plug-in's rsu_ego_order shim), or the range does not cover the labels (postprocess.gt_range, else "
+        "OpenCOOD's GT_RANGE; and the z limits of cav_lidar_range)")
 
 
 @dataclass
@@ -158,6 +176,7 @@ class FrameStats:
     split: SplitDetectionStats | None = field(default_factory=SplitDetectionStats)
     meter: CommunicationMeter = field(default_factory=CommunicationMeter)
     seconds: float = 0.0
+    where2comm_rate: float | None = None
 
 
 def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: int | None, num_workers: int,
@@ -186,10 +205,12 @@ def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: in
                         stats.split = None  # the data carries no hit counts (not the synthetic data)
                     else:
                         stats.split.add_frame(pred_box, pred_score, gt_box, labels)
-                stats.meter.add_frame([slot.last for slot in slots if slot.last is not None], **communication.pop())
+                stats.meter.add_frame([record for slot in slots for record in slot.records])
     finally:
         hook.remove()
     stats.seconds = time.perf_counter() - start
+    if communication.rates:
+        stats.where2comm_rate = sum(communication.rates) / len(communication.rates)
     return stats
 
 
@@ -228,9 +249,10 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
         used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
     for slot in slots:
         slot.link = link
-    with evaluation_gt_range(hypes) as gt_range:  # every method on the hypes' range, not OPV2V's
+    with evaluation_gt_range(hypes) as gt_range:  # postprocess.gt_range when set, else OpenCOOD's
         dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
         stats = run_frames(model, hypes, dataset, max_frames, num_workers, device)
+    _check_ground_truth(stats, hypes, gt_range)
     description = method_description(hypes, settings)
     summary: dict[str, Any] = {**description, **stats.detections.summary(), **stats.meter.summary()}
     if stats.split is not None and stats.split.num_frames:
@@ -238,6 +260,8 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     summary.update(num_frames=stats.detections.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=stats.seconds / max(1, stats.detections.num_frames),
                    dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed)
+    if stats.where2comm_rate is not None:
+        summary["where2comm_rate"] = stats.where2comm_rate  # the model's own ``com``: selected / (L H W)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     if settings is not None:
@@ -245,10 +269,38 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
         summary.update(stats.meter.code_summary(tables, None if link == PLAIN_LINK else link))
     if table_frames:
         summary["table_frames"] = used_table_frames
-    suffix = f"_{tag}" if tag else ""
-    save_hypes(summary, model_path / f"eval{suffix}.yaml")
-    (model_path / f"eval_summary{suffix}.json").write_text(json.dumps(summary, indent=2, allow_nan=True))
+    write_results(model_path, summary, stats.detections, tag)
     return summary
+
+
+def without_nan(value: Any) -> Any:
+    """``value`` with every NaN float replaced by None (JSON and YAML ``null``): undefined, not a number."""
+    if isinstance(value, dict):
+        return {k: without_nan(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [without_nan(v) for v in value]
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+def write_results(model_path: Path, summary: dict[str, Any], detections: DetectionStats, tag: str = "") -> None:
+    """``eval[_tag].yaml`` in OpenCOOD's format and ``eval_summary[_tag].json`` with ours.
+
+    ``eval.yaml`` starts with OpenCOOD's own keys and numbers (``ap30``, ``ap_50``,
+    ``ap_70``, ``mpre_*``, ``mrec_*``: per-frame order, as OpenCOOD reports by default;
+    plus ``ap_30``), so OpenCOOD's result scripts read it; our keys follow, the global-sort
+    APs as ``ap30_global_sort`` ... The JSON summary keeps our names (``ap30`` is the
+    global sort there). Undefined numbers are written as null.
+    """
+    opencood_keys = {"ap30", "ap50", "ap70", "ap30_per_frame", "ap50_per_frame", "ap70_per_frame"}
+    ours = {f"{key}_global_sort": summary[key] for key in ("ap30", "ap50", "ap70")}
+    ours.update({k: v for k, v in summary.items() if k not in opencood_keys})
+    suffix = f"_{tag}" if tag else ""
+    save_hypes(without_nan({**opencood_eval_results(detections.result_stat), **ours}),
+               model_path / f"eval{suffix}.yaml")
+    (model_path / f"eval_summary{suffix}.json").write_text(json.dumps(without_nan(summary), indent=2,
+                                                                      allow_nan=False))
 
 
 def format_row(summary: dict[str, Any]) -> str:
@@ -268,6 +320,11 @@ TABLE_HEADER = (
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``revqom-infer`` (see the module docstring); user errors end in one line (exit 2)."""
+    return run_tool("revqom-infer", infer_main, argv)
+
+
+def infer_main(argv: list[str]) -> int:
     args = parse_args(argv)
     summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
                        link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,

@@ -6,11 +6,11 @@ never counted, even though OpenCOOD runs its compressor on it too.
 
 * raw intermediate features: 32 bits x C per BEV pixel, at the place the codec would sit;
 * ReVQom: the byte length of the real serialized messages (headers and CRCs included);
-* Where2comm: selected pixels x C x 32 bits, from the model's ``comm_masks`` when it
-  reports them, else its ``com`` rate applied to the collaborators' raw size;
-* Where2comm + ReVQom: the indices of the selected pixels only, ``n_q log2 K`` bits each,
-  plus a 1-bit-per-pixel selection map and the 38-byte message overhead (the dense
-  ReVQom message size and Where2comm's raw size are reported alongside);
+* Where2comm: at every fused scale, the pixels each collaborator sends (those its
+  selection left non-zero, :attr:`~.slots.SlotRecord.selected_pixels`) x C x 32 bits;
+* Where2comm + ReVQom: the indices of the sent pixels only, ``n_q log2 K`` bits each,
+  plus a 1-bit-per-pixel selection map and the 38-byte message overhead, per scale (the
+  dense ReVQom message size and Where2comm's raw size are reported alongside);
 * no collaboration: 0.
 
 Several slots (attentive fusion's per-scale codecs) add up. ``bits_per_pixel`` divides
@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
 from ..bitstream import OVERHEAD_BYTES, EntropyTables
 from ..codec import Link
@@ -51,16 +50,9 @@ class CommunicationMeter:
     encode_seconds: float = 0.0
     decode_seconds: float = 0.0
 
-    def add_frame(self, records: list[SlotRecord], selected_fraction: float | None = None,
-                  selection_masks: torch.Tensor | None = None) -> None:
-        """One frame's slot records (``slot.last`` of the model's codec slots and raw probes).
-
-        Args:
-            records: what each slot saw (all agents of the frame, ego included).
-            selected_fraction: Where2comm's ``com`` rate (used without masks).
-            selection_masks: Where2comm's ``comm_masks`` [N, 1, H, W] (0/1) at the
-                first slot's resolution.
-        """
+    def add_frame(self, records: list[SlotRecord]) -> None:
+        """One frame's slot records (``slot.records`` of the model's codec slots and raw
+        probes: what each saw of the frame's agents, ego included)."""
         if not records:
             return
         first = records[0]
@@ -71,31 +63,27 @@ class CommunicationMeter:
         if not senders:
             return
         for record in records:
-            self._add_bits(record, selected_fraction, selection_masks)
+            self._add_bits(record)
         self._add_codes([record for record in records if record.indices is not None])
 
-    def _add_bits(self, record: SlotRecord, selected_fraction: float | None,
-                  selection_masks: torch.Tensor | None) -> None:
+    def _add_bits(self, record: SlotRecord) -> None:
         senders = record.senders
-        raw = 32.0 * record.channels * record.height * record.width * len(senders)
-        self.raw_bits += raw
-        selected = 0.0
-        if selection_masks is not None:
-            selected = float(selection_masks[senders].sum())
+        self.raw_bits += 32.0 * record.channels * record.height * record.width * len(senders)
+        selected = None
+        if record.selected_pixels is not None:
+            selected = float(sum(record.selected_pixels[row] for row in senders))
             self.selected_raw_bits += 32.0 * record.channels * selected
             self.sparse = True
         if record.sent_bytes is not None:
             dense = 8.0 * sum(record.sent_bytes[row] for row in senders)
             self.dense_message_bits += dense
-            if selection_masks is not None:
+            if selected is not None:
                 overhead = len(senders) * (record.height * record.width + 8.0 * OVERHEAD_BYTES)
                 self.bits += selected * record.bits_per_pixel + overhead
             else:
                 self.bits += dense
-        elif selection_masks is not None:
+        elif selected is not None:
             self.bits += 32.0 * record.channels * selected
-        elif selected_fraction is not None:
-            self.bits += raw * selected_fraction
         else:
             self.bits += record.bits_per_pixel * record.height * record.width * len(senders)
         self.messages += len(senders) if record.indices is not None else 0

@@ -1,11 +1,10 @@
-"""Average precision through OpenCOOD's own matching, without its pitfalls.
+"""Average precision through OpenCOOD's own matching and AP, on either OpenCOOD API.
 
-OpenCOOD's ``calculate_ap`` mutates ``result_stat`` (calling it twice is wrong) and
-concatenates detections frame by frame, each frame sorted by score, so the AP depends on
-frame order. Here matching is OpenCOOD's ``caluclate_tp_fp`` (greedy, BEV polygon IoU),
-scores are recorded alongside, and the reported AP sorts all detections globally by
-score before OpenCOOD's ``voc_ap`` (VOC all-point interpolation). The per-frame variant
-(OpenCOOD's number) is computed on a copy.
+Matching is OpenCOOD's ``caluclate_tp_fp`` (greedy, BEV polygon IoU); AP is OpenCOOD's
+``calculate_ap`` (VOC all-point interpolation), once with detections sorted globally by
+score (``ap30`` ...; the mainstream protocol, main's ``--global_sort_detections``) and
+once in OpenCOOD's default per-frame order (``ap30_per_frame`` ...), both on copies
+(:mod:`~revqom_plugin.opencood.stack.evaluation` bridges the two APIs).
 
 :class:`SplitDetectionStats` gives AP per visibility subset (objects the ego sees /
 objects only collaborators see, :func:`visibility_label`), the other subset's GT boxes
@@ -14,52 +13,41 @@ being "don't care" (:func:`match_with_dont_care`).
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 import torch
 
-IOU_THRESHOLDS = (0.3, 0.5, 0.7)
+from .stack.evaluation import IOU_THRESHOLDS, add_detections, average_precision, global_sort_ap, new_result_stat
 
 
 class DetectionStats:
-    """Accumulates true/false positives per IoU threshold over frames."""
+    """Accumulates OpenCOOD's true/false positives and scores per IoU threshold over frames."""
 
     def __init__(self, iou_thresholds: tuple[float, ...] = IOU_THRESHOLDS) -> None:
         self.iou_thresholds = iou_thresholds
-        self.result_stat = {iou: {"tp": [], "fp": [], "gt": 0} for iou in iou_thresholds}
-        self.scores: dict[float, list[float]] = {iou: [] for iou in iou_thresholds}
+        self.result_stat = new_result_stat(iou_thresholds)
         self.num_frames = 0
+
+    @property
+    def num_gt(self) -> int:
+        """Ground-truth boxes seen so far (the same at every threshold)."""
+        return int(self.result_stat[self.iou_thresholds[0]]["gt"])
 
     def add_frame(self, pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor) -> None:
         """One frame: predicted corners [P, 8, 3] and scores [P] (or None), GT corners [G, 8, 3]."""
-        from opencood.utils.eval_utils import caluclate_tp_fp
-
-        ordered = [] if pred_score is None else np.sort(pred_score.detach().cpu().numpy().ravel())[::-1].tolist()
         for iou in self.iou_thresholds:
-            caluclate_tp_fp(pred_box, pred_score, gt_box, self.result_stat, iou)
-            self.scores[iou].extend(ordered)
+            add_detections(pred_box, pred_score, gt_box, self.result_stat, iou)
         self.num_frames += 1
 
     def average_precision(self, iou: float, global_sort: bool = True) -> float:
         """AP at ``iou``; NaN when there is no ground truth. Does not modify the stats."""
-        from opencood.utils.eval_utils import calculate_ap, voc_ap
-
-        stat = self.result_stat[iou]
-        if stat["gt"] == 0:
+        if self.result_stat[iou]["gt"] == 0:
             return math.nan
-        if not global_sort:
-            return float(calculate_ap(copy.deepcopy(self.result_stat), iou)[0])
-        order = np.argsort(-np.asarray(self.scores[iou], dtype=np.float64), kind="stable")
-        tp = np.cumsum(np.asarray(stat["tp"], dtype=np.float64)[order])
-        fp = np.cumsum(np.asarray(stat["fp"], dtype=np.float64)[order])
-        recall = (tp / stat["gt"]).tolist()
-        precision = (tp / np.maximum(tp + fp, 1e-12)).tolist()
-        return float(voc_ap(recall, precision)[0])
+        return average_precision(self.result_stat, iou, global_sort)[0]
 
     def summary(self) -> dict[str, float]:
-        """``ap30``, ``ap50``, ``ap70`` (global sort) and ``*_per_frame`` (OpenCOOD's order)."""
+        """``ap30``, ``ap50``, ``ap70`` (global sort) and ``*_per_frame`` (OpenCOOD's default order)."""
         out: dict[str, float] = {}
         for iou in self.iou_thresholds:
             key = f"ap{round(iou * 100)}"
@@ -140,19 +128,6 @@ def match_with_dont_care(pred_box: torch.Tensor | None, pred_score: torch.Tensor
     return tp, fp, scores
 
 
-def _voc_ap_global(tp: list[int], fp: list[int], scores: list[float], num_gt: int) -> float:
-    from opencood.utils.eval_utils import voc_ap
-
-    if num_gt == 0:
-        return math.nan
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-    tp_c = np.cumsum(np.asarray(tp, dtype=np.float64)[order])
-    fp_c = np.cumsum(np.asarray(fp, dtype=np.float64)[order])
-    recall = (tp_c / num_gt).tolist()
-    precision = (tp_c / np.maximum(tp_c + fp_c, 1e-12)).tolist()
-    return float(voc_ap(recall, precision)[0])
-
-
 class SplitDetectionStats:
     """AP per visibility subset (``ego_visible`` / ``collab_only``), other GT boxes "don't care".
 
@@ -188,7 +163,9 @@ class SplitDetectionStats:
     def average_precision(self, subset: str, iou: float) -> float:
         """AP of ``subset`` at ``iou`` (global score sort); NaN without GT in the subset."""
         entry = self.stat[subset][iou]
-        return _voc_ap_global(entry["tp"], entry["fp"], entry["score"], self.num_gt[subset])
+        if self.num_gt[subset] == 0:
+            return math.nan
+        return global_sort_ap(entry["tp"], entry["fp"], entry["score"], self.num_gt[subset])
 
     def summary(self) -> dict[str, float | int]:
         """``ap30_ego_visible`` ... ``ap70_collab_only`` and ``num_gt_ego_visible`` / ``num_gt_collab_only``."""

@@ -32,6 +32,9 @@ class SlotRecord:
         encode_seconds: every map encoded plus the senders' serialization.
         decode_seconds: the senders' bytes parsed, decoded, loss fallback.
         valid: [N, H, W] bool, pixels that arrived (only with tile loss; ego rows all True).
+        selected_pixels: per sender row, the pixels it sends (those whose features are not
+            all zero) when the slot takes sparse input (Where2comm's selection); None when
+            every pixel is sent.
     """
 
     num_agents: int
@@ -50,17 +53,46 @@ class SlotRecord:
     encode_seconds: float = 0.0
     decode_seconds: float = 0.0
     valid: torch.Tensor | None = None
+    selected_pixels: dict[int, int] | None = None
 
 
 class MeasuringSlot(nn.Module):
-    """A place in a model where per-agent maps are measured; ``ego_rows`` (each sample's
-    first row, set by :class:`ShareEgoRows` before every forward; default row 0, a batch
-    of one frame) tells the ego rows from the senders."""
+    """A place in a model where per-agent maps are measured.
 
-    def __init__(self) -> None:
+    ``ego_rows`` (each sample's first row, set by :class:`ShareEgoRows` before every
+    model forward; default row 0, a batch of one frame) tells the ego rows from the
+    senders; a call may name its own (``slot(features, ego_rows=[0])`` for a fusion that
+    is called once per sample). ``records`` holds one :class:`SlotRecord` per call of the
+    current model forward, ``last`` the latest.
+
+    ``sparse_input``: the maps arrive already sparsified (Where2comm's selection): a pixel
+    whose features are all zero is not sent, and stays zero at the receiver.
+    """
+
+    def __init__(self, sparse_input: bool = False) -> None:
         super().__init__()
-        self.last: SlotRecord | None = None
+        self.sparse_input = sparse_input
+        self.records: list[SlotRecord] = []
         self.ego_rows: torch.Tensor | None = None
+
+    @property
+    def last(self) -> SlotRecord | None:
+        return self.records[-1] if self.records else None
+
+    def begin_forward(self, ego_rows: torch.Tensor | None) -> None:
+        """A new model forward: its ego rows, no record yet."""
+        self.ego_rows = ego_rows
+        self.records = []
+
+    def sent_pixels(self, features: torch.Tensor, senders: list[int]) -> tuple[torch.Tensor | None,
+                                                                                 dict[int, int] | None]:
+        """With ``sparse_input``: the [N, 1, H, W] mask of pixels that are not all zero, and
+        the count each sender sends; else (None, None)."""
+        if not self.sparse_input:
+            return None, None
+        mask = features.detach().abs().amax(dim=1, keepdim=True) > 0
+        counts = mask[senders].flatten(1).sum(dim=1).tolist() if senders else []
+        return mask, {row: int(n) for row, n in zip(senders, counts)}
 
     def egos(self, num_rows: int, required: bool = False) -> list[int]:
         """The ego rows of a batch of ``num_rows`` maps (checked to fit it).
@@ -99,8 +131,9 @@ class CodecSlot(MeasuringSlot):
             losses are as without.
     """
 
-    def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True, keep_ego_features: bool = False) -> None:
-        super().__init__()
+    def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True, keep_ego_features: bool = False,
+                 sparse_input: bool = False) -> None:
+        super().__init__(sparse_input)
         self.codec = codec
         self.wire = CodecWire(codec)
         self.wire_in_eval = wire_in_eval
@@ -121,52 +154,64 @@ class CodecSlot(MeasuringSlot):
             self.codec.eval()
         return self
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, ego_rows: list[int] | None = None) -> torch.Tensor:
         n, c, h, w = features.shape
-        egos = self.egos(n, required=self.keep_ego_features)
+        egos = self.egos(n, required=self.keep_ego_features) if ego_rows is None else list(ego_rows)
+        quantizer = self.codec.quantizer
         if not self.training and self.wire_in_eval:
             sent = transmit(self.wire, features, self.link, ego_rows=egos, frame_id=self.frames,
                             keep_own=self.keep_ego_features)
             self.frames += 1
-            bits = self.codec.bits_per_pixel * sent.stages_sent / self.codec.quantizer.num_stages
-            self.last = SlotRecord(n, c, h, w, bits, sent.senders, sent.sent_bytes, sent.indices, sent.stages_sent,
-                                   self.codec.quantizer.codebook_size, packets_sent=sent.packets_sent, packets_lost=sent.packets_lost,
-                                   encode_seconds=sent.encode_seconds, decode_seconds=sent.decode_seconds,
-                                   valid=sent.valid)
-            return sent.features
+            mask, selected = self.sent_pixels(features, sent.senders)
+            bits = self.codec.bits_per_pixel * sent.stages_sent / quantizer.num_stages
+            self.records.append(SlotRecord(
+                n, c, h, w, bits, sent.senders, sent.sent_bytes, sent.indices, sent.stages_sent,
+                quantizer.codebook_size, packets_sent=sent.packets_sent, packets_lost=sent.packets_lost,
+                encode_seconds=sent.encode_seconds, decode_seconds=sent.decode_seconds, valid=sent.valid,
+                selected_pixels=selected))
+            return sent.features if mask is None else sent.features * mask
         out = self.codec(features)
         senders = [row for row in range(n) if row not in egos]
-        quantizer = self.codec.quantizer
-        self.last = SlotRecord(n, c, h, w, self.codec.bits_per_pixel, senders, None, out.indices,
-                               quantizer.num_stages, quantizer.codebook_size, out.losses)
+        mask, selected = self.sent_pixels(features, senders)
+        self.records.append(SlotRecord(n, c, h, w, self.codec.bits_per_pixel, senders, None, out.indices,
+                                       quantizer.num_stages, quantizer.codebook_size, out.losses,
+                                       selected_pixels=selected))
+        restored = out.features if mask is None else out.features * mask
         if not self.keep_ego_features:
-            return out.features
+            return restored
         rows = torch.tensor(egos, device=features.device)
-        return out.features.index_copy(0, rows, features.index_select(0, rows).to(out.features.dtype))
+        return restored.index_copy(0, rows, features.index_select(0, rows).to(restored.dtype))
 
 
 class RawProbeSlot(MeasuringSlot):
-    """Identity at a codec's place in an uncompressed model: records the raw feature size."""
+    """Identity at a codec's place in an uncompressed model: records the raw feature size
+    (and, with ``sparse_input``, the pixels each sender sends)."""
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, ego_rows: list[int] | None = None) -> torch.Tensor:
         n, c, h, w = features.shape
-        egos = self.egos(n)
-        self.last = SlotRecord(n, c, h, w, 32.0 * c, [row for row in range(n) if row not in egos])
+        egos = self.egos(n) if ego_rows is None else list(ego_rows)
+        senders = [row for row in range(n) if row not in egos]
+        _, selected = self.sent_pixels(features, senders)
+        self.records.append(SlotRecord(n, c, h, w, 32.0 * c, senders, selected_pixels=selected))
         return features
 
 
 class CompressBeforeFusion:
-    """Forward pre-hook for a fusion module ``fuse(x, record_len)``: x -> slot(x).
+    """Forward pre-hook for a fusion module ``fuse(x, ...)``: x -> slot(x).
 
     A hook (not a wrapper module) keeps the fusion module's state-dict keys unchanged,
-    so checkpoints of the uncompressed baseline still load.
+    so checkpoints of the uncompressed baseline still load. ``per_sample``: the fusion
+    module is called once per sample with that sample's agents (ego first), as
+    Where2comm's attention fusion is, so row 0 of each call is the ego.
     """
 
-    def __init__(self, slot: nn.Module) -> None:
+    def __init__(self, slot: nn.Module, per_sample: bool = False) -> None:
         self.slot = slot
+        self.per_sample = per_sample
 
     def __call__(self, module: nn.Module, args: tuple) -> tuple:
-        return (self.slot(args[0]), *args[1:])
+        features = self.slot(args[0], ego_rows=[0]) if self.per_sample else self.slot(args[0])
+        return (features, *args[1:])
 
 
 class ShareEgoRows:
@@ -188,11 +233,13 @@ class ShareEgoRows:
             lengths = torch.as_tensor(record_len).flatten().long().cpu()
             rows = torch.cat([torch.zeros(1, dtype=torch.long), lengths.cumsum(0)[:-1]])
         for slot in self.slots:
-            slot.ego_rows = rows
+            slot.begin_forward(rows)
 
 
 class AddCodecOutputs:
-    """Forward hook on the whole model: adds ``revqom_losses`` (summed over slots) to its output dict."""
+    """Forward hook on the whole model: adds ``revqom_losses`` to its output dict, each term
+    averaged over a slot's calls of this forward (one per sample for a per-sample fusion)
+    and summed over slots."""
 
     def __init__(self, slots: list[CodecSlot]) -> None:
         self.slots = slots
@@ -200,9 +247,9 @@ class AddCodecOutputs:
     def __call__(self, module: nn.Module, inputs: tuple, output: dict) -> dict:
         totals: dict[str, torch.Tensor] = {}
         for slot in self.slots:
-            if slot.last is None:
-                continue
-            for name, value in slot.last.losses.items():
+            calls = [record.losses for record in slot.records if record.losses]
+            for name in calls[0] if calls else ():
+                value = sum(losses[name] for losses in calls) / len(calls)
                 totals[name] = totals[name] + value if name in totals else value
         output["revqom_losses"] = totals
         return output

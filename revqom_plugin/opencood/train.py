@@ -12,6 +12,7 @@ dict, as OpenCOOD), ``train_state_epochN.pth`` (optimizer, scheduler) and tensor
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -30,11 +31,13 @@ from tqdm import tqdm
 
 from .batch import to_device
 from .builder import build_model, resolved_hypes
-from .checkpoint import TRAIN_STATE_NAME, init_from_baseline, latest_checkpoint, load_strict
-from .config import revqom_settings
-from .datasets import build_dataset
+from ..cli import run_tool
+from .checkpoint import init_from_baseline, latest_checkpoint, load_strict, read_train_state, save_checkpoint
+from .config import ReVQomSettings, revqom_settings
+from .datasets import DatasetError, build_dataset
 from .hypes import load_hypes, save_hypes
 from .loss import ReVQomLoss
+from .run_dir import RunDirectory, atomic_write
 from .shims import apply_compat_shims
 from .slots import codec_slots
 from .stack import create_opencood_loss, setup_lr_scheduler
@@ -52,9 +55,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no_validation", action="store_true", help="skip the validation loss")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an earlier run in --out (its checkpoints are removed first)")
+    parser.add_argument("--reset_optimizer", action="store_true",
+                        help="resume the model from --model_dir with a fresh optimizer and scheduler "
+                             "(when its train_state file is missing or broken)")
     args = parser.parse_args(argv)
     if not args.hypes_yaml and not args.model_dir:
         parser.error("give --hypes_yaml FILE or --model_dir DIR")
+    if args.max_batches is not None and args.max_batches < 1:
+        parser.error(f"--max_batches must be >= 1, got {args.max_batches}")
+    if args.epochs is not None and args.epochs < 1:
+        parser.error(f"--epochs must be >= 1, got {args.epochs}")
     return args
 
 
@@ -120,23 +132,28 @@ def _loaders(hypes: dict, args: argparse.Namespace, world_size: int) -> tuple[Da
         collate_fn=train_set.collate_batch_train, drop_last=False,
     )
     if len(train_loader) == 0:
-        raise SystemExit(f"the training set has fewer samples ({len(train_set)}) than one batch ({batch_size})")
+        raise DatasetError(f"the training set {hypes['root_dir']} has fewer samples ({len(train_set)}) than one "
+                           f"batch ({batch_size}): lower train_params.batch_size or add frames")
     return train_loader, val_loader, sampler
 
 
-def prepare_run(args: argparse.Namespace) -> Run:
-    """Parse the hypes once, build data, model, loss, optimizer and scheduler; resume or initialise."""
-    from opencood.tools import train_utils
-
-    rank, world_size, device = _distributed_setup(args.device)
-    torch.manual_seed(args.seed)  # also fixes the DataLoader workers' numpy seeds
-    np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
-    random.seed(args.seed)
+def read_run_hypes(args: argparse.Namespace) -> tuple[dict, ReVQomSettings | None]:
+    """The hypes of the run (the resumed folder's config.yaml, else --hypes_yaml), parsed once."""
     hypes = load_hypes(Path(args.model_dir) / "config.yaml" if args.model_dir else Path(args.hypes_yaml))
     settings = revqom_settings(hypes)  # fails before any data is loaded on a bad revqom block
     if args.epochs is not None:
         hypes["train_params"]["epoches"] = args.epochs
-    out_dir = _output_dir(args, hypes)
+    return hypes, settings
+
+
+def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings | None, out_dir: Path,
+                rank: int, world_size: int, device: torch.device) -> Run:
+    """Build data, model, loss, optimizer and scheduler; resume or initialise."""
+    from opencood.tools import train_utils
+
+    torch.manual_seed(args.seed)  # also fixes the DataLoader workers' numpy seeds
+    np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
+    random.seed(args.seed)
     train_loader, val_loader, sampler = _loaders(hypes, args, world_size)
     model = build_model(hypes, settings).to(device)
     criterion = ReVQomLoss(create_opencood_loss(hypes))
@@ -152,20 +169,18 @@ def prepare_run(args: argparse.Namespace) -> Run:
             print(report.summary())
     optimizer = train_utils.setup_optimizer(hypes, model)
     scheduler = setup_lr_scheduler(hypes, optimizer, len(train_loader))
-    state_path = out_dir / TRAIN_STATE_NAME.format(epoch=start_epoch)
-    if start_epoch and state_path.exists():
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+    if start_epoch:
+        state = read_train_state(out_dir, start_epoch, reset=args.reset_optimizer)
+        if state is not None:
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
     if world_size > 1:
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None,
             broadcast_buffers=False, find_unused_parameters=True,
         )
-    if rank == 0:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if not args.model_dir:
-            save_hypes(resolved_hypes(hypes, settings), out_dir / "config.yaml")
+    if rank == 0 and not args.model_dir:
+        atomic_write(out_dir / "config.yaml", lambda path: save_hypes(resolved_hypes(hypes, settings), path))
     return Run(out_dir, rank, world_size, device, model, criterion, optimizer, scheduler, train_loader, val_loader,
                sampler, start_epoch, hypes["train_params"])
 
@@ -193,35 +208,53 @@ def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any) -> N
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``revqom-train`` (see the module docstring); user errors end in one line (exit 2)."""
+    return run_tool("revqom-train", train_main, argv)
+
+
+def train_main(argv: list[str]) -> int:
     args = parse_args(argv)
     apply_compat_shims()
-    from tensorboardX import SummaryWriter
-
-    run = prepare_run(args)
-    writer = SummaryWriter(str(run.out_dir)) if run.is_main else None
-    epochs = run.train_params["epoches"]
-    eval_freq = run.train_params.get("eval_freq", 1)
-    save_freq = run.train_params.get("save_freq", 1)
-    for epoch in range(run.start_epoch, max(epochs, run.start_epoch)):
-        train_epoch(run, epoch, args.max_batches, writer)
-        if run.is_main and not args.no_validation and epoch % eval_freq == 0:
-            val_loss = _validation_loss(run, args.max_batches)
-            print(f"epoch {epoch}: validation loss {val_loss:.4f}")
-            writer.add_scalar("Validate_Loss", val_loss, epoch)
-        if hasattr(run.scheduler, "step_update"):
-            run.scheduler.step(epoch + 1)
-        else:
-            run.scheduler.step()
-        if run.is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
-            _save(run, epoch + 1)
-    if writer is not None:
-        writer.close()
-    _check_codebooks_in_sync(run)
+    rank, world_size, device = _distributed_setup(args.device)
+    hypes, settings = read_run_hypes(args)
+    out_dir = _output_dir(args, hypes)
+    claim = RunDirectory(out_dir, resume=bool(args.model_dir), overwrite=args.overwrite) if rank == 0 \
+        else contextlib.nullcontext()
+    with claim:
+        run = prepare_run(args, hypes, settings, out_dir, rank, world_size, device)
+        train_epochs(run, args)
     if run.world_size > 1:
         dist.destroy_process_group()
     if run.is_main:
         print(f"training finished; checkpoints in {run.out_dir}")
     return 0
+
+
+def train_epochs(run: Run, args: argparse.Namespace) -> None:
+    """Every epoch from ``run.start_epoch``: train, validate, step the schedule, save."""
+    from tensorboardX import SummaryWriter
+
+    writer = SummaryWriter(str(run.out_dir)) if run.is_main else None
+    epochs = run.train_params["epoches"]
+    eval_freq = run.train_params.get("eval_freq", 1)
+    save_freq = run.train_params.get("save_freq", 1)
+    try:
+        for epoch in range(run.start_epoch, max(epochs, run.start_epoch)):
+            train_epoch(run, epoch, args.max_batches, writer)
+            if run.is_main and not args.no_validation and epoch % eval_freq == 0:
+                val_loss = _validation_loss(run, args.max_batches)
+                print(f"epoch {epoch}: validation loss {val_loss:.4f}")
+                writer.add_scalar("Validate_Loss", val_loss, epoch)
+            if hasattr(run.scheduler, "step_update"):
+                run.scheduler.step(epoch + 1)
+            else:
+                run.scheduler.step()
+            if run.is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
+                save_checkpoint(run.model, run.optimizer, run.scheduler, run.out_dir, epoch + 1)
+    finally:
+        if writer is not None:
+            writer.close()
+    _check_codebooks_in_sync(run)
 
 
 def _check_codebooks_in_sync(run: Run) -> None:
@@ -249,15 +282,6 @@ def _validation_loss(run: Run, max_batches: int | None) -> float:
         batch = to_device(batch, run.device)
         losses.append(float(run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])))
     return statistics.mean(losses) if losses else float("nan")
-
-
-def _save(run: Run, epoch: int) -> None:
-    target = getattr(run.model, "module", run.model)
-    torch.save(target.state_dict(), run.out_dir / f"net_epoch{epoch}.pth")
-    torch.save(
-        {"optimizer": run.optimizer.state_dict(), "scheduler": run.scheduler.state_dict(), "epoch": epoch},
-        run.out_dir / TRAIN_STATE_NAME.format(epoch=epoch),
-    )
 
 
 if __name__ == "__main__":

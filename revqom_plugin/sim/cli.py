@@ -14,6 +14,8 @@ import os
 import sys
 from typing import Sequence
 
+from ..cli import run_tool
+from ..errors import UsageError
 from .presets import LAYOUTS, PRESETS, make_preset
 
 #: default ``--out`` per layout
@@ -45,6 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``revqom-make-data``; user errors end in one line (exit 2)."""
+    return run_tool("revqom-make-data", make_data_main, None if argv is None else list(argv))
+
+
+def make_data_main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     if args.layout == "dair" and (args.no_rsu or args.rsu_negative_id):
         print("revqom-make-data: --layout dair writes the RSU as the infrastructure side: "
@@ -66,9 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         proto = generate_dataset(cfg, args.out, force=args.force, workers=args.workers,
                                  progress=not args.no_progress)
-    except FileExistsError as e:
-        print(f"revqom-make-data: {e}", file=sys.stderr)
-        return 2
+    except FileExistsError as error:  # a folder that is not ours: the user's to resolve
+        raise UsageError(str(error)) from error
     if proto.get("cached"):
         print(f"{args.out}: up to date (preset {args.preset}, layout {args.layout}, seed {args.seed}, generator "
               f"{proto['generator_version']}); nothing regenerated, use --force to regenerate")

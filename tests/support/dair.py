@@ -43,7 +43,6 @@ Everything is drawn from ``numpy.random.default_rng(seed)``: deterministic per s
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +61,7 @@ from revqom_plugin.formats.dair import (
     write_pcd,
     written_infra_calib,
 )
-from support.opv2v import _box_surface_points
+from support.opv2v import _box_surface_points, installed_opencood_hypes
 
 #: the tiny configs' range: x +-25.6 m, y +-12.8 m (128 x 64 pillars of 0.4 m)
 TINY_RANGE = (25.6, 12.8)
@@ -278,16 +277,7 @@ def tiny_dair_hypes(root: Path, core_method: str = "point_pillar_intermediate") 
     1.56), ``max_cav`` 2, batch size 2, one conv per backbone stage; then
     ``load_point_pillar_params`` again so that ``grid_size`` and ``anchor_args`` match.
     """
-    from revqom_plugin.opencood.shims import apply_compat_shims
-
-    apply_compat_shims()
-    import opencood.hypes_yaml as hypes_pkg
-    from opencood.hypes_yaml import yaml_utils
-
-    if core_method not in _HYPES_FILES:
-        raise ValueError(f"no shipped hypes for {core_method!r}; known: {sorted(_HYPES_FILES)}")
-    hypes = yaml_utils.load_yaml(str(Path(hypes_pkg.__file__).parent / _HYPES_FILES[core_method]))
-    hypes = copy.deepcopy(hypes)  # YAML anchors share lists between sections
+    hypes = installed_opencood_hypes(core_method, _HYPES_FILES)
     root = Path(root)
     half_x, half_y = TINY_RANGE
     lidar_range = [-half_x, -half_y, -3.0, half_x, half_y, 1.0]
@@ -316,6 +306,8 @@ def tiny_dair_hypes(root: Path, core_method: str = "point_pillar_intermediate") 
     args["base_bev_backbone"]["layer_nums"] = [1, 1, 1]
     if "max_cav" in args:
         args["max_cav"] = 2
+    from opencood.hypes_yaml import yaml_utils
+
     hypes = yaml_utils.load_point_pillar_params(hypes)
     anchor = post["anchor_args"]
     assert (anchor["W"], anchor["H"]) == (128, 64), (anchor["W"], anchor["H"])

@@ -231,6 +231,20 @@ def write_tiny_opv2v(root: Path, split: str = "train", scenarios: int = 1, frame
     return split_dir
 
 
+def installed_opencood_hypes(core_method: str, files: dict[str, str]) -> dict:
+    """The installed OpenCOOD's own hypes file ``files[core_method]``, read by OpenCOOD's
+    ``load_yaml`` (shims applied), deep-copied (YAML anchors share lists between sections)."""
+    from revqom_plugin.opencood.shims import apply_compat_shims
+
+    apply_compat_shims()
+    import opencood.hypes_yaml as hypes_pkg
+    from opencood.hypes_yaml import yaml_utils
+
+    if core_method not in files:
+        raise ValueError(f"no shipped hypes for {core_method!r}; known: {sorted(files)}")
+    return copy.deepcopy(yaml_utils.load_yaml(str(Path(hypes_pkg.__file__).parent / files[core_method])))
+
+
 def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
     """OpenCOOD's shipped hypes for ``core_method``, shrunk for one fast CPU step.
 
@@ -247,16 +261,7 @@ def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
     ``train_params.num_workers = 0`` is a hint for our own training loop (OpenCOOD's
     ``train.py`` hard-codes its DataLoader workers).
     """
-    from revqom_plugin.opencood.shims import apply_compat_shims
-
-    apply_compat_shims()
-    import opencood.hypes_yaml as hypes_pkg
-    from opencood.hypes_yaml import yaml_utils
-
-    if core_method not in _HYPES_FILES:
-        raise ValueError(f"no shipped hypes for {core_method!r}; known: {sorted(_HYPES_FILES)}")
-    hypes = yaml_utils.load_yaml(str(Path(hypes_pkg.__file__).parent / _HYPES_FILES[core_method]))
-    hypes = copy.deepcopy(hypes)  # YAML anchors share lists between sections
+    hypes = installed_opencood_hypes(core_method, _HYPES_FILES)
     root = Path(root)
     lidar_range = [-TINY_RANGE, -TINY_RANGE, -3.0, TINY_RANGE, TINY_RANGE, 1.0]
     voxel_size = [0.4, 0.4, 4.0]
@@ -289,6 +294,8 @@ def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
         fusion["voxel_size"] = list(voxel_size)
         fusion["conv_gru"]["H"] = fusion["conv_gru"]["W"] = grid // fusion["downsample_rate"]
 
+    from opencood.hypes_yaml import yaml_utils
+
     hypes = yaml_utils.load_point_pillar_params(hypes)
     stride = post["anchor_args"]["feature_stride"]
     assert post["anchor_args"]["W"] == post["anchor_args"]["H"] == grid
@@ -315,3 +322,52 @@ def tiny_where2comm_hypes(root: Path, multi_scale: bool, revqom: bool) -> dict:
         args["compression"] = "revqom"
         args["revqom"] = {"codebook_size": 16, "num_stages": 2}
     return hypes
+
+
+def tiny_cobevt_hypes(root: Path, revqom: bool = False) -> dict:
+    """tiny_hypes('point_pillar_fcooper') turned into main's CoBEVT layout (32 x 32 fused map)."""
+    hypes = tiny_hypes("point_pillar_fcooper", root)
+    hypes["name"] = "point_pillar_cobevt_tiny"
+    hypes["model"]["core_method"] = "point_pillar_cobevt"
+    args = hypes["model"]["args"]
+    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [256], "input_dim": 384}
+    args["fax_fusion"] = {"input_dim": 256, "mlp_dim": 256, "agent_size": args["max_cav"], "window_size": 4,
+                          "dim_head": 32, "drop_out": 0.1, "depth": 1, "mask": True}
+    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4
+    if revqom:
+        args["compression"] = "revqom"
+        args["revqom"] = {"codebook_size": 16, "num_stages": 2}
+    return hypes
+
+
+def tiny_v2xvit_hypes(root: Path, **revqom) -> dict:
+    """tiny_hypes('point_pillar_fcooper') turned into OpenCOOD main's V2X-ViT layout (small)."""
+    hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", root))
+    hypes["name"] = "point_pillar_transformer_tiny"
+    hypes["fusion"]["args"]["cur_ego_pose_flag"] = False
+    hypes["postprocess"]["anchor_args"]["feature_stride"] = 4  # 128 pillars -> 32 x 32 features
+    args = hypes["model"]["args"]
+    hypes["model"]["core_method"] = "point_pillar_transformer"
+    args["shrink_header"] = {"kernal_size": [3], "stride": [2], "padding": [1], "dim": [32], "input_dim": 384}
+    encoder = v2xvit_encoder_args(dim=32, windows=(4, 8, 16))
+    encoder["sttf"]["voxel_size"] = list(args["voxel_size"])
+    args["transformer"] = {"encoder": encoder}
+    if revqom:
+        args["compression"] = "revqom"
+        args["revqom"] = dict(revqom)
+    return hypes
+
+
+def v2xvit_encoder_args(dim: int = 16, windows: tuple[int, ...] = (2, 4), use_roi_mask: bool = True,
+                 fusion_method: str = "split_attn") -> dict:
+    """A small ``transformer.encoder`` block in OpenCOOD main's layout (no dropout)."""
+    return {
+        "num_blocks": 1, "depth": 1, "use_roi_mask": use_roi_mask, "use_RTE": True, "RTE_ratio": 2,
+        "cav_att_config": {"dim": dim, "use_hetero": True, "use_RTE": True, "RTE_ratio": 2, "heads": 2,
+                           "dim_head": 8, "dropout": 0.0},
+        "pwindow_att_config": {"dim": dim, "heads": [2] * len(windows), "dim_head": [8] * len(windows),
+                               "dropout": 0.0, "window_size": list(windows), "relative_pos_embedding": True,
+                               "fusion_method": fusion_method},
+        "feed_forward": {"mlp_dim": 2 * dim, "dropout": 0.0},
+        "sttf": {"voxel_size": [0.4, 0.4, 4.0], "downsample_rate": 4},
+    }

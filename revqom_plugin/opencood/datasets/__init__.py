@@ -18,11 +18,13 @@ from __future__ import annotations
 import importlib
 import os
 import random
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from torch.utils.data import Dataset
 
+from ...errors import UserError
 from ..shims import apply_compat_shims
 
 #: dataset class name -> our module (relative to this package) that defines it
@@ -31,6 +33,34 @@ PROVIDED_DATASETS: dict[str, str] = {
 }
 
 FORCE_ENV = "REVQOM_FORCE_OWN_DATASETS"
+
+
+class DatasetError(UserError, ValueError):
+    """A data folder is missing, empty, or not in the layout the dataset reads."""
+
+
+def check_opv2v_split(path: str | os.PathLike, key: str) -> None:
+    """Refuse an OPV2V-layout split folder that OpenCOOD could not read, naming what is wrong.
+
+    Expected: ``<split>/<scenario>/<agent id>/<6-digit timestamp>.yaml`` (and ``.pcd``).
+
+    Raises:
+        DatasetError: the folder does not exist, or holds no scenario with an agent folder
+            of ``.yaml`` frames (where OpenCOOD fails with a bare ``IndexError``).
+    """
+    folder = Path(path)
+    expected = "<scenario>/<agent id>/<timestamp>.yaml and .pcd (the OPV2V layout)"
+    if not folder.is_dir():
+        raise DatasetError(f"{key}: {folder} does not exist or is not a folder; expected one holding {expected}")
+    scenarios = [p for p in folder.iterdir() if p.is_dir()]
+    if not scenarios:
+        raise DatasetError(f"{key}: {folder} holds no scenario folder; expected {expected}")
+    for scenario in scenarios:
+        agents = [p for p in scenario.iterdir() if p.is_dir()]
+        if not agents:
+            raise DatasetError(f"{key}: scenario {scenario} holds no agent folder; expected {expected}")
+        if not any(next(agent.glob("*.yaml"), None) for agent in agents):
+            raise DatasetError(f"{key}: no agent folder of scenario {scenario} holds a .yaml frame; expected {expected}")
 
 
 def _installed_class(name: str) -> Any:
@@ -99,9 +129,17 @@ def build_dataset(hypes: dict, visualize: bool = False, train: bool = True, fram
 
     With ``train=False`` the dataset is a :class:`FrameSeededDataset` (seed
     ``frame_seed``): evaluations are repeatable. Training datasets keep their randomness.
+
+    Raises:
+        DatasetError: the split folder of an OpenCOOD dataset is missing or empty.
     """
     name = hypes["fusion"]["core_method"]
-    if resolve_dataset(name) == "revqom_plugin":
+    origin = resolve_dataset(name)
+    key = "root_dir" if train else "validate_dir"
+    split = hypes.get(key)
+    if origin == "installed" and split is not None and not Path(str(split)).is_file():  # a file: a fork's split list
+        check_opv2v_split(split, key)
+    if origin == "revqom_plugin":
         module = importlib.import_module(f"{__name__}.{PROVIDED_DATASETS[name]}")
         dataset = getattr(module, name)(params=hypes, visualize=visualize, train=train)
     else:

@@ -16,6 +16,8 @@ its own here that states its trigger and why (each has its tests in
                                   that use them (opencoodx)
 ``safe_yaml``                     :mod:`.safe_yaml`: the datasets' per-frame ``load_yaml`` on a
                                   safe, fast loader (opencoodx and main)
+``rsu_ego_order``                 :mod:`.rsu_ego_order`: a roadside unit with a negative folder id
+                                  is never the ego, as in main (opencoodx)
 ================================  ============================================================
 
 Differences between the two OpenCOOD APIs that are not workarounds for an old stack
@@ -42,7 +44,7 @@ import importlib.util
 import threading
 from collections.abc import Callable
 
-from . import box_overlaps, matplotlib_get_cmap, numpy_aliases, safe_yaml
+from . import box_overlaps, matplotlib_get_cmap, numpy_aliases, rsu_ego_order, safe_yaml
 
 __all__ = ["SHIMS", "apply_compat_shims"]
 
@@ -52,6 +54,7 @@ SHIMS: dict[str, Callable[[], bool]] = {
     "matplotlib_cm_get_cmap": matplotlib_get_cmap.apply,
     "numpy_aliases": numpy_aliases.apply,
     "safe_yaml": safe_yaml.apply,
+    "rsu_ego_order": rsu_ego_order.apply,
 }
 
 _LOCK = threading.RLock()

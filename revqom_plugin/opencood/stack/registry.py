@@ -4,17 +4,21 @@
 ``opencood.models.<core_method>`` (``opencood.loss.<core_method>``) and take the class whose
 lower-cased name is ``core_method`` without underscores; when there is none they print a
 line and call ``exit(0)``, so a test run or a script can look green while nothing ran.
-Here that becomes a ``ValueError`` naming the key.
+Here that becomes a ``ValueError`` naming the key. The functions are unwrapped first
+(``inspect.unwrap``), so OpenCOOD's own registries are used even while
+:mod:`revqom_plugin.opencood.launcher` has put the plug-in's in their place.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
 
+from ..hypes import HypesError
 from ..shims import apply_compat_shims
 
 
@@ -22,7 +26,7 @@ def create_opencood_model(hypes: Mapping[str, Any]) -> torch.nn.Module:
     """Build ``hypes['model']`` with OpenCOOD's ``train_utils.create_model``.
 
     Raises:
-        ValueError: naming ``model.core_method`` when OpenCOOD has no such model (where
+        HypesError: (a ``ValueError``) naming ``model.core_method`` when OpenCOOD has no such model (where
             OpenCOOD itself would print a message and call ``exit(0)``, or fail with a
             bare ``ModuleNotFoundError``), or when the model's constructor calls
             ``sys.exit``.
@@ -30,19 +34,19 @@ def create_opencood_model(hypes: Mapping[str, Any]) -> torch.nn.Module:
     apply_compat_shims()
     from opencood.tools import train_utils
 
-    return _call_registry(train_utils.create_model, hypes, "model", "opencood.models")
+    return _call_registry(inspect.unwrap(train_utils.create_model), hypes, "model", "opencood.models")
 
 
 def create_opencood_loss(hypes: Mapping[str, Any]) -> torch.nn.Module:
     """Build ``hypes['loss']`` with OpenCOOD's ``train_utils.create_loss``.
 
     Raises:
-        ValueError: naming ``loss.core_method``, as :func:`create_opencood_model`.
+        HypesError: naming ``loss.core_method``, as :func:`create_opencood_model`.
     """
     apply_compat_shims()
     from opencood.tools import train_utils
 
-    return _call_registry(train_utils.create_loss, hypes, "loss", "opencood.loss")
+    return _call_registry(inspect.unwrap(train_utils.create_loss), hypes, "loss", "opencood.loss")
 
 
 def _registry_has(package: str, core_method: str) -> bool:
@@ -68,13 +72,13 @@ def _call_registry(
         return factory(hypes)
     except SystemExit as exc:
         if not _registry_has(package, core_method):
-            raise ValueError(unknown) from None
-        raise ValueError(
+            raise HypesError(unknown) from None
+        raise HypesError(
             f"building {section}.core_method {core_method!r} called sys.exit({exc.code!r}); "
             f"check hypes[{section!r}]['args']"
         ) from None
     except ModuleNotFoundError as exc:
         if exc.name == f"{package}.{core_method}":
-            raise ValueError(unknown) from exc
+            raise HypesError(unknown) from exc
         raise
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from ..hypes import HypesError
 from ..shims import apply_compat_shims
 from .signatures import accepts_positional
 
@@ -52,7 +53,7 @@ def setup_lr_scheduler(
             lr_min=float(config["lr_min"]),
         )
     if method not in ("step", "multistep") and not method.lower().startswith("exp"):
-        raise ValueError(
+        raise HypesError(
             f"lr_scheduler.core_method {method!r} is not implemented by the installed "
             "OpenCOOD (opencoodx knows step, multistep and exponential, and this plug-in "
             "adds cosineannealwarm; anything else would silently become ExponentialLR)"
