@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.revqom-installed
 
-.PHONY: setup test test-opencood-main demo sweep bench clean-venv
+.PHONY: setup test test-opencood-main demo sweep zoo bench clean-venv
 
 setup: $(STAMP)
 
@@ -47,12 +47,20 @@ test-opencood-main:
 demo: $(STAMP)
 	$(VENV)/bin/revqom-demo --out results/demo
 
+# The model zoo from nothing (resumable): the zoo data (about 13 minutes on 2 cores),
+# every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT about 2.5 hours on
+# 2 cores, each fine-tuned model 10-20 minutes; docs/results.md has the measured times),
+# evaluated on the test split and copied into zoo/.
+zoo: $(STAMP)
+	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
+	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo
+
 # The K sweep, ablations and channel experiments on top of the demo's models (resumable).
 sweep: demo
 	$(VENV)/bin/revqom-sweep --out results/sweep --demo results/demo
 
 bench: $(STAMP)
-	$(PY) tools/benchmark_codec.py --json results/benchmark_codec.json
+	$(VENV)/bin/revqom-bench-codec --json results/benchmark_codec.json
 
 clean-venv:
 	rm -rf $(VENV)

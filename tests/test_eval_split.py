@@ -112,7 +112,7 @@ def sim_root(tmp_path_factory: pytest.TempPathFactory):
 
     apply_compat_shims()
     root = tmp_path_factory.mktemp("sim_ci")
-    assert sim_main(["--preset", "ci", "--out", str(root), "--no-progress"]) == 0
+    assert sim_main(["--preset", "ci", "--out", str(root), "--no_progress"]) == 0
     return root
 
 

@@ -38,7 +38,7 @@ def rsu_minus_one(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]
     F-Cooper trained one step on it: (data root, model dir)."""
     base = tmp_path_factory.mktemp("rsu_minus_one")
     data = base / "data"
-    assert make_data(["--preset", "ci", "--out", str(data), "--rsu-negative-id", "--no-progress",
+    assert make_data(["--preset", "ci", "--out", str(data), "--rsu_negative_id", "--no_progress",
                       "--workers", "1"]) == 0
     hypes = copy.deepcopy(tiny_hypes("point_pillar_fcooper", data))
     hypes["validate_dir"] = str(data / "test")

@@ -62,7 +62,7 @@ FAST = ["--epochs", "1", "--max_batches", "1", "--num_workers", "0", "--device",
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("synthetic_opv2v")
-    assert make_data(["--preset", "ci", "--out", str(out), "--no-progress", "--workers", "1"]) == 0
+    assert make_data(["--preset", "ci", "--out", str(out), "--no_progress", "--workers", "1"]) == 0
     return out
 
 

@@ -94,7 +94,7 @@ def test_layout_and_protocol(ci_root: Path) -> None:
 def test_cli_reports_cached(ci_root: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from revqom_plugin.sim.cli import main
 
-    assert main(["--preset", "ci", "--out", str(ci_root), "--no-progress", "--workers", "1"]) == 0
+    assert main(["--preset", "ci", "--out", str(ci_root), "--no_progress", "--workers", "1"]) == 0
     assert "up to date" in capsys.readouterr().out
 
 

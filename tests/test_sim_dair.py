@@ -38,7 +38,7 @@ def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if resolve_dataset("IntermediateFusionDatasetDAIR") != "revqom_plugin":  # pragma: no cover - a DAIR fork
         pytest.skip("the installed OpenCOOD has its own IntermediateFusionDatasetDAIR")
     out = tmp_path_factory.mktemp("synthetic_dair")
-    assert sim_main(["--preset", "ci", "--layout", "dair", "--out", str(out), "--no-progress",
+    assert sim_main(["--preset", "ci", "--layout", "dair", "--out", str(out), "--no_progress",
                      "--workers", "1"]) == 0
     return out
 
@@ -78,9 +78,9 @@ def test_files_keys_and_protocol(root: Path, capsys: pytest.CaptureFixture[str])
     assert "dair" not in make_preset("ci").to_dict()  # the opv2v config does not carry the dair block
     # caching knows the layout: the same request is up to date, the opv2v one is not
     assert is_up_to_date(cfg, root) and not is_up_to_date(make_preset("ci"), root)
-    assert sim_main(["--preset", "ci", "--layout", "dair", "--out", str(root), "--no-progress"]) == 0
+    assert sim_main(["--preset", "ci", "--layout", "dair", "--out", str(root), "--no_progress"]) == 0
     assert "up to date" in capsys.readouterr().out
-    assert sim_main(["--preset", "ci", "--layout", "dair", "--no-rsu", "--out", str(root)]) == 2
+    assert sim_main(["--preset", "ci", "--layout", "dair", "--no_rsu", "--out", str(root)]) == 2
 
     info = _info(root)
     assert len(info) == sum(s.scenarios * s.frames for s in cfg.splits) == 7

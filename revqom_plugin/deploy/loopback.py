@@ -22,7 +22,7 @@ What the receiver trusts (:class:`LoopbackReceiver`):
 
 What it refuses is counted by reason (:class:`Refusals`) and shown in the report.
 
-The processes use numpy only (``revqom_plugin.bitstream``); ``tools/loopback_demo.py``
+The processes use numpy only (``revqom_plugin.bitstream``); ``revqom-loopback`` (:mod:`.loopback_demo`)
 makes the frames, from random maps or from a small trained codec.
 """
 

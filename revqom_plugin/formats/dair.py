@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import UserError, require
 
 #: agent id of the vehicle (the ego) and of the infrastructure
 VEHICLE_ID = 0
@@ -264,7 +264,7 @@ def read_dair_pcd(path: str | os.PathLike[str], intensity_scale: float = INTENSI
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"DAIR-V2X point cloud not found: {path}")
-    import open3d as o3d
+    o3d = require("open3d")
 
     xyz = intensity = None
     tensor_io = getattr(getattr(o3d, "t", None), "io", None)

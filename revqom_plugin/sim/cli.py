@@ -15,7 +15,7 @@ import sys
 from typing import Sequence
 
 from ..cli import run_tool
-from ..errors import UsageError
+from ..errors import UsageError, require
 from .presets import LAYOUTS, PRESETS, make_preset
 
 #: default ``--out`` per layout
@@ -26,7 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="revqom-make-data", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--preset", choices=PRESETS, default="small",
-                   help="ci: 3/2/2 frames in seconds; small: 200/50/50 frames; full: 2000/500/500")
+                   help="ci: 3/2/2 frames in seconds; small: 200/50/50 frames; full: 2000/500/500; zoo: "
+                        "2000/150/300 frames of 3 agents each (the model zoo's benchmark)")
     p.add_argument("--layout", choices=LAYOUTS, default="opv2v",
                    help="opv2v: <split>/<scenario>/<agent>/<timestamp>.{pcd,yaml} for OpenCOOD; dair: the "
                         "DAIR-V2X-C cooperative layout (ego vehicle + RSU only) for IntermediateFusionDatasetDAIR")
@@ -37,12 +38,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                    help="processes (one scenario each at a time)")
     p.add_argument("--channels", type=int, help="LiDAR beams (default of the preset: 32)")
-    p.add_argument("--azimuth-steps", type=int, help="rays per beam per turn (horizontal resolution)")
-    p.add_argument("--rsu-negative-id", action="store_true",
+    # underscores as OpenCOOD's tools; the hyphenated spellings of earlier releases still work
+    p.add_argument("--azimuth_steps", "--azimuth-steps", type=int, help="rays per beam per turn (horizontal resolution)")
+    p.add_argument("--rsu_negative_id", "--rsu-negative-id", action="store_true",
                    help="name the RSU folder -1 (V2XSet); opencoodx 0.1.19 then takes the RSU as ego "
                         "(opv2v layout only)")
-    p.add_argument("--no-rsu", action="store_true", help="no roadside unit (opv2v layout only)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no_rsu", "--no-rsu", action="store_true", help="no roadside unit (opv2v layout only)")
+    p.add_argument("--no_progress", "--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -55,7 +57,7 @@ def make_data_main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     if args.layout == "dair" and (args.no_rsu or args.rsu_negative_id):
         print("revqom-make-data: --layout dair writes the RSU as the infrastructure side: "
-              "--no-rsu / --rsu-negative-id do not apply", file=sys.stderr)
+              "--no_rsu / --rsu_negative_id do not apply", file=sys.stderr)
         return 2
     if args.out is None:
         args.out = DEFAULT_OUT[args.layout]
@@ -68,6 +70,7 @@ def make_data_main(argv: list[str]) -> int:
     cfg.rsu_negative_id = bool(args.rsu_negative_id)
     cfg.traffic.rsu = not args.no_rsu
 
+    require("open3d")  # before any folder is touched
     from .dataset import generate_dataset
 
     try:

@@ -225,7 +225,7 @@ def generate_dair_scenario(cfg: SimConfig, split: SplitConfig, index: int, root:
     sc, _ = build_scenario(cfg, split, index)
     rsu = [a for a in sc.agents if a.kind == "rsu"]
     if not rsu:
-        raise ValueError("the dair layout needs the roadside unit (traffic.rsu: true, no --no-rsu)")
+        raise ValueError("the dair layout needs the roadside unit (traffic.rsu: true, no --no_rsu)")
     sc.agents = [sc.agents[0], rsu[0]]  # DAIR-V2X-C: one vehicle, one infrastructure
     offset = draw_offset(cfg, split, index)
     summary = write_thinned(

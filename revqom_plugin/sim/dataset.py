@@ -127,7 +127,7 @@ def generate_dataset(cfg: SimConfig, out: Path | str, force: bool = False, worke
         raise ValueError(f"unknown layout {cfg.layout!r}; known: {LAYOUTS}")
     if cfg.layout == "dair" and not cfg.traffic.rsu:
         raise ValueError("the dair layout needs the roadside unit (the infrastructure side): traffic.rsu "
-                         "must be true (no --no-rsu)")
+                         "must be true (no --no_rsu)")
     if not force and is_up_to_date(cfg, out):
         proto = load_protocol(out)
         proto["cached"] = True

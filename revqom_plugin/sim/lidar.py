@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import require
+
 from .geometry import Mesh, pose_to_matrix
 from .presets import LidarConfig
 from .town import Town
@@ -42,9 +44,7 @@ def beam_directions(channels: int, fov_down: float, fov_up: float, azimuth_steps
 
 
 def _o3d():
-    import open3d as o3d
-
-    return o3d
+    return require("open3d")
 
 
 class _Scene:

@@ -42,6 +42,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..errors import require
+
 from .geometry import pose_to_matrix
 from .lidar import World, scan
 from .presets import SimConfig, SplitConfig
@@ -212,7 +214,7 @@ def to_yaml(obj: dict[str, Any], depth: int = 0) -> str:
 
 
 def _write_pcd(path: Path, points: np.ndarray) -> None:
-    import open3d as o3d
+    o3d = require("open3d")
 
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(points[:, :3].astype(np.float64))

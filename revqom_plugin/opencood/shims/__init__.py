@@ -44,9 +44,10 @@ import importlib.util
 import threading
 from collections.abc import Callable
 
+from ...errors import require
 from . import box_overlaps, matplotlib_get_cmap, numpy_aliases, rsu_ego_order, safe_yaml
 
-__all__ = ["SHIMS", "apply_compat_shims"]
+__all__ = ["SHIMS", "apply_compat_shims", "require_opencood"]
 
 #: name -> the shim's ``apply()`` (True when the shim is active), in the order they are applied
 SHIMS: dict[str, Callable[[], bool]] = {
@@ -73,3 +74,13 @@ def apply_compat_shims() -> list[str]:
         if importlib.util.find_spec("opencood") is None:
             return []
         return [name for name, apply in SHIMS.items() if apply()]
+
+
+def require_opencood() -> list[str]:
+    """:func:`apply_compat_shims` for the tools that cannot run without OpenCOOD.
+
+    Raises:
+        MissingDependencyError: ``opencood`` is not installed, with the install step.
+    """
+    require("opencood")
+    return apply_compat_shims()
