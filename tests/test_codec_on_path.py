@@ -12,12 +12,14 @@ import copy
 from pathlib import Path
 
 import pytest
+import torch
 
 pytest.importorskip("opencood")
 
 from revqom_plugin.opencood.builder import VERIFIED_MODELS, build_model  # noqa: E402
 from revqom_plugin.opencood.config import ReVQomConfigError  # noqa: E402
 
+from support.batches import first_batch  # noqa: E402
 from support.codec_path import assert_codec_on_path  # noqa: E402
 from support.opv2v import tiny_cobevt_hypes, tiny_hypes, tiny_v2xvit_hypes, tiny_where2comm_hypes  # noqa: E402
 
@@ -60,3 +62,27 @@ def test_an_unverified_model_is_refused_with_the_reason(opv2v_root: Path) -> Non
     hypes["model"]["core_method"] = "point_pillar_fcooper_variant"
     with pytest.raises(ReVQomConfigError, match="not verified.*bypasses"):
         build_model(hypes)
+
+
+def test_opencood_autoencoder_is_counted_at_its_encoder(opv2v_root: Path) -> None:
+    """`compression: 4`: each collaborator sends C/4 float32 channels per pixel, against C raw."""
+    from revqom_plugin.opencood.inference import method_description
+    from revqom_plugin.opencood.meter import CommunicationMeter
+    from revqom_plugin.opencood.slots import measuring_slots
+
+    hypes = tiny_cobevt_hypes(opv2v_root)
+    hypes["model"]["args"]["compression"] = 4
+    model = build_model(hypes, probe_raw=True).eval()
+    assert not any(key.startswith("autoencoder_probe") for key in model.state_dict())  # OpenCOOD's own keys
+    batch = first_batch(hypes, train=False)["ego"]
+    with torch.no_grad():
+        model(batch)
+    meter = CommunicationMeter()
+    meter.add_frame([record for slot in measuring_slots(model) for record in slot.records])
+    summary = meter.summary()
+    senders = int(batch["record_len"].sum()) - 1
+    assert senders > 0
+    assert summary["bytes_per_agent_frame"] == 32 * 32 * (256 // 4) * 4  # 32 x 32 map, 64 float32 channels
+    assert summary["compression_ratio"] == 4.0
+    description = method_description(hypes, None)
+    assert description["codec"] == "autoencoder" and description["compression_N"] == 4

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,26 @@ pytest.importorskip("matplotlib")
 from revqom_plugin.experiments.figures import write_demo_figures  # noqa: E402
 from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.plots import (  # noqa: E402
+    DISTINCT_COLOURS,
+    CodePalette,
     bev_detection_figure,
-    code_colormap,
+    code_maps_figure,
     code_share_percent,
     codebook_assignment_figure,
+    draw_bev_detections,
+    draw_code_maps,
+    draw_codebook_assignment,
+    draw_rate_accuracy,
+    rate_accuracy_plot,
 )
 
 PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def texts(fig) -> set[str]:
+    """Every text a figure shows: titles, axis labels, tick labels, legends, free text."""
+    found = {t.get_text() for t in fig.findobj(lambda artist: hasattr(artist, "get_text"))}
+    return {t for t in found if t}
 
 
 def test_code_share_percent_matches_a_hand_count() -> None:
@@ -32,32 +46,95 @@ def test_code_share_percent_matches_a_hand_count() -> None:
         code_share_percent(codes, 3)
 
 
-def test_colormap_is_discrete_with_light_blue_code_zero() -> None:
+def test_palette_gives_the_most_used_codes_distinct_colours() -> None:
     from matplotlib.colors import to_hex
 
-    for k in (4, 16, 64, 256):
-        cmap = code_colormap(k)
-        assert cmap.N == k and to_hex(cmap(0)) == "#a6cee3"
-        assert len({to_hex(cmap(i)) for i in range(k)}) == k
+    assert len({to_hex(c) for c in DISTINCT_COLOURS}) == len(DISTINCT_COLOURS)
+    rng = np.random.default_rng(0)
+    codes = rng.integers(0, 64, (32, 32))
+    codes[:16] = 7  # code 7 covers half the map: light blue, as the paper's background
+    palette = CodePalette([codes], 64)
+    assert palette.shown[0] == 7 and palette.colour(7) == "#a6cee3"
+    assert len(palette.shown) == len(DISTINCT_COLOURS) and palette.has_others
+    shown_colours = [palette.colour(k) for k in palette.shown]
+    assert len(set(shown_colours)) == len(shown_colours)  # no two shown codes alike
+    others = [k for k in range(64) if k not in palette.shown]
+    assert {palette.colour(k) for k in others} == {"#9e9e9e"}
+    assert palette.tick_labels()[0] == "code 7" and palette.tick_labels()[-1] == "other codes"
+    small = CodePalette([np.array([[1, 2], [2, 2]])], 4)
+    assert small.shown == [2, 1] and not small.has_others and small.colormap().N == 2
 
 
-def test_building_blocks_write_pngs(tmp_path: Path) -> None:
+def test_codebook_assignment_figure_labels_and_png(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    vehicle, rsu = rng.integers(0, 16, (32, 48)), np.zeros((32, 48), dtype=int)
+    fig = draw_codebook_assignment(vehicle, rsu, 16, ("ego (1000)", "RSU 9000"), extent=(-32, 32, -32, 32))
+    shown = texts(fig)
+    assert "Codebook assignment, stage 1 (K=16)" in shown
+    assert any(t.startswith("ego (1000): stage-1 codes") for t in shown)
+    assert "RSU 9000: stage-1 codes (1 of 16 used)" in shown
+    assert {"x (m, ego frame)", "y (m)", "code (colours by usage)"} <= shown
+    assert any(t.startswith("code 0: ") and t.endswith("%") for t in shown)
+    path = codebook_assignment_figure(vehicle, rsu, 16, tmp_path / "codes.png")
+    assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
+    with pytest.raises(ValueError, match=r"\[H, W\]"):
+        codebook_assignment_figure(np.zeros((2, 4, 4), int), np.zeros((4, 4), int), 4, tmp_path / "bad.png")
+
+
+def test_code_maps_figure_has_a_panel_per_agent_and_stage(tmp_path: Path) -> None:
+    codes = np.random.default_rng(1).integers(0, 8, (3, 2, 16, 16))
+    fig = draw_code_maps(codes, ["ego (1000)", "CAV 1001", "RSU 9000"], 8, extent=(-32, 32, -32, 32))
+    shown = texts(fig)
+    for agent in ("ego (1000)", "CAV 1001", "RSU 9000"):
+        for stage in (1, 2):
+            assert f"{agent}, stage {stage}" in shown
+    assert "RVQ code maps (K=8, 2 stages)" in shown and "code (colours by usage)" in shown
+    with pytest.raises(ValueError, match="agents"):
+        draw_code_maps(codes, ["ego"], 8)
+    path = code_maps_figure(codes, ["a", "b", "c"], 8, tmp_path / "maps.png")
+    assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
+
+
+def test_bev_detection_figure_labels_and_png(tmp_path: Path) -> None:
     apply_compat_shims()
     from opencood.utils.box_utils import boxes_to_corners_3d
 
     rng = np.random.default_rng(0)
-    path = codebook_assignment_figure(rng.integers(0, 16, (32, 48)), torch.zeros(32, 48, dtype=torch.long), 16,
-                                      tmp_path / "codes.png")
+    boxes = torch.tensor([[5.0, 0.0, 0.0, 1.5, 2.0, 4.0, 0.3], [-8.0, 6.0, 0.0, 1.5, 2.0, 4.0, 0.0],
+                          [60.0, 0.0, 0.0, 1.5, 2.0, 4.0, 0.0]])  # the last one outside the view
+    gt = boxes_to_corners_3d(boxes, order="hwl").numpy()
+    agents = [("ego (1000)", rng.uniform(-20, 20, (2000, 4))), ("RSU 9000", rng.uniform(-30, 30, (500, 4)))]
+    fig = draw_bev_detections(agents, gt, gt[:1] + 0.3, "frame 3", lidar_range=(-25.6, -25.6, 25.6, 25.6))
+    shown = texts(fig)
+    assert {"frame 3", "x (m, ego LiDAR frame)", "y (m)", "ego", "ego (1000): 2000 points"} <= shown
+    assert "ground truth (2 in view)" in shown and "prediction (1 in view)" in shown
+    assert any(t.startswith("RSU 9000: ") for t in shown)
+    path = bev_detection_figure(agents, gt, None, tmp_path / "bev.png", lidar_range=(-25.6, -25.6, 25.6, 25.6))
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
-    with pytest.raises(ValueError, match=r"\[H, W\]"):
-        codebook_assignment_figure(np.zeros((2, 4, 4), int), np.zeros((4, 4), int), 4, tmp_path / "bad.png")
-    boxes = torch.tensor([[5.0, 0.0, 0.0, 1.5, 2.0, 4.0, 0.3], [-8.0, 6.0, 0.0, 1.5, 2.0, 4.0, 0.0]])
-    gt = boxes_to_corners_3d(boxes, order="hwl")
-    points = rng.uniform(-20, 20, (2000, 4))
-    path = bev_detection_figure(points, gt.numpy(), gt[:1].numpy() + 0.3, tmp_path / "bev.png", "test",
-                                lidar_range=(-25.6, -25.6, 25.6, 25.6))
+    assert "prediction (0 in view)" in texts(draw_bev_detections(agents, gt, None))
+
+
+def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: Path) -> None:
+    summaries = [
+        {"method": "CoBEVT", "codec": "raw", "bytes_per_agent_frame": 2.0e6, "ap50": 0.6, "ap70": 0.4},
+        {"method": "CoBEVT + ReVQom", "codec": "revqom", "K": 64, "n_q": 3, "bytes_per_agent_frame": 9254,
+         "ap50": 0.58, "ap70": 0.37},
+        {"method": "CoBEVT + ReVQom", "codec": "revqom", "K": 4, "n_q": 3, "bytes_per_agent_frame": 3110,
+         "ap50": 0.5, "ap70": 0.3},
+        {"method": "Where2comm", "codec": "where2comm", "comm_thre": 0.1, "bytes_per_agent_frame": 4.0e4,
+         "ap50": 0.55, "ap70": 0.33},
+        {"method": "No collaboration", "codec": "none", "bytes_per_agent_frame": 0.0, "ap50": 0.4, "ap70": 0.2},
+    ]
+    fig = draw_rate_accuracy(summaries)
+    shown = texts(fig)
+    assert {"ReVQom K=64, n_q=3", "ReVQom K=4, n_q=3", "Where2comm threshold 0.1", "raw features"} <= shown
+    assert {"AP@0.5", "AP@0.7", "AP@0.5 (test split)"} <= shown
+    assert not any(t.startswith("AP@3") or t.startswith("AP@5") for t in shown)
+    level = next(t for t in fig.axes[0].texts if t.get_text().startswith("No collaboration (0 bytes)"))
+    x, y = level.get_position()
+    assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes
+    path = rate_accuracy_plot(summaries, tmp_path / "rate.png")
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
-    assert bev_detection_figure(points, gt.numpy(), None, tmp_path / "bev_none.png").stat().st_size > 5000
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +149,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     apply_compat_shims()
     base = tmp_path_factory.mktemp("figures")
     root = base / "sim"
-    assert sim_main(["--preset", "ci", "--out", str(root), "--no-progress"]) == 0
+    assert sim_main(["--preset", "ci", "--out", str(root), "--no_progress"]) == 0
     hypes = tiny_hypes("point_pillar_fcooper", root)
     hypes["train_params"]["batch_size"] = 1
     hypes = copy.deepcopy(hypes)
@@ -122,3 +199,32 @@ def test_rsu_row_and_stage_one_indices(trained: tuple[Path, Path]) -> None:
         model(batch["ego"])
     indices = codec_slots(model)[0].last.indices
     assert indices.shape[:2] == (4, 3) and int(indices.max()) < 16
+
+
+def test_infer_save_vis_and_npy(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    from revqom_plugin.experiments import compare
+    from revqom_plugin.opencood import inference
+
+    model_dir, root = trained
+    vis = tmp_path / "vis"
+    assert inference.main(["--model_dir", str(model_dir), "--dataset_dir", str(root / "test"), "--num_workers", "0",
+                           "--device", "cpu", "--save_vis", str(vis), "--vis_frames", "1", "--save_npy",
+                           "--tag", "vis"]) == 0
+    assert sorted(p.name for p in vis.iterdir()) == ["bev_0000.png", "codes_0000.png"]
+    for path in vis.iterdir():
+        assert path.read_bytes()[:8] == PNG and path.stat().st_size > 10000
+    summary = json.loads((model_dir / "eval_summary_vis.json").read_text())
+    npy = model_dir / "npy_vis"
+    frames = summary["num_frames"]
+    assert len(list(npy.glob("*_gt.npy"))) == frames == len(list(npy.glob("*_codes.npy")))
+    codes = np.load(npy / "0000_codes.npy")
+    assert codes.ndim == 4 and codes.shape[1] == 3 and 0 <= codes.min() and codes.max() < 16
+    pred, score = np.load(npy / "0000_pred.npy"), np.load(npy / "0000_score.npy")
+    assert pred.shape[1:] == (8, 3) and len(score) == len(pred)
+    assert np.load(npy / "0000_pcd.npy").shape[1] == 4 and np.load(npy / "0000_gt.npy").shape[1:] == (8, 3)
+    assert inference.main(["--model_dir", str(model_dir), "--comm_thre", "0.1", "--max_frames", "1",
+                           "--num_workers", "0"]) == 2  # not a Where2comm model
+    out = tmp_path / "compare"
+    assert compare.main([str(model_dir), "--tag", "vis", "--out", str(out)]) == 0
+    assert "[vis]" in (out / "compare.md").read_text()
+    assert compare.main([str(model_dir), "--tag", "nosuch", "--out", str(out)]) == 2

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -127,7 +128,7 @@ AP_KEYS = ("ap30", "ap50", "ap70", "ap30_per_frame", "ap50_per_frame", "ap70_per
 PLAIN_KEYS = {"method", "codec", "K", "n_q", "nominal_bits_per_pixel", *AP_KEYS, "bits_per_pixel",
               "bytes_per_agent_frame", "raw_bytes_per_agent_frame", "compression_ratio", "transmitting_agent_frames",
               "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset", "gt_range",
-              "frame_seed"}
+              "frame_seed", "ap30_ci95", "ap50_ci95", "ap70_ci95"}
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +167,15 @@ def test_evaluate_prefix_entropy_and_plain(model_dir: Path) -> None:
     assert pixels == 64 * 64 and plain["transmitting_agent_frames"] == 4
     assert plain["bytes_per_agent_frame"] == message_size(N_Q, 64, 64, K)
     assert 0 < plain["index_entropy_bits_per_pixel"] <= plain["nominal_bits_per_pixel"]
-    assert set(plain) == PLAIN_KEYS | {"index_entropy_bits_per_pixel"}  # no link keys on the plain link
+    assert set(plain) == PLAIN_KEYS | {"index_entropy_bits_per_pixel", "top_code_share_per_stage",
+                                       "codes_used_per_stage"}  # no link keys on the plain link
+    assert len(plain["top_code_share_per_stage"]) == N_Q and all(0 < s <= 1 for s in plain["top_code_share_per_stage"])
+    assert all(1 <= used <= K for used in plain["codes_used_per_stage"])
     written = json.loads((model_dir / "eval_summary.json").read_text())
     assert set(written) == set(plain) and all(written[k] == plain[k] or math.isnan(plain[k]) for k in AP_KEYS)
     again = run(model_dir, tag="again")  # each frame's point shuffle is seeded: a rerun repeats exactly
     assert all(again[k] == plain[k] or (math.isnan(again[k]) and math.isnan(plain[k])) for k in AP_KEYS)
+    np.testing.assert_equal(again["ap50_ci95"], plain["ap50_ci95"])  # the bootstrap is seeded too
     assert again["index_entropy_bits_per_pixel"] == plain["index_entropy_bits_per_pixel"]
 
     fixed = run(model_dir, Link(num_stages=1), tag="s1_fixed")

@@ -18,17 +18,18 @@ from typing import Any
 
 import torch
 
-from ..opencood.batch import to_device
+from ..opencood.batch import resolve_device, to_device
 from ..opencood.builder import build_model
 from ..opencood.checkpoint import load_strict, resolve_checkpoint
 from ..opencood.config import revqom_settings
 from ..opencood.datasets import build_dataset
-from ..opencood.frames import frame_points_in_ego_frame, frame_with_rsu
+from ..opencood.frames import frame_points_by_agent, frame_with_rsu
 from ..opencood.hypes import load_hypes
 from ..opencood.inference import inference_function
-from ..opencood.shims import apply_compat_shims
+from ..opencood.shims import require_opencood
 from ..opencood.slots import codec_slots
 from ..opencood.stack import evaluation_gt_range
+from ..opencood.visualize import agent_label
 from ..plots import bev_detection_figure, codebook_assignment_figure
 
 
@@ -45,17 +46,17 @@ def _trained_dirs(model_dirs: dict[str, Path]) -> dict[str, Path]:
 
 
 def _code_map_figure(slots: list[Any], agents: list[dict[str, Any]], codebook_size: int, idx: int,
-                     out_dir: Path) -> list[Path]:
+                     out_dir: Path, extent: tuple[float, float, float, float]) -> list[Path]:
     """The stage-1 code maps of the ego and of its RSU (else another collaborator) from the last forward."""
     indices = slots[0].last.indices.cpu().numpy()  # [N, n_q, H, W]
     other = next((a for a in agents[1:] if a["rsu"]), agents[1] if len(agents) > 1 else None)
     if other is None:
         print(f"figures: frame {idx} has no collaborator; codebook_assignment.png not written")
         return []
-    right = "RSU" if other["rsu"] else f"CAV {other['folder']}"
     return [codebook_assignment_figure(indices[0, 0], indices[other["row"], 0], codebook_size,
                                        out_dir / "codebook_assignment.png",
-                                       labels=(f"Vehicle {agents[0]['folder']} (ego)", right))]
+                                       labels=(agent_label(agents[0], True), agent_label(other, False)),
+                                       extent=extent)]
 
 
 def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: Path,
@@ -70,14 +71,14 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
         dataset_dir: the split (e.g. ``.../test``) the frame is taken from.
     Returns the written paths.
     """
-    apply_compat_shims()
+    require_opencood()
     out_dir, dataset_dir = Path(out_dir), Path(dataset_dir)
     available = _trained_dirs(model_dirs)
     if not available:
         print("figures: no trained model dir found; no figures written")
         return []
     name = "revqom" if "revqom" in available else next(iter(available))
-    device = torch.device("cuda" if torch.cuda.is_available() and device_name != "cpu" else "cpu")
+    device = resolve_device(device_name)
     hypes = load_hypes(available[name] / "config.yaml")
     hypes["validate_dir"] = str(dataset_dir)
     settings = revqom_settings(hypes)
@@ -93,19 +94,19 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
     with torch.no_grad(), evaluation_gt_range(hypes):
         pred_box, _score, gt_box = inference_function(hypes)(batch, model, dataset)
 
+    rng = hypes["preprocess"]["cav_lidar_range"]
     written: list[Path] = []
     slots = codec_slots(model)
     if name == "revqom" and settings is not None and slots and slots[0].last is not None:
-        written += _code_map_figure(slots, agents, settings.codebook_size, idx, out_dir)
+        written += _code_map_figure(slots, agents, settings.codebook_size, idx, out_dir,
+                                    extent=(rng[0], rng[3], rng[1], rng[4]))
     else:
         print(f"figures: {name!r} has no ReVQom codec; codebook_assignment.png not written")
 
-    points = frame_points_in_ego_frame(dataset, idx, [a["folder"] for a in agents])
-    rng = hypes["preprocess"]["cav_lidar_range"]
-    points = points[(points[:, 0] >= rng[0]) & (points[:, 0] <= rng[3]) & (points[:, 1] >= rng[1])
-                    & (points[:, 1] <= rng[4])]
-    title = f"{name}: frame {idx} of {dataset_dir.name}, agents {', '.join(a['folder'] for a in agents)}"
-    written.append(bev_detection_figure(points, gt_box.cpu().numpy(),
+    points = frame_points_by_agent(dataset, idx)
+    named = [(agent_label(a, i == 0), points[a["folder"]]) for i, a in enumerate(agents)]
+    title = f"{name}: frame {idx} of {dataset_dir.name}"
+    written.append(bev_detection_figure(named, gt_box.cpu().numpy(),
                                         None if pred_box is None else pred_box.cpu().numpy(),
                                         out_dir / "bev_detection.png", title,
                                         lidar_range=(rng[0], rng[1], rng[3], rng[4])))

@@ -40,7 +40,8 @@ from .config import (
 )
 from .models import resolve_model
 from .models.pillar_base import feature_channels
-from .slots import AddCodecOutputs, CodecSlot, CompressBeforeFusion, RawProbeSlot, ShareEgoRows, codec_slots, measuring_slots
+from .slots import (AddCodecOutputs, CodecSlot, CompressBeforeFusion, MeasureOutput, RawProbeSlot, ShareEgoRows,
+                    codec_slots, measuring_slots)
 from .stack import create_opencood_model
 
 # An attacher places slots in a stock model: make_slot(channels, where[, sparse_input]) -> nn.Module.
@@ -104,7 +105,9 @@ def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, 
     if settings is None:
         model = create_opencood_model(copy.deepcopy(hypes))
         if probe_raw and (core_method in _ATTACHERS or hasattr(model, "compression")):
-            if not getattr(model, "compression", False):
+            if getattr(model, "compression", False) and hasattr(model, "naive_compressor"):
+                _probe_opencood_autoencoder(model, feature_channels(args))
+            elif not getattr(model, "compression", False):
                 attacher(model, args, lambda channels, where, sparse_input=False: RawProbeSlot(sparse_input))
         _share_ego_rows(model)
         return model
@@ -127,6 +130,15 @@ def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, 
     _share_ego_rows(model)
     model.register_forward_hook(AddCodecOutputs(codec_slots(model)))
     return model
+
+
+def _probe_opencood_autoencoder(model: nn.Module, channels: int) -> None:
+    """Count what OpenCOOD's own ``NaiveCompressor`` (``compression: N``) would send: its
+    encoder's output, C/N float32 channels per pixel, against ``channels`` (C) raw. The
+    probe has no state, so the model's state dict is OpenCOOD's."""
+    probe = RawProbeSlot(raw_channels=channels)
+    model.autoencoder_probe = probe
+    model.naive_compressor.encoder.register_forward_hook(MeasureOutput(probe))
 
 
 def _share_ego_rows(model: nn.Module) -> None:

@@ -17,6 +17,11 @@ from .run_dir import atomic_write
 
 CHECKPOINT_PATTERN = re.compile(r"net_epoch(\d+)\.pth$")
 TRAIN_STATE_NAME = "train_state_epoch{epoch}.pth"
+#: the best-validation model, named as HEAL names it
+BESTVAL_NAME = "net_epoch_bestval_at{epoch}.pth"
+BESTVAL_PATTERN = re.compile(r"net_epoch_bestval_at(\d+)\.pth$")
+#: OpenCOOD main's train.py may keep only this file
+OPENCOOD_LATEST_NAME = "latest.pth"
 CODEC_KEY_MARKERS = ("naive_compressor.codec.", "revqom_slots.")
 
 
@@ -67,16 +72,44 @@ def latest_checkpoint(model_dir: str) -> tuple[str, int] | None:
     return path, epoch
 
 
-def resolve_checkpoint(path: str) -> str:
-    """A checkpoint file, or the latest ``net_epochN.pth`` of a model dir."""
-    if os.path.isdir(path):
-        latest = latest_checkpoint(path)
-        if latest is None:
-            raise CheckpointError(f"no net_epoch*.pth checkpoint in {path}")
-        return latest[0]
-    if not os.path.isfile(path):
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    return path
+def resolve_checkpoint(path: str, epoch: int | str | None = None) -> str:
+    """A checkpoint file as given, or the one of a model dir that ``epoch`` names.
+
+    Args:
+        path: a ``.pth`` file, or a model dir.
+        epoch: in a model dir, ``N`` -> ``net_epochN.pth``; ``"best"`` -> the best-validation
+            model ``net_epoch_bestval_atN.pth`` (ours and HEAL's); None -> OpenCOOD's
+            ``latest.pth`` when present (as OpenCOOD's ``load_saved_model``), else the
+            highest ``net_epochN.pth``.
+
+    Raises:
+        CheckpointError: the file does not exist, or the dir has none of the kind asked for.
+    """
+    if not os.path.isdir(path):
+        if not os.path.isfile(path):
+            raise CheckpointError(f"checkpoint {path} does not exist")
+        return path
+    folder = Path(path)
+    if epoch == "best":
+        found = sorted((int(m.group(1)), p) for p in folder.glob("net_epoch_bestval_at*.pth")
+                       if (m := BESTVAL_PATTERN.search(p.name)))
+        if not found:
+            raise CheckpointError(f"no best-validation checkpoint (net_epoch_bestval_at*.pth) in {path}; "
+                                  "it is written when training runs validation")
+        return str(found[-1][1])
+    if epoch is not None:
+        chosen = folder / f"net_epoch{int(epoch)}.pth"
+        if not chosen.is_file():
+            saved = sorted(int(m.group(1)) for p in folder.glob("net_epoch*.pth") if (m := CHECKPOINT_PATTERN.search(p.name)))
+            raise CheckpointError(f"no {chosen.name} in {path}; saved epochs: {saved or 'none'}")
+        return str(chosen)
+    if (folder / OPENCOOD_LATEST_NAME).is_file():
+        return str(folder / OPENCOOD_LATEST_NAME)
+    latest = latest_checkpoint(path)
+    if latest is None:
+        raise CheckpointError(f"no checkpoint in {path} (net_epochN.pth, {OPENCOOD_LATEST_NAME} or "
+                              "net_epoch_bestval_atN.pth)")
+    return latest[0]
 
 
 def read_state_dict(path: str) -> dict[str, torch.Tensor]:
@@ -154,18 +187,29 @@ def load_strict(model: nn.Module, path: str) -> str:
 
 
 def save_checkpoint(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any, folder: Path,
-                    epoch: int) -> Path:
-    """Write ``train_state_epochN.pth`` (optimizer, scheduler), then ``net_epochN.pth``
-    (the model's state dict, as OpenCOOD writes it), each atomically.
+                    epoch: int, best_validation: float = float("inf")) -> Path:
+    """Write ``train_state_epochN.pth`` (optimizer, scheduler, the best validation loss so
+    far), then ``net_epochN.pth`` (the model's state dict, as OpenCOOD writes it), each atomically.
 
     The model file is written last: it is what marks epoch N as saved, so a crash at any
     point leaves epoch N-1 resumable (its two files untouched) or epoch N complete.
     Returns the model file.
     """
     target = getattr(model, "module", model)
-    state = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch}
+    state = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
+             "best_validation": float(best_validation)}
     atomic_write(folder / TRAIN_STATE_NAME.format(epoch=epoch), lambda path: torch.save(state, path))
     return atomic_write(folder / f"net_epoch{epoch}.pth", lambda path: torch.save(target.state_dict(), path))
+
+
+def save_best_checkpoint(model: nn.Module, folder: Path, epoch: int) -> Path:
+    """Write ``net_epoch_bestval_at<epoch>.pth`` (atomically), then remove older best-validation files."""
+    target = getattr(model, "module", model)
+    path = atomic_write(Path(folder) / BESTVAL_NAME.format(epoch=epoch), lambda p: torch.save(target.state_dict(), p))
+    for older in Path(folder).glob("net_epoch_bestval_at*.pth"):
+        if older != path:
+            older.unlink()
+    return path
 
 
 def read_train_state(folder: Path, epoch: int, reset: bool = False) -> dict[str, Any] | None:

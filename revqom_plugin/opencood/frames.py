@@ -147,22 +147,20 @@ def frame_agents(dataset: Any, idx: int) -> list[dict[str, Any]]:
     return agents
 
 
-def frame_points_in_ego_frame(dataset: Any, idx: int, agent_folders: list[str] | None = None) -> np.ndarray:
-    """LiDAR points [P, 4] (x, y, z in metres, intensity) of the frame's agents (default:
-    all), projected to the ego's LiDAR frame."""
+def frame_points_by_agent(dataset: Any, idx: int) -> dict[str, np.ndarray]:
+    """Agent folder -> its LiDAR points [P, 4] (x, y, z in metres, intensity) projected to
+    the ego's LiDAR frame, for every agent of frame ``idx`` the dataset loads."""
     from opencood.utils.transformation_utils import x1_to_x2
 
     base = dataset.retrieve_base_data(idx)
     ego_pose = next(c for c in base.values() if c["ego"])["params"]["lidar_pose"]
-    stacks = []
+    points_by_agent = {}
     for cav, content in base.items():
-        if agent_folders is not None and cav not in agent_folders:
-            continue
         points = np.asarray(content["lidar_np"], dtype=np.float64)
         matrix = x1_to_x2(content["params"]["lidar_pose"], ego_pose)
         xyz = np.c_[points[:, :3], np.ones(len(points))] @ matrix.T
-        stacks.append(np.c_[xyz[:, :3], points[:, 3:]])
-    return np.vstack(stacks) if stacks else np.zeros((0, 4))
+        points_by_agent[str(cav)] = np.c_[xyz[:, :3], points[:, 3:]]
+    return points_by_agent
 
 
 def frame_with_rsu(dataset: Any) -> tuple[int, list[dict[str, Any]]]:

@@ -1,14 +1,19 @@
 """`revqom-infer`: AP@0.3/0.5/0.7 and measured communication of a trained model dir.
 
-    revqom-infer --model_dir DIR [--epoch N] [--max_frames N] [--dataset_dir DIR]
+    revqom-infer --model_dir DIR [--epoch N|best] [--max_frames N] [--dataset_dir DIR]
     revqom-infer --model_dir DIR --coding entropy --table_frames 20 [--num_stages S]
                  [--tile_loss P --tile_size T --loss_seed N] --tag NAME
     revqom-infer --model_dir DIR --frame_seed 1 --tag seed1
+    revqom-infer --model_dir DIR --save_vis DIR/vis [--vis_frames 10] --save_npy
+    revqom-infer --model_dir WHERE2COMM_DIR --comm_thre 0.1 --tag thre0.1
 
 Writes ``DIR/eval.yaml`` and ``DIR/eval_summary.json`` (with ``--tag``:
 ``eval_<tag>.yaml``, ``eval_summary_<tag>.json``) and prints a one-line table.
 Evaluation is repeatable: each frame's point shuffle (OpenCOOD's, which decides the
 points a full pillar keeps) is seeded by ``--frame_seed`` and the frame index.
+``--save_vis`` and ``--save_npy`` write per-frame pictures and OpenCOOD's arrays
+(:mod:`.visualize`); ``--comm_thre`` sets Where2comm's communication threshold
+(``where2comm_fusion.communication.threshold``, the knob of its rate) for this evaluation.
 The link options send the collaborators' messages through a
 :class:`~revqom_plugin.codec.Link` (stage prefix, entropy coding, tile packet loss).
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
@@ -38,32 +43,48 @@ from tqdm import tqdm
 from ..cli import run_tool
 from ..codec import PLAIN_LINK, Link
 from ..errors import UsageError, UserError
-from .batch import to_device
+from .batch import resolve_device, to_device
 from .builder import build_model
 from .checkpoint import load_strict, resolve_checkpoint
 from .config import ReVQomSettings, revqom_settings
 from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
-from .metrics import DetectionStats, SplitDetectionStats
+from .metrics import BOOTSTRAP_RESAMPLES, DetectionStats, FrameMatches, SplitDetectionStats
 from .meter import CommunicationMeter
-from .shims import apply_compat_shims
+from .shims import require_opencood
 from .slots import codec_slots, measuring_slots
 from .stack import evaluation_gt_range
 from .stack.evaluation import opencood_eval_results
 from .tables import fit_tables_on_split
+from .visualize import FrameOutputs
 from .frames import frame_visibility_labels
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model_dir", required=True, help="a dir written by revqom-train (config.yaml + net_epochN.pth)")
-    parser.add_argument("--epoch", type=int, help="checkpoint epoch (default: the latest)")
+    parser.add_argument("--epoch", type=_epoch_choice,
+                        help="N: net_epochN.pth; best: the best-validation net_epoch_bestval_atN.pth (default: "
+                             "OpenCOOD's latest.pth when present, else the highest net_epochN.pth)")
     parser.add_argument("--dataset_dir", help="evaluate on this split instead of the config's validate_dir")
     parser.add_argument("--max_frames", type=int, help="evaluate only the first N frames")
     parser.add_argument("--num_workers", type=int, default=2)
-    parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
+    parser.add_argument("--bootstrap", type=int, default=BOOTSTRAP_RESAMPLES,
+                        help="resamples of the 95 %% intervals of every AP over test frames (ap50_ci95 ...; "
+                             f"default {BOOTSTRAP_RESAMPLES}, 0: none)")
     parser.add_argument("--frame_seed", type=int, default=0,
                         help="seed of each frame's point shuffle, with the frame index (default 0)")
+    parser.add_argument("--save_vis", metavar="DIR",
+                        help="write BEV detection pictures (and code maps of ReVQom models) of the first "
+                             "--vis_frames frames into DIR")
+    parser.add_argument("--vis_frames", type=int, default=10, help="frames pictured by --save_vis (default 10)")
+    parser.add_argument("--save_npy", action="store_true",
+                        help="write every frame's points, predictions, ground truth, scores (and codes) as .npy "
+                             "into MODEL_DIR/npy (npy_<tag> with --tag), as OpenCOOD's --save_npy")
+    parser.add_argument("--comm_thre", type=float,
+                        help="Where2comm: communication threshold on the confidence maps, in [0, 1) (default: "
+                             "the config's communication.threshold)")
     wire = parser.add_argument_group("link (collaborators' messages; ReVQom models)")
     wire.add_argument("--coding", default="fixed", choices=["fixed", "entropy", "context", "auto"],
                       help="version-2 message coding (all but fixed need --table_frames)")
@@ -75,11 +96,28 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                       help="fit the entropy tables on this many training-split frames first")
     wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
     args = parser.parse_args(argv)
-    for flag in ("max_frames", "epoch"):
-        value = getattr(args, flag)
-        if value is not None and value < 1:
-            parser.error(f"--{flag} must be >= 1, got {value}")
+    if args.max_frames is not None and args.max_frames < 1:
+        parser.error(f"--max_frames must be >= 1, got {args.max_frames}")
+    if args.bootstrap < 0:
+        parser.error(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.vis_frames < 1:
+        parser.error(f"--vis_frames must be >= 1, got {args.vis_frames}")
+    if args.comm_thre is not None and not 0.0 <= args.comm_thre < 1.0:
+        parser.error(f"--comm_thre must be in [0, 1), got {args.comm_thre}")
     return args
+
+
+def _epoch_choice(text: str) -> int | str:
+    """``--epoch``: an epoch number >= 1 or ``best``."""
+    if text == "best":
+        return text
+    try:
+        epoch = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an epoch number or 'best', got {text!r}") from None
+    if epoch < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {epoch}")
+    return epoch
 
 
 def link_from_args(args: argparse.Namespace) -> Link:
@@ -103,8 +141,12 @@ def method_description(hypes: dict, settings: ReVQomSettings | None) -> dict[str
             "n_q": settings.num_stages,
             "nominal_bits_per_pixel": settings.num_stages * math.log2(settings.codebook_size),
         }
+    compression = hypes["model"]["args"].get("compression")
     if "where2comm" in core:
         codec = "where2comm"
+    elif "intermediate" in fusion.lower() and isinstance(compression, int) and compression > 0:
+        return {"method": f"{core} + OpenCOOD autoencoder (C/{compression})", "codec": "autoencoder",
+                "compression_N": compression, "K": None, "n_q": None}
     elif "intermediate" in fusion.lower():
         codec = "raw"
     else:
@@ -151,6 +193,31 @@ def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: in
         raise UsageError(f"link.num_stages = {link.num_stages} exceeds the model's n_q = {settings.num_stages}")
 
 
+def _where2comm_communication(hypes: dict) -> dict | None:
+    """The ``communication`` block of a Where2comm model's hypes, or None for other models."""
+    fusion = hypes["model"]["args"].get("where2comm_fusion") or hypes["model"]["args"].get("fusion_args") or {}
+    return fusion.get("communication") if isinstance(fusion, dict) else None
+
+
+def where2comm_threshold(hypes: dict) -> float | None:
+    """Where2comm's communication threshold in the hypes (None when the model has none)."""
+    communication = _where2comm_communication(hypes)
+    return None if communication is None else float(communication.get("threshold", 0) or 0)
+
+
+def set_where2comm_threshold(hypes: dict, threshold: float) -> None:
+    """Set Where2comm's ``communication.threshold`` (``--comm_thre``).
+
+    Raises:
+        UsageError: the model is not Where2comm (it has no communication block).
+    """
+    communication = _where2comm_communication(hypes)
+    if communication is None:
+        raise UsageError(f"--comm_thre applies to Where2comm models; {hypes['model']['core_method']} has no "
+                         "where2comm_fusion.communication block")
+    communication["threshold"] = float(threshold)
+
+
 class EvaluationError(UserError, ValueError):
     """An evaluation that cannot give a meaningful number (for example no ground truth at all)."""
 
@@ -180,8 +247,9 @@ class FrameStats:
 
 
 def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: int | None, num_workers: int,
-               device: torch.device) -> FrameStats:
-    """Inference over the first ``max_frames`` frames of ``dataset`` (batch 1): AP, visibility split, bytes."""
+               device: torch.device, outputs: FrameOutputs | None = None) -> FrameStats:
+    """Inference over the first ``max_frames`` frames of ``dataset`` (batch 1): AP, visibility
+    split, bytes; ``outputs`` writes the frames' pictures and arrays."""
     loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
                         collate_fn=dataset.collate_batch_test)
     infer = inference_function(hypes)
@@ -206,6 +274,8 @@ def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: in
                     else:
                         stats.split.add_frame(pred_box, pred_score, gt_box, labels)
                 stats.meter.add_frame([record for slot in slots for record in slot.records])
+                if outputs is not None:
+                    outputs.add(dataset, i, pred_box, pred_score, gt_box, codec_slots(model), hypes.get("name", ""))
     finally:
         hook.remove()
     stats.seconds = time.perf_counter() - start
@@ -214,13 +284,17 @@ def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: in
     return stats
 
 
-def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None = None,
+def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | None = None,
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
-             frame_seed: int = 0) -> dict[str, Any]:
+             frame_seed: int = 0, save_vis: str | None = None, vis_frames: int = 10, save_npy: bool = False,
+             comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
+        epoch: which checkpoint of ``model_dir`` (see :func:`~.checkpoint.resolve_checkpoint`):
+            N, ``"best"`` or None (the latest).
+        device_name: ``--device`` (see :func:`~.batch.resolve_device`).
         link: what the collaborators' messages go through (ReVQom models only; default
             version-1 fixed-rate messages, nothing lost).
         table_frames: first fit the codecs' entropy tables on this many frames of the
@@ -229,16 +303,23 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
         tag: write ``eval_<tag>.yaml`` and ``eval_summary_<tag>.json`` instead.
         frame_seed: with the frame index, seeds each frame's random draws in loading
             (see :class:`~.datasets.FrameSeededDataset`); the same seed gives the same result.
+        save_vis, vis_frames, save_npy: per-frame outputs (:class:`~.visualize.FrameOutputs`).
+        comm_thre: Where2comm's communication threshold for this evaluation (written to
+            the summary as ``comm_thre``).
+        bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
+            frame's matches go to ``eval_frames[_tag].json`` for paired comparisons.
     """
-    apply_compat_shims()
+    require_opencood()
     model_path = Path(model_dir)
     hypes = load_hypes(model_path / "config.yaml")
     if dataset_dir:
         hypes["validate_dir"] = dataset_dir
     settings = revqom_settings(hypes)
     _check_request(settings, link, table_frames, tag)
-    device = torch.device("cuda" if torch.cuda.is_available() and device_name != "cpu" else "cpu")
-    checkpoint = resolve_checkpoint(str(model_path / f"net_epoch{epoch}.pth") if epoch else str(model_path))
+    if comm_thre is not None:
+        set_where2comm_threshold(hypes, comm_thre)
+    device = resolve_device(device_name)
+    checkpoint = resolve_checkpoint(str(model_path), epoch)
     model = build_model(hypes, settings, probe_raw=True)
     load_strict(model, checkpoint)
     model.to(device).eval()
@@ -251,17 +332,20 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
         slot.link = link
     with evaluation_gt_range(hypes) as gt_range:  # postprocess.gt_range when set, else OpenCOOD's
         dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
-        stats = run_frames(model, hypes, dataset, max_frames, num_workers, device)
+        npy_dir = model_path / (f"npy_{tag}" if tag else "npy") if save_npy else None
+        outputs = FrameOutputs(hypes, None if save_vis is None else Path(save_vis), npy_dir, vis_frames)
+        stats = run_frames(model, hypes, dataset, max_frames, num_workers, device, outputs if outputs.active else None)
     _check_ground_truth(stats, hypes, gt_range)
     description = method_description(hypes, settings)
-    summary: dict[str, Any] = {**description, **stats.detections.summary(), **stats.meter.summary()}
+    summary: dict[str, Any] = {**description, **stats.detections.summary(bootstrap), **stats.meter.summary()}
     if stats.split is not None and stats.split.num_frames:
-        summary.update(stats.split.summary())
+        summary.update(stats.split.summary(bootstrap))
     summary.update(num_frames=stats.detections.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=stats.seconds / max(1, stats.detections.num_frames),
                    dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed)
     if stats.where2comm_rate is not None:
         summary["where2comm_rate"] = stats.where2comm_rate  # the model's own ``com``: selected / (L H W)
+        summary["comm_thre"] = where2comm_threshold(hypes)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     if settings is not None:
@@ -270,7 +354,33 @@ def evaluate(model_dir: str, epoch: int | None = None, dataset_dir: str | None =
     if table_frames:
         summary["table_frames"] = used_table_frames
     write_results(model_path, summary, stats.detections, tag)
+    write_frame_matches(model_path / (f"eval_frames_{tag}.json" if tag else "eval_frames.json"), stats)
     return summary
+
+
+def write_frame_matches(path: Path, stats: FrameStats) -> None:
+    """Every frame's matches per IoU (and per visibility subset): ``{"all": {"0.5": [[tp],
+    [fp], [score], num_gt] per frame, ...}, "ego_visible": ..., "collab_only": ...}``, read by
+    :func:`read_frame_matches` for the paired bootstrap of two evaluations."""
+    record: dict[str, Any] = {"all": {str(iou): frames for iou, frames in stats.detections.frames.items()}}
+    if stats.split is not None and stats.split.num_frames:
+        for subset, per_iou in stats.split.frames.items():
+            record[subset] = {str(iou): frames for iou, frames in per_iou.items()}
+    path.write_text(json.dumps(record, separators=(",", ":")))
+
+
+def read_frame_matches(path: Path) -> dict[str, dict[float, list[FrameMatches]]]:
+    """What :func:`write_frame_matches` wrote: subset -> IoU -> per-frame matches.
+
+    Raises:
+        UsageError: the file is missing or not such a record.
+    """
+    try:
+        record = json.loads(Path(path).read_text())
+        return {subset: {float(iou): [(list(f[0]), list(f[1]), list(f[2]), int(f[3])) for f in frames]
+                         for iou, frames in per_iou.items()} for subset, per_iou in record.items()}
+    except (OSError, ValueError, TypeError, IndexError, AttributeError) as error:
+        raise UsageError(f"{path}: not a per-frame match record of revqom-infer ({error})") from error
 
 
 def without_nan(value: Any) -> Any:
@@ -328,7 +438,8 @@ def infer_main(argv: list[str]) -> int:
     args = parse_args(argv)
     summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
                        link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,
-                       frame_seed=args.frame_seed)
+                       frame_seed=args.frame_seed, save_vis=args.save_vis, vis_frames=args.vis_frames,
+                       save_npy=args.save_npy, comm_thre=args.comm_thre, bootstrap=args.bootstrap)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0

@@ -47,7 +47,7 @@ from .config import revqom_settings
 from .inference import method_description, without_nan
 from .loss import ReVQomLoss
 from .meter import CommunicationMeter
-from .shims import apply_compat_shims
+from .shims import require_opencood
 from .shims.common import is_ours, mark
 from .slots import codec_slots, measuring_slots
 
@@ -144,7 +144,7 @@ def add_keys_to_eval_yaml(folder: Path, keys: dict[str, Any], since: float) -> l
 
 def register_plugin() -> None:
     """Install the plug-in into OpenCOOD's registries and evaluation (idempotent)."""
-    apply_compat_shims()
+    require_opencood()
     from opencood.tools import train_utils
     from opencood.utils import eval_utils
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import torch
@@ -41,17 +40,36 @@ class ReVQomLoss(nn.Module):
     def logging(self, epoch: int, batch_id: int, batch_len: int, writer: Any = None, pbar: Any = None) -> None:
         """Write every term to tensorboard (step = epoch * batch_len + batch_id) and the progress bar.
 
-        Same call as OpenCOOD's ``loss.logging(epoch, batch_id, batch_len, writer[, pbar])``.
-        Without a progress bar, the task loss's own ``logging`` prints its line.
+        Same call as OpenCOOD's ``loss.logging(epoch, batch_id, batch_len, writer[, pbar])``,
+        and OpenCOOD's tags: ``Regression_loss`` and ``Confidence_loss`` for its terms, plus
+        :data:`TENSORBOARD_TAGS` for the codec's and the totals (see :func:`tensorboard_tag`).
+        Without a progress bar, one line is printed, as OpenCOOD's losses do.
         """
         values = {name: float(value) for name, value in self.loss_dict.items()}
         step = epoch * batch_len + batch_id
         if writer is not None:
             for name, value in values.items():
-                writer.add_scalar(f"loss/{name}", value, step)
+                writer.add_scalar(tensorboard_tag(name), value, step)
         if pbar is not None:
             pbar.set_postfix({name: f"{value:.4f}" for name, value in values.items()}, refresh=False)
-        elif hasattr(self.task_loss, "logging"):
-            accepts_pbar = "pbar" in inspect.signature(self.task_loss.logging).parameters
-            if writer is not None or not accepts_pbar:
-                self.task_loss.logging(epoch, batch_id, batch_len, writer)
+        else:
+            terms = " || ".join(f"{name}: {value:.4f}" for name, value in values.items())
+            print(f"[epoch {epoch}][{batch_id + 1}/{batch_len}] || {terms}")
+
+
+#: loss_dict name -> tensorboard tag (OpenCOOD's own for its terms)
+TENSORBOARD_TAGS = {
+    "reg_loss": "Regression_loss",
+    "conf_loss": "Confidence_loss",
+    "dir_loss": "Direction_loss",
+    "task_loss": "Task_loss",
+    "total_loss": "Total_loss",
+    "commit": "Codec_commitment_loss",
+    "ortho": "Codec_orthogonality_loss",
+    "recon": "Codec_reconstruction_loss",
+}
+
+
+def tensorboard_tag(name: str) -> str:
+    """The tag a loss term is logged under: :data:`TENSORBOARD_TAGS`, else ``<name>`` itself."""
+    return TENSORBOARD_TAGS.get(name, name)

@@ -68,7 +68,8 @@ class CommunicationMeter:
 
     def _add_bits(self, record: SlotRecord) -> None:
         senders = record.senders
-        self.raw_bits += 32.0 * record.channels * record.height * record.width * len(senders)
+        raw_channels = record.raw_channels or record.channels
+        self.raw_bits += 32.0 * raw_channels * record.height * record.width * len(senders)
         selected = None
         if record.selected_pixels is not None:
             selected = float(sum(record.selected_pixels[row] for row in senders))
@@ -130,7 +131,9 @@ class CommunicationMeter:
         ``index_entropy_bits_per_pixel``: empirical order-0 entropy of the codes (each
         stage's histogram), summed over stages and slots; ``table_entropy_bits_per_pixel``
         (every codec slot has ``tables``, one entry per slot): their cross-entropy under
-        the shipped order-0 tables.
+        the shipped order-0 tables. ``top_code_share_per_stage`` and ``codes_used_per_stage``
+        (first codec slot): the share of the senders' pixels on each stage's most used code,
+        and how many of the K codes each stage used.
         With ``link``: its fields, ``packets_sent``, ``packets_lost``, ``lost_fraction``
         and ms per sender message to encode and to decode.
         """
@@ -144,6 +147,9 @@ class CommunicationMeter:
                 if table is not None:
                     shipped += float(-(counts * np.log2(table.order0_probabilities[: len(counts)])).sum())
             out["index_entropy_bits_per_pixel"] = empirical / self.pixels
+            first = self.histograms[0]
+            out["top_code_share_per_stage"] = (first.max(axis=1) / np.maximum(first.sum(axis=1), 1)).tolist()
+            out["codes_used_per_stage"] = (first > 0).sum(axis=1).tolist()
             if tables and all(table is not None for table in tables):
                 out["table_entropy_bits_per_pixel"] = shipped / self.pixels
         if link is not None:

@@ -9,11 +9,17 @@ once in OpenCOOD's default per-frame order (``ap30_per_frame`` ...), both on cop
 :class:`SplitDetectionStats` gives AP per visibility subset (objects the ego sees /
 objects only collaborators see, :func:`visibility_label`), the other subset's GT boxes
 being "don't care" (:func:`match_with_dont_care`).
+
+Both keep every frame's matches (:data:`FrameMatches`), so that the spread of an AP over
+test frames is measured by the bootstrap (:func:`bootstrap_ap_interval`, resampling
+frames with replacement), and two evaluations on the same frames are compared frame by
+frame (:func:`paired_bootstrap_difference`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -21,12 +27,74 @@ import torch
 from .stack.evaluation import IOU_THRESHOLDS, add_detections, average_precision, global_sort_ap, new_result_stat
 
 
+#: one frame's matches at one IoU: (tp flags, fp flags, scores of the same detections, GT boxes)
+FrameMatches = tuple[list[int], list[int], list[float], int]
+
+#: resamples of the bootstrap intervals in the evaluation summaries
+BOOTSTRAP_RESAMPLES = 500
+
+
+def _pooled_ap(frames: Sequence[FrameMatches], picks: np.ndarray) -> float:
+    tp, fp, score, gt = [], [], [], 0
+    for i in picks:
+        frame = frames[i]
+        tp += frame[0]
+        fp += frame[1]
+        score += frame[2]
+        gt += frame[3]
+    return global_sort_ap(tp, fp, score, gt) if gt else math.nan
+
+
+def bootstrap_ap_interval(frames: Sequence[FrameMatches], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
+                          level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of the global-sort AP over test frames resampled with
+    replacement (``resamples`` draws of ``len(frames)`` frames, numpy seeded ``seed``).
+
+    Returns (low, high); NaNs when there are no frames or no ground truth.
+    """
+    if not frames or not sum(frame[3] for frame in frames):
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    draws = [_pooled_ap(frames, rng.integers(0, len(frames), len(frames))) for _ in range(resamples)]
+    low, high = np.nanpercentile(draws, [50 * (1 - level), 50 * (1 + level)])
+    return float(low), float(high)
+
+
+def paired_bootstrap_difference(frames_a: Sequence[FrameMatches], frames_b: Sequence[FrameMatches],
+                                resamples: int = 1000, seed: int = 0,
+                                level: float = 0.95) -> tuple[float, float, float]:
+    """AP(a) - AP(b) of two evaluations of the same test frames, and its percentile interval
+    when both are recomputed on the same resampled frames (paired bootstrap).
+
+    Returns (difference on all frames, low, high).
+
+    Raises:
+        ValueError: the evaluations have different numbers of frames.
+    """
+    if len(frames_a) != len(frames_b):
+        raise ValueError(f"paired bootstrap needs the same frames: {len(frames_a)} against {len(frames_b)}")
+    everything = np.arange(len(frames_a))
+    difference = _pooled_ap(frames_a, everything) - _pooled_ap(frames_b, everything)
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(resamples):
+        picks = rng.integers(0, len(frames_a), len(frames_a))
+        draws.append(_pooled_ap(frames_a, picks) - _pooled_ap(frames_b, picks))
+    low, high = np.nanpercentile(draws, [50 * (1 - level), 50 * (1 + level)])
+    return float(difference), float(low), float(high)
+
+
 class DetectionStats:
-    """Accumulates OpenCOOD's true/false positives and scores per IoU threshold over frames."""
+    """Accumulates OpenCOOD's true/false positives and scores per IoU threshold over frames.
+
+    Attributes:
+        frames: per IoU, every frame's :data:`FrameMatches` (for the bootstrap).
+    """
 
     def __init__(self, iou_thresholds: tuple[float, ...] = IOU_THRESHOLDS) -> None:
         self.iou_thresholds = iou_thresholds
         self.result_stat = new_result_stat(iou_thresholds)
+        self.frames: dict[float, list[FrameMatches]] = {iou: [] for iou in iou_thresholds}
         self.num_frames = 0
 
     @property
@@ -37,7 +105,11 @@ class DetectionStats:
     def add_frame(self, pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor) -> None:
         """One frame: predicted corners [P, 8, 3] and scores [P] (or None), GT corners [G, 8, 3]."""
         for iou in self.iou_thresholds:
+            entry = self.result_stat[iou]
+            before = (len(entry["tp"]), len(entry["fp"]), len(entry["score"]), entry["gt"])
             add_detections(pred_box, pred_score, gt_box, self.result_stat, iou)
+            self.frames[iou].append((entry["tp"][before[0]:], entry["fp"][before[1]:], entry["score"][before[2]:],
+                                     int(entry["gt"] - before[3])))
         self.num_frames += 1
 
     def average_precision(self, iou: float, global_sort: bool = True) -> float:
@@ -46,13 +118,17 @@ class DetectionStats:
             return math.nan
         return average_precision(self.result_stat, iou, global_sort)[0]
 
-    def summary(self) -> dict[str, float]:
-        """``ap30``, ``ap50``, ``ap70`` (global sort) and ``*_per_frame`` (OpenCOOD's default order)."""
-        out: dict[str, float] = {}
+    def summary(self, resamples: int = BOOTSTRAP_RESAMPLES) -> dict[str, float | list[float]]:
+        """``ap30``, ``ap50``, ``ap70`` (global sort), ``*_per_frame`` (OpenCOOD's default
+        order) and ``*_ci95`` ([low, high], bootstrap over frames; left out when
+        ``resamples`` is 0)."""
+        out: dict[str, float | list[float]] = {}
         for iou in self.iou_thresholds:
             key = f"ap{round(iou * 100)}"
             out[key] = self.average_precision(iou, global_sort=True)
             out[f"{key}_per_frame"] = self.average_precision(iou, global_sort=False)
+            if resamples:
+                out[f"{key}_ci95"] = list(bootstrap_ap_interval(self.frames[iou], resamples))
         return out
 
 
@@ -140,6 +216,8 @@ class SplitDetectionStats:
         self.iou_thresholds = iou_thresholds
         self.subsets = subsets
         self.stat = {s: {iou: {"tp": [], "fp": [], "score": []} for iou in iou_thresholds} for s in subsets}
+        self.frames: dict[str, dict[float, list[FrameMatches]]] = {s: {iou: [] for iou in iou_thresholds}
+                                                                   for s in subsets}
         self.num_gt = {s: 0 for s in subsets}
         self.num_frames = 0
 
@@ -158,6 +236,7 @@ class SplitDetectionStats:
                 entry["tp"] += tp
                 entry["fp"] += fp
                 entry["score"] += scores
+                self.frames[subset][iou].append((tp, fp, scores, int(care.sum())))
         self.num_frames += 1
 
     def average_precision(self, subset: str, iou: float) -> float:
@@ -167,12 +246,16 @@ class SplitDetectionStats:
             return math.nan
         return global_sort_ap(entry["tp"], entry["fp"], entry["score"], self.num_gt[subset])
 
-    def summary(self) -> dict[str, float | int]:
-        """``ap30_ego_visible`` ... ``ap70_collab_only`` and ``num_gt_ego_visible`` / ``num_gt_collab_only``."""
-        out: dict[str, float | int] = {}
+    def summary(self, resamples: int = BOOTSTRAP_RESAMPLES) -> dict[str, float | int | list[float]]:
+        """``ap30_ego_visible`` ... ``ap70_collab_only``, their ``*_ci95`` (bootstrap over
+        frames; none when ``resamples`` is 0) and ``num_gt_ego_visible`` / ``num_gt_collab_only``."""
+        out: dict[str, float | int | list[float]] = {}
         for subset in self.subsets:
             for iou in self.iou_thresholds:
-                out[f"ap{round(iou * 100)}_{subset}"] = self.average_precision(subset, iou)
+                key = f"ap{round(iou * 100)}_{subset}"
+                out[key] = self.average_precision(subset, iou)
+                if resamples:
+                    out[f"{key}_ci95"] = list(bootstrap_ap_interval(self.frames[subset][iou], resamples))
         for subset in self.subsets:
             out[f"num_gt_{subset}"] = self.num_gt[subset]
         return out

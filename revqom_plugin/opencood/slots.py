@@ -35,6 +35,10 @@ class SlotRecord:
         selected_pixels: per sender row, the pixels it sends (those whose features are not
             all zero) when the slot takes sparse input (Where2comm's selection); None when
             every pixel is sent.
+        raw_channels: channels of the raw features the sent ones stand for, when they differ
+            from ``channels`` (OpenCOOD's autoencoder sends C/N of C); None: ``channels``.
+        relative_error: forwards off the wire (training): ``||F_hat - F||^2 / ||F||^2`` of the batch
+            (a 0-d tensor, not synchronised until read); None otherwise.
     """
 
     num_agents: int
@@ -54,6 +58,8 @@ class SlotRecord:
     decode_seconds: float = 0.0
     valid: torch.Tensor | None = None
     selected_pixels: dict[int, int] | None = None
+    raw_channels: int | None = None
+    relative_error: torch.Tensor | None = None
 
 
 class MeasuringSlot(nn.Module):
@@ -173,9 +179,12 @@ class CodecSlot(MeasuringSlot):
         out = self.codec(features)
         senders = [row for row in range(n) if row not in egos]
         mask, selected = self.sent_pixels(features, senders)
+        with torch.no_grad():
+            error = (out.features.float() - features.float()).square().sum() / features.float().square().sum().clamp(
+                min=1e-12)
         self.records.append(SlotRecord(n, c, h, w, self.codec.bits_per_pixel, senders, None, out.indices,
                                        quantizer.num_stages, quantizer.codebook_size, out.losses,
-                                       selected_pixels=selected))
+                                       selected_pixels=selected, relative_error=error))
         restored = out.features if mask is None else out.features * mask
         if not self.keep_ego_features:
             return restored
@@ -184,16 +193,39 @@ class CodecSlot(MeasuringSlot):
 
 
 class RawProbeSlot(MeasuringSlot):
-    """Identity at a codec's place in an uncompressed model: records the raw feature size
-    (and, with ``sparse_input``, the pixels each sender sends)."""
+    """Identity at a codec's place in an uncompressed model: records the size of the float32
+    features it sees (and, with ``sparse_input``, the pixels each sender sends).
+
+    Args:
+        sparse_input: the features are Where2comm's selection (zeros are not sent).
+        raw_channels: the channels of the raw features these stand for, when they are an
+            autoencoder's code (the compression ratio is taken against them).
+    """
+
+    def __init__(self, sparse_input: bool = False, raw_channels: int | None = None) -> None:
+        super().__init__(sparse_input)
+        self.raw_channels = raw_channels
 
     def forward(self, features: torch.Tensor, ego_rows: list[int] | None = None) -> torch.Tensor:
         n, c, h, w = features.shape
         egos = self.egos(n) if ego_rows is None else list(ego_rows)
         senders = [row for row in range(n) if row not in egos]
         _, selected = self.sent_pixels(features, senders)
-        self.records.append(SlotRecord(n, c, h, w, 32.0 * c, senders, selected_pixels=selected))
+        self.records.append(SlotRecord(n, c, h, w, 32.0 * c, senders, selected_pixels=selected,
+                                       raw_channels=self.raw_channels))
         return features
+
+
+class MeasureOutput:
+    """Forward hook that shows a module's output to a :class:`RawProbeSlot`, unchanged:
+    on OpenCOOD's own autoencoder (``compression: N``) the probe sits on the encoder, so
+    what is counted is the C/N float32 channels a collaborator would send."""
+
+    def __init__(self, probe: RawProbeSlot) -> None:
+        self.probe = probe
+
+    def __call__(self, module: nn.Module, inputs: tuple, output: torch.Tensor) -> None:
+        self.probe(output)
 
 
 class CompressBeforeFusion:

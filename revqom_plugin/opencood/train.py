@@ -6,7 +6,12 @@
 
 Uses OpenCOOD's datasets, collate functions, loss, optimizer and scheduler. Writes
 ``config.yaml`` (with the resolved ``revqom`` block), ``net_epochN.pth`` (model state
-dict, as OpenCOOD), ``train_state_epochN.pth`` (optimizer, scheduler) and tensorboard logs.
+dict, as OpenCOOD), ``train_state_epochN.pth`` (optimizer, scheduler, best validation
+loss), ``net_epoch_bestval_atN.pth`` (the epoch with the lowest validation loss so far,
+named as HEAL names it; ``revqom-infer --epoch best`` evaluates it) and tensorboard logs:
+OpenCOOD's tags (``Regression_loss``, ``Confidence_loss``, ``Validate_Loss``), the codec's
+loss terms, ``lr``, and the codec's health per stage (``Codec/...``, see
+:mod:`revqom_plugin.opencood.health`) every ``--log_every`` steps.
 """
 
 from __future__ import annotations
@@ -29,16 +34,18 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from .batch import to_device
+from .batch import autocast_context, gradient_scaler, resolve_device, to_device
 from .builder import build_model, resolved_hypes
 from ..cli import run_tool
-from .checkpoint import init_from_baseline, latest_checkpoint, load_strict, read_train_state, save_checkpoint
+from .checkpoint import (init_from_baseline, latest_checkpoint, load_strict, read_train_state, save_best_checkpoint,
+                         save_checkpoint)
 from .config import ReVQomSettings, revqom_settings
 from .datasets import DatasetError, build_dataset
+from .health import codec_health_scalars
 from .hypes import load_hypes, save_hypes
 from .loss import ReVQomLoss
 from .run_dir import RunDirectory, atomic_write
-from .shims import apply_compat_shims
+from .shims import require_opencood
 from .slots import codec_slots
 from .stack import create_opencood_loss, setup_lr_scheduler
 
@@ -52,7 +59,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--epochs", type=int, help="override train_params.epoches")
     parser.add_argument("--max_batches", type=int, help="stop each epoch after this many batches (smoke runs)")
     parser.add_argument("--num_workers", type=int, default=2, help="DataLoader workers")
-    parser.add_argument("--device", default="", help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
+    parser.add_argument("--half", action="store_true",
+                        help="mixed precision: float16 autocast with loss scaling on CUDA (as OpenCOOD's --half), "
+                             "bfloat16 autocast on the CPU; the quantizer stays in float32")
+    parser.add_argument("--log_every", type=int, default=10,
+                        help="steps between the codec health scalars in tensorboard (default 10)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no_validation", action="store_true", help="skip the validation loss")
     parser.add_argument("--overwrite", action="store_true",
@@ -67,6 +79,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--max_batches must be >= 1, got {args.max_batches}")
     if args.epochs is not None and args.epochs < 1:
         parser.error(f"--epochs must be >= 1, got {args.epochs}")
+    if args.log_every < 1:
+        parser.error(f"--log_every must be >= 1, got {args.log_every}")
     return args
 
 
@@ -87,6 +101,9 @@ class Run:
     sampler: DistributedSampler | None
     start_epoch: int
     train_params: dict[str, Any]
+    half: bool = False
+    scaler: torch.amp.GradScaler | None = None
+    best_validation: float = float("inf")
 
     @property
     def is_main(self) -> bool:
@@ -94,17 +111,20 @@ class Run:
 
 
 def _distributed_setup(device_name: str) -> tuple[int, int, torch.device]:
-    """(rank, world size, device); initialises the process group under torchrun."""
+    """(rank, world size, device); initialises the process group under torchrun (where
+    each CUDA process takes the device of its ``LOCAL_RANK``)."""
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    use_cuda = torch.cuda.is_available() and device_name != "cpu"
+    device = resolve_device(device_name)
     if world_size > 1:
         local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        dist.init_process_group("nccl" if use_cuda else "gloo")
-        if use_cuda:
-            torch.cuda.set_device(local_rank)
-            return dist.get_rank(), world_size, torch.device("cuda", local_rank)
-        return dist.get_rank(), world_size, torch.device("cpu")
-    return 0, 1, torch.device("cuda" if use_cuda else "cpu")
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            device = resolve_device(f"cuda:{local_rank}")
+            torch.cuda.set_device(device)
+        return dist.get_rank(), world_size, device
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return 0, 1, device
 
 
 def _output_dir(args: argparse.Namespace, hypes: dict) -> Path:
@@ -157,7 +177,7 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
     train_loader, val_loader, sampler = _loaders(hypes, args, world_size)
     model = build_model(hypes, settings).to(device)
     criterion = ReVQomLoss(create_opencood_loss(hypes))
-    start_epoch = 0
+    start_epoch, best_validation = 0, float("inf")
     latest = latest_checkpoint(args.model_dir) if args.model_dir else None
     if latest is not None:
         path, start_epoch = latest
@@ -174,6 +194,7 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
         if state is not None:
             optimizer.load_state_dict(state["optimizer"])
             scheduler.load_state_dict(state["scheduler"])
+            best_validation = float(state.get("best_validation", best_validation))
     if world_size > 1:
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None,
@@ -182,14 +203,17 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
     if rank == 0 and not args.model_dir:
         atomic_write(out_dir / "config.yaml", lambda path: save_hypes(resolved_hypes(hypes, settings), path))
     return Run(out_dir, rank, world_size, device, model, criterion, optimizer, scheduler, train_loader, val_loader,
-               sampler, start_epoch, hypes["train_params"])
+               sampler, start_epoch, hypes["train_params"], half=args.half,
+               scaler=gradient_scaler(device, args.half), best_validation=best_validation)
 
 
-def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any) -> None:
-    """One pass over the training loader (at most ``max_batches`` steps), logging every step."""
+def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any, log_every: int = 10) -> None:
+    """One pass over the training loader (at most ``max_batches`` steps), logging every step
+    (losses, ``lr``) and the codec's health every ``log_every`` steps."""
     if run.sampler is not None:
         run.sampler.set_epoch(epoch)
     run.model.train()
+    autocast = autocast_context(run.device, run.half)
     batches = len(run.train_loader) if max_batches is None else min(max_batches, len(run.train_loader))
     progress = tqdm(run.train_loader, total=batches, desc=f"epoch {epoch}", disable=not run.is_main, leave=False)
     for i, batch in enumerate(progress):
@@ -197,13 +221,25 @@ def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any) -> N
             break
         batch = to_device(batch, run.device)
         run.optimizer.zero_grad()
-        loss = run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])
-        loss.backward()
-        run.optimizer.step()
+        with autocast():
+            loss = run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])
+        if run.scaler is None:
+            loss.backward()
+            run.optimizer.step()
+        else:
+            run.scaler.scale(loss).backward()
+            run.scaler.step(run.optimizer)
+            run.scaler.update()
+        step = epoch * batches + i
         if hasattr(run.scheduler, "step_update"):  # per-iteration schedules (cosineannealwarm)
-            run.scheduler.step_update(epoch * batches + i + 1)
+            run.scheduler.step_update(step + 1)
         if run.is_main:
             run.criterion.logging(epoch, i, batches, writer, pbar=progress)
+            if writer is not None:
+                writer.add_scalar("lr", run.optimizer.param_groups[0]["lr"], step)
+                if i % log_every == 0:
+                    for tag, value in codec_health_scalars(run.model).items():
+                        writer.add_scalar(tag, value, step)
     progress.close()
 
 
@@ -214,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def train_main(argv: list[str]) -> int:
     args = parse_args(argv)
-    apply_compat_shims()
+    require_opencood()
     rank, world_size, device = _distributed_setup(args.device)
     hypes, settings = read_run_hypes(args)
     out_dir = _output_dir(args, hypes)
@@ -240,17 +276,23 @@ def train_epochs(run: Run, args: argparse.Namespace) -> None:
     save_freq = run.train_params.get("save_freq", 1)
     try:
         for epoch in range(run.start_epoch, max(epochs, run.start_epoch)):
-            train_epoch(run, epoch, args.max_batches, writer)
+            train_epoch(run, epoch, args.max_batches, writer, args.log_every)
+            improved = False
             if run.is_main and not args.no_validation and epoch % eval_freq == 0:
                 val_loss = _validation_loss(run, args.max_batches)
                 print(f"epoch {epoch}: validation loss {val_loss:.4f}")
                 writer.add_scalar("Validate_Loss", val_loss, epoch)
+                improved = val_loss < run.best_validation
+                run.best_validation = min(run.best_validation, val_loss)
             if hasattr(run.scheduler, "step_update"):
                 run.scheduler.step(epoch + 1)
             else:
                 run.scheduler.step()
             if run.is_main and ((epoch + 1) % save_freq == 0 or epoch + 1 == epochs):
-                save_checkpoint(run.model, run.optimizer, run.scheduler, run.out_dir, epoch + 1)
+                save_checkpoint(run.model, run.optimizer, run.scheduler, run.out_dir, epoch + 1,
+                                best_validation=run.best_validation)
+            if run.is_main and improved:
+                save_best_checkpoint(run.model, run.out_dir, epoch + 1)
     finally:
         if writer is not None:
             writer.close()
@@ -274,13 +316,17 @@ def _check_codebooks_in_sync(run: Run) -> None:
 
 @torch.no_grad()
 def _validation_loss(run: Run, max_batches: int | None) -> float:
+    """Mean loss (task + codec terms) over the validation loader, with a progress bar."""
     run.model.eval()
+    autocast = autocast_context(run.device, run.half)
+    batches = len(run.val_loader) if max_batches is None else min(max_batches, len(run.val_loader))
     losses = []
-    for i, batch in enumerate(run.val_loader):
-        if max_batches is not None and i >= max_batches:
+    for i, batch in enumerate(tqdm(run.val_loader, total=batches, desc="validation", leave=False)):
+        if i >= batches:
             break
         batch = to_device(batch, run.device)
-        losses.append(float(run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])))
+        with autocast():
+            losses.append(float(run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])))
     return statistics.mean(losses) if losses else float("nan")
 
 

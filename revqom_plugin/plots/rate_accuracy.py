@@ -1,4 +1,4 @@
-"""Rate-accuracy plots: AP against measured bytes per agent and frame."""
+"""Rate-accuracy plots: AP against the measured bytes each agent sends per frame."""
 
 from __future__ import annotations
 
@@ -7,28 +7,88 @@ from typing import Any
 
 from .style import headless_pyplot, save_figure
 
+#: AP keys of an evaluation summary -> axis title
+AP_KEYS = {"ap30": "AP@0.3", "ap50": "AP@0.5", "ap70": "AP@0.7"}
 
-def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path) -> None:
-    """AP@0.3 and AP@0.5 against bytes per agent and frame (log scale)."""
+#: codec of a summary -> (family shown in the legend, marker)
+FAMILIES = {
+    "revqom": ("ReVQom", "o"),
+    "where2comm": ("Where2comm", "s"),
+    "autoencoder": ("OpenCOOD autoencoder", "^"),
+    "raw": ("raw features", "D"),
+}
+
+
+def point_label(summary: dict[str, Any]) -> str:
+    """How one evaluated model is named in the legend: its family and the knob that sets its rate."""
+    codec = summary.get("codec")
+    family = FAMILIES.get(codec, (summary.get("method", "?"), "x"))[0]
+    if codec == "revqom":
+        stages = (summary.get("link") or {}).get("num_stages") or summary.get("n_q")
+        return f"{family} K={summary.get('K')}, n_q={stages}"
+    if codec == "where2comm" and summary.get("comm_thre") is not None:
+        return f"{family} threshold {summary['comm_thre']:g}"
+    if codec == "autoencoder" and summary.get("compression_N"):
+        return f"{family} C/{summary['compression_N']}"
+    return family if codec in FAMILIES else str(summary.get("method", "?"))
+
+
+def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = ("ap50", "ap70"),
+                       title: str = "") -> Any:
+    """A figure with one panel per AP key: every summary with bytes > 0 is a point at its
+    measured bytes per agent and frame (log axis), the points of one family joined in
+    order of bytes; a summary with 0 bytes (no collaboration) is a dashed level labelled
+    inside the panel. Returns the matplotlib figure."""
     plt = headless_pyplot()
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    points = [s for s in summaries if s.get("bytes_per_agent_frame")]
-    for key, marker in (("ap30", "o"), ("ap50", "s")):
-        xs = [s["bytes_per_agent_frame"] for s in points]
-        ys = [s[key] for s in points]
-        ax.scatter(xs, ys, marker=marker, label=f"AP@{key[2]}.{key[3]}")
-    for s in points:
-        ax.annotate(str(s.get("K") or s["method"])[:24], (s["bytes_per_agent_frame"], s["ap50"]),
-                    textcoords="offset points", xytext=(4, -10), fontsize=7)
-    for s in summaries:
-        if not s.get("bytes_per_agent_frame"):
-            ax.axhline(s["ap50"], linestyle="--", linewidth=0.8, color="grey")
-            ax.annotate(f"{s['method']} (0 bytes)", (ax.get_xlim()[0], s["ap50"]), fontsize=7)
-    if points:
+    fig, axes = plt.subplots(1, len(keys), figsize=(6.0 * len(keys) + 2.6, 4.6), squeeze=False)
+    sending = [s for s in summaries if s.get("bytes_per_agent_frame")]
+    silent = [s for s in summaries if not s.get("bytes_per_agent_frame")]
+    families: dict[str, list[dict[str, Any]]] = {}
+    for s in sending:
+        families.setdefault(str(s.get("codec")), []).append(s)
+    colours = plt.get_cmap("tab10").colors
+    for ax, key in zip(axes[0], keys):
+        for i, (codec, members) in enumerate(families.items()):
+            members = sorted(members, key=lambda s: s["bytes_per_agent_frame"])
+            marker = FAMILIES.get(codec, ("", "x"))[1]
+            colour = colours[i % len(colours)]
+            xs = [s["bytes_per_agent_frame"] for s in members]
+            ys = [s.get(key) for s in members]
+            if len(members) > 1:
+                ax.plot(xs, ys, color=colour, linewidth=1.0, alpha=0.6)
+            for s, x, y, shade in zip(members, xs, ys, _shades(len(members))):
+                ax.scatter([x], [y], marker=marker, color=colour, alpha=shade, edgecolors="black", linewidths=0.5,
+                           s=46, zorder=3, label=point_label(s))
         ax.set_xscale("log")
-    ax.set_xlabel("bytes per agent and frame (measured)")
-    ax.set_ylabel("average precision")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    save_figure(fig, path)
+        for s in silent:
+            level = s.get(key)
+            if level is None:
+                continue
+            ax.axhline(level, linestyle="--", linewidth=1.0, color="0.3")
+            ax.text(0.98, level, f"{s.get('method', 'no collaboration')} (0 bytes): {level:.3f}",
+                    transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=8, color="0.2")
+        ax.set_xlabel("bytes sent per agent and frame (measured messages, log scale)")
+        ax.set_ylabel(f"{AP_KEYS.get(key, key)} (test split)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_title(AP_KEYS.get(key, key))
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+        fig.subplots_adjust(right=0.78)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _shades(count: int) -> list[float]:
+    """Opacities from light to full for ``count`` points of one family (low to high bytes)."""
+    if count == 1:
+        return [1.0]
+    return [0.45 + 0.55 * i / (count - 1) for i in range(count)]
+
+
+def rate_accuracy_plot(summaries: list[dict[str, Any]], path: Path, keys: tuple[str, ...] = ("ap50", "ap70"),
+                       title: str = "") -> Path:
+    """:func:`draw_rate_accuracy` written to ``path`` (PNG)."""
+    return save_figure(draw_rate_accuracy(summaries, keys, title), path, tight=False)

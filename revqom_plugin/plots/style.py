@@ -16,13 +16,15 @@ def headless_pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Any, path: str | Path) -> Path:
-    """Lay out, write (creating the folder) and close a matplotlib figure."""
+def save_figure(fig: Any, path: str | Path, tight: bool = True) -> Path:
+    """Write (creating the folder, cropping to what is drawn, legends outside the axes
+    included) and close a matplotlib figure; ``tight`` lays the panels out first."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
