@@ -1,4 +1,5 @@
-"""`revqom-demo --quick` end to end: ci data, four models trained and evaluated, results written."""
+"""`revqom-demo --quick` end to end: ci data, the baselines (the zoo's, or trained here), ReVQom-S
+fine-tuned from the raw model, every model evaluated, results written; resumable."""
 
 from __future__ import annotations
 
@@ -20,30 +21,32 @@ def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, 
     table = text.split("## ")[0]  # the main table (a split-AP table may follow)
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[1:-1]]
             for line in table.splitlines() if line.startswith("| ") and not line.startswith("| Method")}
-    for label in ("No collaboration (ego only)", "CoBEVT (raw features)", "CoBEVT + ReVQom-S (K=64, n_q=3)",
-                  "Where2comm"):
-        assert label in rows, table
+    assert set(demo.LABELS.values()) <= set(rows), table
     summaries = {s["method"]: s for s in json.loads((out / "summaries.json").read_text())}
-    raw, rvq = summaries["CoBEVT (raw features)"], summaries["CoBEVT + ReVQom-S (K=64, n_q=3)"]
-    hw = raw["raw_bytes_per_agent_frame"] * 8 / (32 * 256)  # pixels of the 256-channel map
-    assert hw == 32 * 32
-    assert raw["bits_per_pixel"] == 8192 and rvq["K"] == 64
+    raw, rvq = summaries[demo.LABELS["cobevt_raw"]], summaries[demo.LABELS["cobevt_revqom_k64"]]
+    hw = raw["raw_bytes_per_agent_frame"] * 8 / (32 * 128)  # pixels of the 128-channel map
+    assert hw == 64 * 64
+    assert raw["bits_per_pixel"] == 4096 and rvq["K"] == 64
     assert rvq["bytes_per_agent_frame"] == 38 + hw * 18 / 8  # measured serialized message
-    assert rows["CoBEVT + ReVQom-S (K=64, n_q=3)"][3] == f"{rvq['bytes_per_agent_frame']:.0f}"
-    assert summaries["No collaboration (ego only)"]["bytes_per_agent_frame"] == 0
-    where2comm = summaries["Where2comm"]
+    assert rows[demo.LABELS["cobevt_revqom_k64"]][3] == f"{rvq['bytes_per_agent_frame']:.0f}"
+    assert re.search(r"\| 227x \|", table)  # 2097152 / 9254
+    assert summaries[demo.LABELS["no_collaboration"]]["bytes_per_agent_frame"] == 0
+    autoencoder = summaries[demo.LABELS["autoencoder_c32"]]
+    assert autoencoder["bytes_per_agent_frame"] == hw * 4 * 4 and autoencoder["compression_ratio"] == 32
+    where2comm = summaries[demo.LABELS["where2comm"]]
     assert 0 < where2comm["bytes_per_agent_frame"] <= raw["bytes_per_agent_frame"]
-    assert re.search(r"\| 448x \|", table)  # 1048576 / 2342
+    assert where2comm["comm_thre"] == 0.01
+    assert all(len(s["ap50_ci95"]) == 2 for s in summaries.values())
 
     assert (out / "rate_accuracy.png").stat().st_size > 1000
     for figure in ("codebook_assignment.png", "bev_detection.png"):
         assert (out / figure).stat().st_size > 1000, figure
-    assert set(timings["train_seconds"]) == {"cobevt_raw", "cobevt_revqom_k64", "where2comm", "no_collaboration"}
-    assert all(v is not None and v > 0 for v in timings["train_seconds"].values())
-    assert timings["total_seconds"] > 0 and timings["quick"] is True
+    assert timings["steps"] == 2 and timings["quick"] is True and timings["total_seconds"] > 0
+    assert timings["baselines"].startswith(("from the zoo", "trained here"))
+    assert "cobevt_revqom_k64" in timings["train_seconds"]
     assert (out / "models" / "cobevt_revqom_k64" / "net_epoch1.pth").is_file()
 
     # resumable: a second run trains nothing again
     assert demo.main(["--quick", "--out", str(out), "--data", str(data)]) == 0
     again = json.loads((out / "timings.json").read_text())
-    assert again["trained_this_run"] == [] and again["train_seconds"] == timings["train_seconds"]
+    assert again["train_seconds"] == {}

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from revqom_plugin.experiments import sweep
+from revqom_plugin.experiments.demo import LABELS
 
 
 def test_plan_orders_groups_and_shares_the_default_variant() -> None:
@@ -19,14 +20,14 @@ def test_plan_orders_groups_and_shares_the_default_variant() -> None:
     assert groups[13:21] == ["n_q", "c_rr", "alpha", "recon"] * 2
     assert sorted(groups[13:]) == sorted(["n_q"] * 4 + ["c_rr"] * 5 + ["alpha"] * 3 + ["recon"] * 2)
     first = [variant.options for _, variant, _ in steps[13:17]]
-    assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 4}, {"ema_alpha": 0.5}, {"recon_weight": 0.0}]
+    assert first == [{"num_stages": 1}, {"channel_reduction_ratio": 2}, {"ema_alpha": 0.5}, {"recon_weight": 0.0}]
     names = [variant.name for _, variant, _ in steps]
-    default = "revqom_k64_nq3_crr16_a0.8"
+    default = "revqom_k64_nq3_crr8_a0.8"
     # K=64 in the sweep, both link experiments and one value of each ablation: one model
     assert names.count(default) == 7
     assert len(set(names)) == 5 + 1 + 5 + 3 + 4 + 2 + 1  # K values, dropout model, own-ego K values, ablations
-    assert "revqom_k64_nq3_crr16_a0.8_qd0.5" in names
-    assert [names[i] for i in (8, 10)] == ["revqom_k4_nq3_crr16_a0.8_ego", "revqom_k64_nq3_crr16_a0.8_ego"]
+    assert "revqom_k64_nq3_crr8_a0.8_qd0.5" in names
+    assert [names[i] for i in (8, 10)] == ["revqom_k4_nq3_crr8_a0.8_ego", "revqom_k64_nq3_crr8_a0.8_ego"]
     assert all(v.block["keep_ego_features"] for _, v, _ in steps[8:13])
     assert {e.tag for e in steps[0][2]} == {"", "entropy"}
     assert {e.tag for e in steps[2][2]} == {"", "entropy", "context"}  # context model at K=64 only
@@ -37,8 +38,8 @@ def test_plan_orders_groups_and_shares_the_default_variant() -> None:
 def test_variant_starts_from_the_shipped_file_of_its_k() -> None:
     assert sweep.Variant({"codebook_size": 1024}).stem == "point_pillar_cobevt_revqom_k1024"
     assert sweep.Variant({"num_stages": 1}).stem == "point_pillar_cobevt_revqom_k64"
-    assert sweep.Variant({"ema_alpha": 0.99}).name == "revqom_k64_nq3_crr16_a0.99"
-    assert sweep.Variant({"recon_weight": 0.0}).name == "revqom_k64_nq3_crr16_a0.8_rw0.0"
+    assert sweep.Variant({"ema_alpha": 0.99}).name == "revqom_k64_nq3_crr8_a0.99"
+    assert sweep.Variant({"recon_weight": 0.0}).name == "revqom_k64_nq3_crr8_a0.8_rw0.0"
     assert sweep.Variant({"recon_weight": 0.0}).block["recon_weight"] == 0.0
 
 
@@ -56,13 +57,13 @@ def test_quick_sweep_link_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_pat
     results = json.loads((out / "summaries.json").read_text())
     variants = results["variants"]
     by = {(r["variant"], r["evaluation"]): r for r in variants}
-    default = "revqom_k64_nq3_crr16_a0.8"
+    default = "revqom_k64_nq3_crr8_a0.8"
     # the demo's ReVQom-S is reused, not trained again
     assert by[(default, "plain")]["model_dir"] == str(demo_out / "models" / "cobevt_revqom_k64")
     assert not (out / "models" / default).exists()
-    for name in ("revqom_k64_nq3_crr16_a0.8_qd0.5", "revqom_k64_nq3_crr16_a0.5", "revqom_k64_nq3_crr16_a0.99"):
+    for name in ("revqom_k64_nq3_crr8_a0.8_qd0.5", "revqom_k64_nq3_crr8_a0.5", "revqom_k64_nq3_crr8_a0.99"):
         assert (out / "models" / name / "net_epoch1.pth").is_file(), name
-    dropout_config = (out / "models" / "revqom_k64_nq3_crr16_a0.8_qd0.5" / "config.yaml").read_text()
+    dropout_config = (out / "models" / "revqom_k64_nq3_crr8_a0.8_qd0.5" / "config.yaml").read_text()
     assert "quantizer_dropout: 0.5" in dropout_config
 
     # stage prefixes cost fewer bytes; tile loss loses packets and never crashes
@@ -77,13 +78,14 @@ def test_quick_sweep_link_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_pat
     report = (out / "sweep.md").read_text()
     assert "## Ablations" in report and "## Stage prefixes and tile loss" in report
     assert "| alpha | 0.99 |" in report and "| alpha | 0.5 |" in report
-    assert "## Reference models" in report and "| Where2comm |" in report and "| CoBEVT (raw features) |" in report
+    assert "## Reference models" in report, report
+    assert f"| {LABELS['where2comm']} |" in report and f"| {LABELS['cobevt_raw']} |" in report
     for figure in ("ablations.png", "link.png"):
         assert (out / figure).stat().st_size > 1000, figure
 
     # resumable: a second run trains and evaluates nothing again
-    checkpoint = out / "models" / "revqom_k64_nq3_crr16_a0.5" / "net_epoch1.pth"
-    summary = out / "models" / "revqom_k64_nq3_crr16_a0.5" / "eval_summary.json"
+    checkpoint = out / "models" / "revqom_k64_nq3_crr8_a0.5" / "net_epoch1.pth"
+    summary = out / "models" / "revqom_k64_nq3_crr8_a0.5" / "eval_summary.json"
     stamps = checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns
     assert sweep.main(argv) == 0
     assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
@@ -95,12 +97,12 @@ def test_quick_sweep_link_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_pat
     assert (out / "sweep.md").read_text() == report
     assert sweep.main([*argv[:-1], "k_sweep,link,alpha", "--report_only"]) == 0
     assert "## K sweep" in (out / "sweep.md").read_text()
-    assert not (out / "models" / "revqom_k4_nq3_crr16_a0.8").exists()
+    assert not (out / "models" / "revqom_k4_nq3_crr8_a0.8").exists()
     assert (checkpoint.stat().st_mtime_ns, summary.stat().st_mtime_ns) == stamps
 
 
 def test_k_sweep_table_puts_coded_sizes_beside_the_entropy() -> None:
-    base = {"group": "k_sweep", "variant": "revqom_k4_nq3_crr16_a0.8", "K": 4, "options": {}}
+    base = {"group": "k_sweep", "variant": "revqom_k4_nq3_crr8_a0.8", "K": 4, "options": {}}
     plain = {**base, "evaluation": "plain", "nominal_bits_per_pixel": 6.0, "bytes_per_agent_frame": 806.0,
              "bits_per_pixel": 6.297, "index_entropy_bits_per_pixel": 2.917, "ap30": 0.1, "ap50": 0.05, "ap70": 0.0}
     coded_bytes = 54 + 384  # version-2 header and CRC + payload
@@ -116,10 +118,10 @@ def test_k_sweep_table_puts_coded_sizes_beside_the_entropy() -> None:
 
 def test_own_ego_table_compares_with_the_k_sweep() -> None:
     common = {"evaluation": "plain", "K": 4, "bytes_per_agent_frame": 806.0, "ap30": 0.2, "ap70": 0.01}
-    reconstructed = {**common, "group": "k_sweep", "variant": "revqom_k4_nq3_crr16_a0.8", "ap50": 0.013}
-    own = {**common, "group": "ego", "variant": "revqom_k4_nq3_crr16_a0.8_ego", "ap50": 0.075,
+    reconstructed = {**common, "group": "k_sweep", "variant": "revqom_k4_nq3_crr8_a0.8", "ap50": 0.013}
+    own = {**common, "group": "ego", "variant": "revqom_k4_nq3_crr8_a0.8_ego", "ap50": 0.075,
            "ap50_ego_visible": 0.09, "train_seconds": 150.0}
-    alone = {**own, "K": 16, "variant": "revqom_k16_nq3_crr16_a0.8_ego"}  # no K sweep row for it
+    alone = {**own, "K": 16, "variant": "revqom_k16_nq3_crr8_a0.8_ego"}  # no K sweep row for it
     table = sweep.own_ego_table([reconstructed, own, alone]).splitlines()
     cells = [[c.strip() for c in line.split("|")[1:-1]] for line in table[2:]]
     assert cells[0] == ["4", "806", "0.200", "0.075", "0.010", "0.013", "+0.062", "0.090", "150"]

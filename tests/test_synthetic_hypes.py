@@ -34,29 +34,33 @@ def test_loads_and_builds(path: Path) -> None:
     assert hypes["name"] == f"synthetic_{path.stem}"
     assert hypes["root_dir"] == "data/synthetic_opv2v/train"
     assert hypes["validate_dir"] == "data/synthetic_opv2v/validate"
-    # one grid for every file: 128 x 128 pillars of 0.75 m over +-48 m
+    # one grid for every file: 128 x 128 pillars of 0.5 m over +-32 m
     anchors = hypes["postprocess"]["anchor_args"]
     assert anchors["W"] == anchors["H"] == 128
-    assert hypes["preprocess"]["cav_lidar_range"] == [-48, -48, -3, 48, 48, 1]
+    assert hypes["preprocess"]["cav_lidar_range"] == [-32, -32, -3, 32, 32, 1]
+    assert hypes["postprocess"]["gt_range"] == hypes["preprocess"]["cav_lidar_range"]
     model = build_model(hypes)
     assert sum(p.numel() for p in model.parameters()) > 0
     args = hypes["model"]["args"]
     if "shrink_header" in args:
-        assert args["shrink_header"]["dim"][-1] == 256  # raw = 32 x 256 = 8192 bpp
-        assert anchors["feature_stride"] == 4 and (128 // 4) % 4 == 0
+        assert args["shrink_header"]["dim"][-1] == 128  # raw = 32 x 128 = 4096 bpp
+        assert anchors["feature_stride"] == 2 and (128 // 2) % 4 == 0
     if path.stem == "point_pillar_no_collaboration":
-        assert hypes["train_params"]["max_cav"] == 1
-        assert hypes["fusion"]["core_method"] == "EarlyFusionDataset"
+        # CoBEVT's network (same parameters) on a dataset that loads the ego only
+        assert hypes["train_params"]["max_cav"] == 1 and args["max_cav"] == 3
+        assert hypes["model"]["core_method"] == "point_pillar_cobevt"
+        raw = build_model(load_hypes(SYNTHETIC / "point_pillar_cobevt.yaml"))
+        assert {k: v.shape for k, v in raw.state_dict().items()} == {k: v.shape for k, v in model.state_dict().items()}
     if "revqom" in path.stem:
         assert uses_revqom(hypes)
         settings = revqom_settings(hypes)
         k = int(path.stem.rsplit("_k", 1)[1])
         assert settings.codebook_size == k
-        assert settings.num_stages == 3 and settings.channel_reduction_ratio == 16
+        assert settings.num_stages == 3 and settings.channel_reduction_ratio == 8  # C_r = 16
         assert settings.ema_alpha == pytest.approx(0.8)
         bits = settings.num_stages * math.log2(k)
         assert {4: 6, 16: 12, 64: 18, 256: 24, 1024: 30}[k] == bits
         codec = model.naive_compressor.codec
-        assert codec.channels == 256
+        assert codec.channels == 128
     else:
         assert not uses_revqom(hypes)

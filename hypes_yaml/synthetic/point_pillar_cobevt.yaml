@@ -1,16 +1,14 @@
 # CoBEVT with raw (uncompressed) intermediate features on the synthetic OPV2V data
-# (revqom-make-data --preset small), sized for 2 CPU cores. Shared by every file in
-# hypes_yaml/synthetic/ (one grid, one backbone):
-#   range [-48, -48, -3, 48, 48, 1], 0.75 m pillars -> 128 x 128 pillar grid,
-#   BaseBEVBackbone with one conv per stage ([32, 64, 128] filters, 3 x 64 upsampled
-#   = 192 channels), shrink_header -> 256 channels at stride 4: a 32 x 32 map
-#   (divisible by CoBEVT's window size 4). Raw features: 32 x 256 = 8192 bits per pixel.
-#   max_cav 3 (ego + up to 2 collaborators, of the 3-5 agents of a synthetic scene).
-#   Measured on 2 CPU cores (2026-12-13, 1 DataLoader worker, nothing else running):
-#   1.1-1.6 s per training step (batch of 2) and 0.28 s loading per frame, so one epoch
-#   over the 200 training frames (100 steps) with its validation pass takes about 186 s
-#   and the 8 epochs here about 24 minutes (see docs/results.md for the measured runs).
-#   3 epochs gave AP@0.5 below 0.03: too few steps.
+# (revqom-make-data --preset zoo), sized for 2 CPU cores. Shared by every file in
+# hypes_yaml/synthetic/ (one grid, one backbone; docs/results.md "Setup"):
+#   range [-32, -32, -3, 32, 32, 1], 0.5 m pillars -> 128 x 128 pillar grid, at most
+#   8 points per pillar; BaseBEVBackbone with one conv per stage ([32, 64, 128] filters,
+#   3 x 64 upsampled = 192 channels), shrink_header (3 x 3, stride 1) -> 128 channels
+#   at stride 2: a 64 x 64 map (1 m anchor spacing; divisible by CoBEVT's window 4).
+#   Raw features: 32 x 128 = 4096 bits per pixel, 2 097 152 bytes per agent and frame.
+#   max_cav 3: every agent of a zoo scene (ego, one other CAV, the RSU).
+#   Measured on 2 CPU cores (AMD EPYC, 2026-12-17, nothing else running): 2.3 s per
+#   training step (batch of 2 frames of 3 agents) and 0.4-0.7 s loading per frame.
 # Evaluate on the test split: revqom-infer --model_dir DIR --dataset_dir data/synthetic_opv2v/test
 name: synthetic_point_pillar_cobevt
 root_dir: 'data/synthetic_opv2v/train'
@@ -19,11 +17,11 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 8
+  epoches: &epoches 3
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
-  num_workers: 0
+  num_workers: 1
 
 fusion:
   core_method: 'IntermediateFusionDataset'
@@ -33,11 +31,11 @@ fusion:
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip
@@ -58,7 +56,7 @@ postprocess:
     w: 1.6
     h: 1.56
     r: [0, 90]
-    feature_stride: 4 # shrink_header halves the backbone's H/2 x W/2 map
+    feature_stride: 2 # shrink_header keeps the backbone's H/2 x W/2 map
     num: &achor_num 2
   target_args:
     pos_threshold: 0.6
@@ -94,14 +92,14 @@ model:
       num_upsample_filter: [64, 64, 64]
     shrink_header:
       kernal_size: [3]
-      stride: [2]
+      stride: [1]
       padding: [1]
-      dim: [256]
+      dim: [128]
       input_dim: 192 # 64 * 3
 
     fax_fusion:
-      input_dim: 256
-      mlp_dim: 256
+      input_dim: 128
+      mlp_dim: 128
       agent_size: *max_cav
       window_size: 4
       dim_head: 32
@@ -125,4 +123,4 @@ optimizer:
 lr_scheduler:
   core_method: multistep
   gamma: 0.1
-  step_size: [6]
+  step_size: [2]

@@ -1,7 +1,7 @@
-# CoBEVT + ReVQom, K=4, n_q=3, C_rr=16, alpha=0.8: nominal 6 bits per pixel
-# (1365x below raw 8192 bpp). Same grid and backbone as point_pillar_cobevt.yaml
-# (see its header); train with --init_from the raw CoBEVT model dir: one fine-tuning epoch (100 steps,
-# 2-2.5 minutes on 2 CPU cores) at half the raw model's learning rate.
+# CoBEVT + ReVQom, K=4, n_q=3, C_rr=8 (C_r = 16 as the paper's ReVQom-S), alpha=0.8:
+# nominal 6 bits per pixel (683x below raw 4096 bpp, before the message header).
+# Same grid and backbone as point_pillar_cobevt.yaml (see its header); train with
+# --init_from the raw CoBEVT model dir: one fine-tuning epoch at half its learning rate.
 name: synthetic_point_pillar_cobevt_revqom_k4
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -13,7 +13,7 @@ train_params:
   eval_freq: 1
   save_freq: 1
   max_cav: &max_cav 3
-  num_workers: 0
+  num_workers: 1
 
 fusion:
   core_method: 'IntermediateFusionDataset'
@@ -23,11 +23,11 @@ fusion:
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip
@@ -48,7 +48,7 @@ postprocess:
     w: 1.6
     h: 1.56
     r: [0, 90]
-    feature_stride: 4 # shrink_header halves the backbone's H/2 x W/2 map
+    feature_stride: 2 # shrink_header keeps the backbone's H/2 x W/2 map
     num: &achor_num 2
   target_args:
     pos_threshold: 0.6
@@ -65,9 +65,9 @@ model:
     lidar_range: *cav_lidar
     anchor_number: *achor_num
     max_cav: *max_cav
-    compression: revqom # codec in the naive_compressor slot (every agent's 256-channel map)
+    compression: revqom # codec in the naive_compressor slot (every agent's 128-channel map)
     revqom:
-      channel_reduction_ratio: 16
+      channel_reduction_ratio: 8
       codebook_size: 4
       num_stages: 3
       ema_alpha: 0.8
@@ -92,14 +92,14 @@ model:
       num_upsample_filter: [64, 64, 64]
     shrink_header:
       kernal_size: [3]
-      stride: [2]
+      stride: [1]
       padding: [1]
-      dim: [256]
+      dim: [128]
       input_dim: 192 # 64 * 3
 
     fax_fusion:
-      input_dim: 256
-      mlp_dim: 256
+      input_dim: 128
+      mlp_dim: 128
       agent_size: *max_cav
       window_size: 4
       dim_head: 32

@@ -1,5 +1,5 @@
 # F-Cooper (max fusion) with raw intermediate features, on the synthetic grid of
-# point_pillar_cobevt.yaml: 256 channels at stride 4 (32 x 32), 8192 bits per pixel.
+# point_pillar_cobevt.yaml: 128 channels at stride 2 (64 x 64), 4096 bits per pixel.
 name: synthetic_point_pillar_fcooper
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -21,11 +21,11 @@ fusion:
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip
@@ -46,7 +46,7 @@ postprocess:
     w: 1.6
     h: 1.56
     r: [0, 90]
-    feature_stride: 4 # shrink_header halves the backbone's H/2 x W/2 map
+    feature_stride: 2 # shrink_header keeps the backbone's H/2 x W/2 map
     num: &achor_num 2
   target_args:
     pos_threshold: 0.6
@@ -82,9 +82,9 @@ model:
       num_upsample_filter: [64, 64, 64]
     shrink_header:
       kernal_size: [3]
-      stride: [2]
+      stride: [1]
       padding: [1]
-      dim: [256]
+      dim: [128]
       input_dim: 192 # 64 * 3
 
 loss:

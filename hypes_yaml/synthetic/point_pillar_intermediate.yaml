@@ -22,11 +22,11 @@ fusion:
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip

@@ -1,11 +1,11 @@
-# No collaboration: a single-agent PointPillars detector on the ego's own scan only.
-# max_cav 1 makes OpenCOOD's BaseDataset load only the first CAV folder of each scene
-# (the ego; it prints 'too many cavs' once per scene), and EarlyFusionDataset with one
-# agent is exactly a single-agent detector: the same ego-frame ground truth, no other
-# agent's points or features, 0 bytes sent. (LateFusionDataset would train on every
-# agent and fuse their boxes at test time, which is collaboration.) Same pillar grid
-# and backbone as point_pillar_cobevt.yaml, output at stride 2 (point_pillar has no
-# shrink_header).
+# No collaboration: the network of point_pillar_cobevt.yaml (same parameters, same
+# shapes) fed the ego's features only. train_params.max_cav 1 makes OpenCOOD's
+# BaseDataset load only the first agent folder of each scene (the ego; it prints
+# 'too many cavs' once per scene): no other agent's points or features, 0 bytes sent.
+# The ground truth is the ego's label list, which in the synthetic data holds every
+# vehicle within 120 m that some agent's LiDAR hits: the same boxes the cooperative
+# models are scored on (within the range), so objects only collaborators see count as
+# misses here. The collaboration gain is then raw CoBEVT minus this, one network.
 name: synthetic_point_pillar_no_collaboration
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -13,25 +13,25 @@ validate_dir: 'data/synthetic_opv2v/validate'
 yaml_parser: "load_point_pillar_params"
 train_params:
   batch_size: &batch_size 2
-  epoches: &epoches 8
+  epoches: &epoches 3
   eval_freq: 1
   save_freq: 1
-  max_cav: &max_cav 1
-  num_workers: 0
+  max_cav: 1 # the dataset loads the ego's folder only
+  num_workers: 1
 
 fusion:
-  core_method: 'EarlyFusionDataset'
+  core_method: 'IntermediateFusionDataset'
   args:
     proj_first: true
 
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip
@@ -52,7 +52,7 @@ postprocess:
     w: 1.6
     h: 1.56
     r: [0, 90]
-    feature_stride: 2 # no shrink_header: the backbone's H/2 x W/2 map
+    feature_stride: 2 # shrink_header keeps the backbone's H/2 x W/2 map
     num: &achor_num 2
   target_args:
     pos_threshold: 0.6
@@ -63,11 +63,15 @@ postprocess:
   nms_thresh: 0.15
 
 model:
-  core_method: point_pillar
+  core_method: point_pillar_cobevt
   args:
     voxel_size: *voxel_size
     lidar_range: *cav_lidar
     anchor_number: *achor_num
+    max_cav: &max_cav 3 # the network's agent slots, as point_pillar_cobevt.yaml
+    compression: 0
+    backbone_fix: false
+
     pillar_vfe:
       use_norm: true
       with_distance: false
@@ -81,9 +85,23 @@ model:
       layer_strides: [2, 2, 2]
       num_filters: [32, 64, 128]
       upsample_strides: [1, 2, 4]
-      num_upsample_filter: [128, 128, 128] # 384 channels: opencoodx hard-codes 128 * 3 in its heads
+      num_upsample_filter: [64, 64, 64]
+    shrink_header:
+      kernal_size: [3]
+      stride: [1]
+      padding: [1]
+      dim: [128]
+      input_dim: 192 # 64 * 3
 
-    anchor_num: *achor_num
+    fax_fusion:
+      input_dim: 128
+      mlp_dim: 128
+      agent_size: *max_cav
+      window_size: 4
+      dim_head: 32
+      drop_out: 0.0 # dropout costs 10 % of a CPU step; no gain at this budget
+      depth: 1
+      mask: true
 
 loss:
   core_method: point_pillar_loss
@@ -101,4 +119,4 @@ optimizer:
 lr_scheduler:
   core_method: multistep
   gamma: 0.1
-  step_size: [6]
+  step_size: [2]

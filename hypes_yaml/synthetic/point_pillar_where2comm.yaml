@@ -1,8 +1,9 @@
-# Where2comm (single scale: fusion of the 256-channel shrink_header map, where a ReVQom
+# Where2comm (single scale: fusion of the 128-channel shrink_header map, where a ReVQom
 # codec would sit), on the synthetic grid of point_pillar_cobevt.yaml. Bandwidth: the
-# selected pixels x 256 channels x 32 bits (docs/opencood.md). Same backbone and head as
-# CoBEVT here: revqom-demo trains it --init_from the raw CoBEVT model (every tensor but
-# the fixed Gaussian filter), then 2 epochs at lr 0.001 with Where2comm's selection.
+# selected pixels x 128 channels x 32 bits (docs/opencood.md). Same backbone and head as
+# CoBEVT here: it is trained --init_from the raw CoBEVT model (every tensor but the
+# fixed Gaussian filter), then fine-tuned with Where2comm's selection; its threshold
+# (communication.threshold, revqom-infer --comm_thre) sets its rate at test time.
 name: synthetic_point_pillar_where2comm
 root_dir: 'data/synthetic_opv2v/train'
 validate_dir: 'data/synthetic_opv2v/validate'
@@ -24,11 +25,11 @@ fusion:
 preprocess:
   core_method: 'SpVoxelPreprocessor'
   args:
-    voxel_size: &voxel_size [0.75, 0.75, 4]
-    max_points_per_voxel: 16
+    voxel_size: &voxel_size [0.5, 0.5, 4]
+    max_points_per_voxel: 8
     max_voxel_train: 16000
     max_voxel_test: 24000
-  cav_lidar_range: &cav_lidar [-48, -48, -3, 48, 48, 1]
+  cav_lidar_range: &cav_lidar [-32, -32, -3, 32, 32, 1]
 
 data_augment:
   - NAME: random_world_flip
@@ -49,7 +50,7 @@ postprocess:
     w: 1.6
     h: 1.56
     r: [0, 90]
-    feature_stride: 4 # shrink_header halves the backbone's H/2 x W/2 map
+    feature_stride: 2 # shrink_header keeps the backbone's H/2 x W/2 map
     num: &achor_num 2
   target_args:
     pos_threshold: 0.6
@@ -65,7 +66,7 @@ model:
     voxel_size: *voxel_size
     lidar_range: *cav_lidar
     anchor_number: *achor_num
-    head_dim: 256
+    head_dim: 128
     max_cav: *max_cav
     compression: 0
     backbone_fix: false
@@ -86,16 +87,16 @@ model:
       num_upsample_filter: [64, 64, 64]
     shrink_header:
       kernal_size: [3]
-      stride: [2]
+      stride: [1]
       padding: [1]
-      dim: [256]
+      dim: [128]
       input_dim: 192 # 64 * 3
 
     where2comm_fusion:
       fully: false
       voxel_size: *voxel_size
-      downsample_rate: 4
-      in_channels: 256
+      downsample_rate: 2
+      in_channels: 128
       multi_scale: false
       layer_nums: [1, 1, 1]
       num_filters: [32, 64, 128]

@@ -1,116 +1,144 @@
-"""`revqom-demo`: synthetic data -> raw CoBEVT -> ReVQom-S -> baselines -> a results table.
+"""`revqom-demo`: the zoo's baselines and the paper's step, ReVQom-S fine-tuned from raw CoBEVT.
 
-    revqom-demo [--quick] [--out results/demo] [--data data/synthetic_opv2v] [--epochs N]
+    revqom-demo [--quick] [--out results/demo] [--zoo zoo] [--data DIR] [--steps N] [--max_frames N]
 
 Steps (each one skipped when its output is already there, so an interrupted run resumes):
 
-1. generate the synthetic OPV2V-format data (``revqom-make-data``, cached by its protocol);
-2. train CoBEVT with raw features (8 epochs), then CoBEVT + ReVQom-S (K=64, n_q=3,
-   C_rr=16, alpha=0.8; 1 epoch) and Where2comm (2 epochs; same backbone and head)
-   initialised from it (``--init_from``), and the single-agent no-collaboration
-   baseline (8 epochs; ``hypes_yaml/synthetic/``); a model whose final
-   ``net_epochN.pth`` exists is not trained again;
-3. evaluate each on the test split (``inference.evaluate``);
-4. write ``OUT/results.md`` (paper-style table, plus ego-visible / collaboration-only AP
-   when the evaluation reports them), ``OUT/rate_accuracy.png``, ``OUT/timings.json``
-   (training times of models trained by an earlier run are kept from its timings.json),
-   ``OUT/codebook_assignment.png`` and ``OUT/bev_detection.png``
-   (:func:`revqom_plugin.opencood.figures.write_demo_figures`).
+1. data: the zoo's test split (300 frames) and a tenth of its training split (200
+   frames, the first 10 scenes), generated into ``data/synthetic_zoo_demo`` (the scenes
+   are the zoo data's own: a scene's seed depends on its split and index only); with
+   ``--data`` an existing zoo data folder (``revqom-make-data --preset zoo``) instead;
+2. the baselines: the zoo's raw CoBEVT, no collaboration, Where2comm and OpenCOOD
+   autoencoder (C/32) models, copied from ``--zoo`` into ``OUT/models`` (the zoo folder
+   is never written); without a zoo they are trained here with the zoo's recipes;
+3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from the raw CoBEVT
+   (``--init_from``) and fine-tuned ``--steps`` steps (default 150; the zoo's own
+   ReVQom-S got 300); the zoo's ReVQom-S (seed 0) is evaluated beside it;
+4. every model evaluated on the first ``--max_frames`` test frames (default 100), with
+   95 % intervals over the frames;
+5. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
+   ``OUT/codebook_assignment.png``, ``OUT/bev_detection.png``, ``OUT/timings.json``.
 
-``--quick`` (smoke runs, CI): the ``ci`` data preset in its own folder
-(``data/synthetic_opv2v_ci``), one epoch of at most 2 batches per model, the same grid.
-Model dirs go to ``OUT/models/<name>``.
+``--quick`` (smoke runs, CI): the ``ci`` data preset (``data/synthetic_opv2v_ci``), the
+baselines from the zoo when there is one (else trained 2 batches each), 2 fine-tuning
+steps, 2 test frames: numbers that mean nothing, in under 3 minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from ..cli import run_tool
-from ..opencood.hypes import load_hypes, save_hypes
-from ..shipped_hypes import shipped_hypes_file
 from .compare import format_value
+from .runs import prepare_hypes, train_model
+from .zoo import ZooModel, train_zoo, zoo_by_name
 
-#: (model name, hypes file stem, row label, init_from model name or None), in training order
-MODELS: list[tuple[str, str, str, str | None]] = [
-    ("cobevt_raw", "point_pillar_cobevt", "CoBEVT (raw features)", None),
-    ("cobevt_revqom_k64", "point_pillar_cobevt_revqom_k64", "CoBEVT + ReVQom-S (K=64, n_q=3)", "cobevt_raw"),
-    ("where2comm", "point_pillar_where2comm", "Where2comm", "cobevt_raw"),
-    ("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only)", None),
-]
-
+#: the zoo models the demo shows (demo name -> zoo name), in training order
+BASELINES = {"cobevt_raw": "cobevt_raw", "no_collaboration": "no_collaboration", "where2comm": "where2comm",
+             "autoencoder_c32": "cobevt_autoencoder_c32", "zoo_revqom_k64": "cobevt_revqom_k64_seed0"}
+#: Where2comm's communication threshold in the demo (and the sweep's reference rows)
+WHERE2COMM_THRESHOLD = 0.01
+#: labels of the rows
+LABELS = {"cobevt_raw": "CoBEVT (raw features)", "no_collaboration": "No collaboration (ego only)",
+          "where2comm": f"Where2comm (threshold {WHERE2COMM_THRESHOLD:g})", "autoencoder_c32": "CoBEVT + OpenCOOD autoencoder (C/32)",
+          "zoo_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's (300 steps)",
+          "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here"}
 #: figure role (see figures.write_demo_figures) -> model name
 FIGURE_ROLES = {"revqom": "cobevt_revqom_k64", "raw": "cobevt_raw"}
-
 #: split AP keys written by the evaluation when it separates ego-visible and collaboration-only objects
 SPLIT_KEYS = [f"ap{t}_{part}" for part in ("ego_visible", "collab_only") for t in (30, 50, 70)]
+DEMO_DATA = "data/synthetic_zoo_demo"
+QUICK_DATA = "data/synthetic_opv2v_ci"
+#: training scenes of the zoo preset the demo generates (of 100)
+DEMO_TRAIN_SCENES = 10
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="revqom-demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="ci data, 1 epoch of 2 batches per model (< 3 min)")
+    parser.add_argument("--quick", action="store_true", help="ci data, 2 steps, 2 test frames (< 3 min)")
     parser.add_argument("--out", default="results/demo", help="output folder (models under OUT/models)")
-    parser.add_argument("--data", help="dataset root (default data/synthetic_opv2v, quick: data/synthetic_opv2v_ci)")
-    parser.add_argument("--epochs", type=int, help="epochs per model (default: the hypes file's; quick: 1)")
-    parser.add_argument("--max_frames", type=int, help="evaluate only the first N test frames")
-    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--zoo", default="zoo", help="the model zoo to take the baselines from ('' for none)")
+    parser.add_argument("--data", help=f"dataset root, generated when not the zoo's (default {DEMO_DATA}; quick: "
+                                       f"{QUICK_DATA}); the zoo data (revqom-make-data --preset zoo) is used as it is")
+    parser.add_argument("--steps", type=int, help="fine-tuning steps of ReVQom-S (default 150, quick 2)")
+    parser.add_argument("--max_frames", type=int, help="evaluate the first N test frames (default 100, quick 2)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
     parser.add_argument("--num_workers", type=int,
                         help="DataLoader workers for training and evaluation (default 1, so loading overlaps "
                              "the forward pass; quick: 0)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for flag in ("steps", "max_frames"):
+        if getattr(args, flag) is not None and getattr(args, flag) < 1:
+            parser.error(f"--{flag} must be >= 1")
+    return args
 
 
 def generate_data(data: Path, quick: bool) -> None:
-    """Write (or find up to date) the synthetic dataset; raises on failure."""
-    from revqom_plugin.sim import cli
+    """Write (or find up to date) the demo's data: the ``ci`` preset, or the zoo preset's
+    test split with its first :data:`DEMO_TRAIN_SCENES` training scenes."""
+    from ..sim import make_preset
+    from ..sim.dataset import generate_dataset
 
-    code = cli.main(["--preset", "ci" if quick else "small", "--out", str(data), "--no-progress"])
-    if code != 0:
-        raise RuntimeError(f"data generation into {data} failed (exit code {code})")
-
-
-def prepare_hypes(stem: str, data: Path, out: Path) -> tuple[Path, int]:
-    """Copy the shipped ``hypes_yaml/synthetic/<stem>.yaml`` pointed at ``data``; returns the path and its epochs."""
-    hypes = load_hypes(shipped_hypes_file(f"synthetic/{stem}.yaml"))
-    hypes["root_dir"] = str(data / "train")
-    hypes["validate_dir"] = str(data / "validate")
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{stem}.yaml"
-    save_hypes(hypes, path)
-    return path, int(hypes["train_params"]["epoches"])
-
-
-def train_model(hypes_path: Path, model_dir: Path, epochs: int, quick: bool, device: str,
-                init_from: Path | None, num_workers: int = 0, validate: bool = True) -> bool:
-    """Train unless ``net_epoch<epochs>.pth`` exists (or resume a partial run); True when it trained.
-    ``validate``: compute the validation loss after each epoch."""
-    from ..opencood import train
-
-    if (model_dir / f"net_epoch{epochs}.pth").is_file():
-        print(f"[demo] {model_dir.name}: net_epoch{epochs}.pth exists, not trained again")
-        return False
-    common = ["--epochs", str(epochs), "--num_workers", str(num_workers), "--device", device]
     if quick:
-        common += ["--max_batches", "2"]
-    if not validate:
-        common.append("--no_validation")
-    if list(model_dir.glob("net_epoch*.pth")):
-        argv = ["--model_dir", str(model_dir), *common]  # resume a partial run
+        cfg = make_preset("ci")
     else:
-        argv = ["--hypes_yaml", str(hypes_path), "--out", str(model_dir), *common]
-        if init_from is not None:
-            argv += ["--init_from", str(init_from)]
-    print(f"[demo] training {model_dir.name}: revqom-train {' '.join(argv)}")
-    train.train_main(argv)
-    if not (model_dir / f"net_epoch{epochs}.pth").is_file():
-        raise RuntimeError(f"training {model_dir} wrote no net_epoch{epochs}.pth")
-    return True
+        cfg = make_preset("zoo")
+        cfg.preset = "zoo (demo subset)"
+        train, validate, test = cfg.splits
+        cfg.splits = [dataclasses.replace(train, scenarios=DEMO_TRAIN_SCENES), dataclasses.replace(validate, scenarios=1),
+                      test]
+    generate_dataset(cfg, data, workers=2, progress=not quick)
+
+
+def is_zoo_data(data: Path) -> bool:
+    """``data`` holds the whole zoo data set (``revqom-make-data --preset zoo``), used as it is."""
+    from ..formats.yaml_files import load_yaml_file
+
+    protocol = data / "data_protocol.yaml"
+    return protocol.is_file() and (load_yaml_file(protocol).get("config") or {}).get("preset") == "zoo"
+
+
+def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
+    """The baselines copied from the zoo into ``out/models`` (config and checkpoint only),
+    or None when the zoo lacks one of them."""
+    if zoo is None:
+        return None
+    found: dict[str, Path] = {}
+    for name, zoo_name in BASELINES.items():
+        source = zoo / zoo_name
+        checkpoints = sorted(source.glob("net_epoch*.pth"))
+        if not (source / "config.yaml").is_file() or not checkpoints:
+            print(f"[demo] the zoo {zoo} has no trained {zoo_name}: training the baselines here instead")
+            return None
+        target = out / "models" / name
+        target.mkdir(parents=True, exist_ok=True)
+        for path in (source / "config.yaml", checkpoints[-1]):
+            if not (target / path.name).is_file():
+                shutil.copy2(path, target / path.name)
+        found[name] = target
+    return found
+
+
+def train_baselines(data: Path, out: Path, quick: bool, device: str, workers: int) -> tuple[dict[str, Path], bool]:
+    """Without a zoo: the baselines trained into ``out/models`` with the zoo's recipes
+    (quick: one epoch of 2 steps each); their folders, and whether any was trained (not all found)."""
+    known = zoo_by_name()
+    entries: list[ZooModel] = []
+    for name, zoo_name in BASELINES.items():
+        entry = known[zoo_name]
+        entries.append(dataclasses.replace(entry, name=name, epochs=1, steps=2,
+                                           init_from="cobevt_raw" if entry.init_from else None) if quick else
+                       dataclasses.replace(entry, name=name, init_from="cobevt_raw" if entry.init_from else None))
+    trained = train_zoo(entries, data, out / "models", device, workers)
+    return {name: out / "models" / name for name in BASELINES}, bool(trained)
 
 
 def split_table(summaries: list[dict[str, Any]]) -> str:
@@ -134,30 +162,27 @@ def write_results(summaries: list[dict[str, Any]], out: Path, timings: dict[str,
     from .compare import markdown_table
 
     table = markdown_table(summaries)
+    intervals = "\n".join(f"* {s['method']}: AP@0.5 {format_value(s.get('ap50'), '.3f')}, 95 % interval over the "
+                          f"frames {[round(v, 3) if v is not None else None for v in s.get('ap50_ci95') or []]}"
+                          for s in summaries)
     text = [
-        "# ReVQom demo on synthetic OPV2V-format data" + (" (--quick smoke run: numbers mean nothing)" if quick else ""),
+        "# ReVQom demo on the synthetic benchmark" + (" (--quick smoke run: numbers mean nothing)" if quick else ""),
         "",
         f"Test split: `{data / 'test'}`, {summaries[0].get('num_frames', '?')} frames. bpp and bytes are measured "
         "per transmitting agent and frame (docs/opencood.md); 0 for no collaboration.",
         "",
         table,
+        intervals,
+        "",
     ]
     splits = split_table(summaries)
     if splits:
         text += ["## Ego-visible and collaboration-only objects", "", splits]
     trained = ", ".join(f"{name} {format_value(seconds, '.0f')} s" for name, seconds in timings["train_seconds"].items())
-    text += [f"Wall time of this run: {timings['total_seconds']:.0f} s. Training wall times: {trained} "
-             "(kept from an earlier run for models not trained again; details in timings.json).", ""]
+    text += [f"Wall time of this run: {timings['total_seconds']:.0f} s (data {timings['data_seconds']:.0f} s). "
+             f"Training: {trained or 'none'}; baselines {timings['baselines']}. Details in timings.json.", ""]
     (out / "results.md").write_text("\n".join(text))
-    rate_accuracy_plot(summaries, out / "rate_accuracy.png")
-
-
-def _figures(model_dirs: dict[str, Path], out: Path, dataset_dir: Path) -> list[Path]:
-    """Codebook-assignment figure of the ReVQom model and a BEV detection picture."""
-    from .figures import write_demo_figures
-
-    roles = {role: model_dirs[name] for role, name in FIGURE_ROLES.items() if name in model_dirs}
-    return write_demo_figures(roles, out, dataset_dir)
+    rate_accuracy_plot(summaries, out / "rate_accuracy.png", title="revqom-demo" + (" --quick" if quick else ""))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,49 +193,57 @@ def main(argv: list[str] | None = None) -> int:
 def demo_main(argv: list[str]) -> int:
     args = parse_args(argv)
     from ..opencood import inference
-    from ..opencood.shims import apply_compat_shims
+    from ..opencood.shims import require_opencood
 
-    apply_compat_shims()
+    require_opencood()
     start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    data = Path(args.data or ("data/synthetic_opv2v_ci" if args.quick else "data/synthetic_opv2v"))
+    data = Path(args.data or (QUICK_DATA if args.quick else DEMO_DATA))
     workers = args.num_workers if args.num_workers is not None else (0 if args.quick else 1)
-    previous = json.loads((out / "timings.json").read_text()) if (out / "timings.json").is_file() else {}
-    timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "trained_this_run": [], "eval_seconds": {}}
+    steps = args.steps or (2 if args.quick else 150)
+    max_frames = args.max_frames or (2 if args.quick else 100)
+    timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "eval_seconds": {}, "steps": steps}
 
     t = time.perf_counter()
-    generate_data(data, args.quick)
+    if is_zoo_data(data):
+        print(f"[demo] using the zoo data in {data}")
+    else:
+        generate_data(data, args.quick)
     timings["data_seconds"] = time.perf_counter() - t
 
-    model_dirs: dict[str, Path] = {}
-    labels: dict[str, str] = {}
-    for name, stem, label, init in MODELS:
-        hypes_path, file_epochs = prepare_hypes(stem, data, out / "hypes")
-        epochs = args.epochs or (1 if args.quick else file_epochs)
-        model_dir = out / "models" / name
-        t = time.perf_counter()
-        trained = train_model(hypes_path, model_dir, epochs, args.quick, args.device,
-                              model_dirs[init] if init else None, workers)
+    t = time.perf_counter()
+    zoo = Path(args.zoo) if args.zoo and Path(args.zoo).is_dir() else None
+    model_dirs = baseline_dirs(zoo, out)
+    timings["baselines"] = f"from the zoo {zoo}" if model_dirs is not None else "trained here"
+    if model_dirs is None:
+        model_dirs, trained = train_baselines(data, out, args.quick, args.device, workers)
         if trained:
-            timings["train_seconds"][name] = time.perf_counter() - t
-            timings["trained_this_run"].append(name)
-        else:  # trained by an earlier run (its time kept) or by hand (None)
-            timings["train_seconds"][name] = previous.get("train_seconds", {}).get(name)
-        model_dirs[name], labels[name] = model_dir, label
+            timings["train_seconds"]["baselines"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    hypes_path, _ = prepare_hypes("point_pillar_cobevt_revqom_k64", data, out / "hypes")
+    model_dirs["cobevt_revqom_k64"] = out / "models" / "cobevt_revqom_k64"
+    if train_model(hypes_path, model_dirs["cobevt_revqom_k64"], 1, args.device, model_dirs["cobevt_raw"], workers,
+                   validate=False, max_batches=steps, tag="[demo]"):
+        timings["train_seconds"]["cobevt_revqom_k64"] = time.perf_counter() - t
 
     summaries = []
     for name, model_dir in model_dirs.items():
         t = time.perf_counter()
-        summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=args.max_frames,
-                                     num_workers=workers, device_name=args.device)
+        summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
+                                     num_workers=workers, device_name=args.device,
+                                     comm_thre=WHERE2COMM_THRESHOLD if name == "where2comm" else None)
         timings["eval_seconds"][name] = time.perf_counter() - t
-        summaries.append({**summary, "method": labels[name], "model_dir": str(model_dir)})
-        print(f"[demo] {labels[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "
+        summaries.append({**summary, "method": LABELS[name], "model_dir": str(model_dir)})
+        print(f"[demo] {LABELS[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "
               f"{format_value(summary.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
 
+    from .figures import write_demo_figures
+
     t = time.perf_counter()
-    timings["figures"] = [str(path) for path in _figures(model_dirs, out, data / "test")]
+    roles = {role: model_dirs[name] for role, name in FIGURE_ROLES.items()}
+    timings["figures"] = [str(path) for path in write_demo_figures(roles, out, data / "test", args.device)]
     timings["figures_seconds"] = time.perf_counter() - t
     timings["total_seconds"] = time.perf_counter() - start
     write_results(summaries, out, timings, args.quick, data)

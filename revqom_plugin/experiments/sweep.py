@@ -8,18 +8,18 @@ Every ReVQom variant is CoBEVT + ReVQom fine-tuned for the epochs of its hypes f
 loss, the test split is what is reported) from the raw
 CoBEVT model of ``revqom-demo`` (``DEMO/models/cobevt_raw``; trained into
 ``OUT/models/cobevt_raw`` first when the demo has not run). The variant equal to the
-demo's ReVQom-S (K=64, n_q=3, C_rr=16, alpha=0.8, recon_weight=1) reuses the demo's model.
+demo's ReVQom-S (K=64, n_q=3, C_rr=8, alpha=0.8, recon_weight=1) reuses the demo's model.
 
 Groups (run in this order; a model whose last checkpoint exists is not trained again,
 an evaluation whose summary exists is not run again, so an interrupted sweep resumes):
 
-* ``k_sweep``: K in {4, 16, 64, 256, 1024}, n_q=3, C_rr=16, alpha=0.8; each evaluated
+* ``k_sweep``: K in {4, 16, 64, 256, 1024}, n_q=3, C_rr=8, alpha=0.8; each evaluated
   with fixed-rate messages and with entropy-coded ones (tables fitted on training frames);
 * ``link``: on K=64, stage prefixes 1..n_q (also for a model trained with quantizer
   dropout 0.5) and tile packet loss 0/10/30/50 %;
 * ``ego``: the K sweep again with ``keep_ego_features: true`` (each ego fuses its own raw
   features, only collaborators' maps are reconstructed);
-* ``n_q`` (1-4), ``c_rr`` (4-64), ``alpha`` (0.5/0.8/0.99), ``recon`` (recon_weight 0, the
+* ``n_q`` (1-4), ``c_rr`` (2-32, C_r = 64 ... 4), ``alpha`` (0.5/0.8/0.99), ``recon`` (recon_weight 0, the
   paper's losses only, against 1): one option changed from K=64.
 
 Writes ``OUT/sweep.md`` (tables), ``OUT/summaries.json``, ``OUT/timings.json``,
@@ -46,20 +46,21 @@ from ..opencood.config import ReVQomSettings
 from ..opencood.hypes import load_hypes, save_hypes
 from ..plots import headless_pyplot, rate_accuracy_plot, save_figure
 from .compare import ap_cells, format_value, markdown_table
-from .demo import MODELS, prepare_hypes, train_model
+from .demo import LABELS, WHERE2COMM_THRESHOLD
+from .runs import prepare_hypes, train_model
 
 #: defaults of the ablations (the paper's ReVQom-S)
-BASE = {"codebook_size": 64, "num_stages": 3, "channel_reduction_ratio": 16, "ema_alpha": 0.8, "recon_weight": 1.0}
+BASE = {"codebook_size": 64, "num_stages": 3, "channel_reduction_ratio": 8, "ema_alpha": 0.8, "recon_weight": 1.0}
 #: ablation group -> (revqom option, values)
 ABLATIONS: dict[str, tuple[str, list[Any]]] = {
     "n_q": ("num_stages", [1, 2, 3, 4]),
-    "c_rr": ("channel_reduction_ratio", [4, 8, 16, 32, 64]),
+    "c_rr": ("channel_reduction_ratio", [2, 4, 8, 16, 32]),  # C_r = 64 ... 4 of C = 128
     "alpha": ("ema_alpha", [0.5, 0.8, 0.99]),
     "recon": ("recon_weight", [0.0, 1.0]),  # our reconstruction loss against the paper's losses only
 }
 K_VALUES = [4, 16, 64, 256, 1024]
 TILE_LOSSES = [0.0, 0.1, 0.3, 0.5]
-#: tile edge in feature-map pixels for the loss experiment (a 32 x 32 map: 16 tiles per stage)
+#: tile edge in feature-map pixels for the loss experiment (a 64 x 64 map: 64 tiles per stage)
 TILE_SIZE = 8
 #: training frames the entropy tables are fitted on
 TABLE_FRAMES = 40
@@ -147,6 +148,12 @@ def plan(groups: list[str]) -> list[tuple[str, Variant, list[Evaluation]]]:
     return steps
 
 
+def base_settings() -> str:
+    """The sweep's fixed settings, as the report's headings write them."""
+    return (f"n_q = {BASE['num_stages']}, C_rr = {BASE['channel_reduction_ratio']}, alpha = {BASE['ema_alpha']}, "
+            f"recon_weight = {BASE['recon_weight']:g}")
+
+
 def distance_from_default(value: float, default: float) -> float:
     """How far an ablation value lies from the default: |log ratio|, infinite for 0."""
     if value == default:
@@ -160,8 +167,10 @@ def summary_path(model_dir: Path, tag: str) -> Path:
     return model_dir / (f"eval_summary_{tag}.json" if tag else "eval_summary.json")
 
 
-def evaluate_cached(model_dir: Path, evaluation: Evaluation, test_dir: Path, args: argparse.Namespace) -> dict:
-    """The evaluation's summary, run only when no summary for this test split exists."""
+def evaluate_cached(model_dir: Path, evaluation: Evaluation, test_dir: Path, args: argparse.Namespace,
+                    comm_thre: float | None = None) -> dict:
+    """The evaluation's summary, run only when no summary for this test split (and Where2comm
+    threshold ``comm_thre``) exists."""
     from ..opencood import inference
 
     path = summary_path(model_dir, evaluation.tag)
@@ -169,14 +178,14 @@ def evaluate_cached(model_dir: Path, evaluation: Evaluation, test_dir: Path, arg
         summary = json.loads(path.read_text())
         current = "gt_range" in summary  # scored on the hypes' range (stack.evaluation_gt_range)
         if current and summary.get("dataset") == str(test_dir) and summary.get("num_frames") \
-                and args.max_frames is None:
+                and args.max_frames is None and summary.get("comm_thre") == comm_thre:
             return summary
     print(f"[sweep] evaluating {model_dir.name} {evaluation.tag or 'plain'}")
     link = evaluation.link()
     return inference.evaluate(str(model_dir), dataset_dir=str(test_dir), max_frames=args.max_frames,
                               num_workers=args.num_workers, device_name=args.device, link=link,
                               table_frames=table_frames(link, args.quick),
-                              tag=evaluation.tag)
+                              tag=evaluation.tag, comm_thre=comm_thre)
 
 
 def table_frames(link: Link, quick: bool) -> int:
@@ -233,8 +242,8 @@ def raw_model(args: argparse.Namespace, data: Path, out: Path, timings: dict) ->
 def timed_training(name: str, hypes_path: Path, model_dir: Path, epochs: int, init_from: Path | None,
                    args: argparse.Namespace, timings: dict) -> None:
     start = time.perf_counter()
-    if train_model(hypes_path, model_dir, epochs, args.quick, args.device, init_from, args.num_workers,
-                   validate=False):
+    if train_model(hypes_path, model_dir, epochs, args.device, init_from, args.num_workers, validate=False,
+                   max_batches=2 if args.quick else None, tag="[sweep]"):
         timings["train_seconds"][name] = time.perf_counter() - start
 
 
@@ -251,7 +260,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--report_only", action="store_true",
                         help="train and evaluate nothing: tables and plots from the summaries already written")
     parser.add_argument("--num_workers", type=int, help="DataLoader workers (default 1, quick: 0)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
     args = parser.parse_args(argv)
     if args.report_only and not args.demo:
         parser.error("--report_only reads the raw model from --demo")
@@ -270,9 +279,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def sweep_main(argv: list[str]) -> int:
     args = parse_args(argv)
-    from ..opencood.shims import apply_compat_shims
+    from ..opencood.shims import require_opencood
 
-    apply_compat_shims()
+    require_opencood()
     out = Path(args.out)
     data = Path(args.data or ("data/synthetic_opv2v_ci" if args.quick else "data/synthetic_opv2v"))
     test_dir = data / "test"
@@ -301,8 +310,9 @@ def sweep_main(argv: list[str]) -> int:
             results.append({**summary, "group": group, "variant": variant.name, "options": variant.block,
                             "evaluation": evaluation.tag or "plain", "model_dir": str(model_dir),
                             "train_seconds": timings["train_seconds"].get(variant.name)})
-    labels = {name: label for name, _, label, _ in MODELS}
-    baselines = [{**evaluate_cached(d, PLAIN, test_dir, args), "method": labels.get(d.name, d.name)}
+    baselines = [{**evaluate_cached(d, PLAIN, test_dir, args,
+                                    comm_thre=WHERE2COMM_THRESHOLD if d.name == "where2comm" else None),
+                  "method": LABELS.get(d.name, d.name)}
                  for d in baseline_dirs(demo, raw) if not args.report_only or summary_path(d, "").is_file()]
     (out / "summaries.json").write_text(json.dumps({"variants": results, "baselines": baselines}, indent=2))
     write_report(results, baselines, out)
@@ -399,17 +409,17 @@ def write_report(results: list[dict], baselines: list[dict], out: Path) -> None:
     """sweep.md and the three plots from whatever the sweep has evaluated so far."""
     text = ["# ReVQom sweep on the synthetic test split", "",
             "Bytes are measured per transmitting agent and frame from the real messages (v1 fixed-rate: "
-            "38 bytes of header and CRC; v2 entropy-coded); bpp divides by the 32 x 32 feature map.", ""]
+            "38 bytes of header and CRC; v2 entropy-coded); bpp divides by the pixels of the fused feature map.", ""]
     if baselines:
         text += ["## Reference models", "", markdown_table(baselines)]
     if rows(results, "k_sweep"):
-        text += ["## K sweep (n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "", k_sweep_table(results)]
+        text += [f"## K sweep ({base_settings()})", "", k_sweep_table(results)]
         rate_accuracy_plot(baselines + rows(results, "k_sweep"), out / "k_sweep.png")
     if rows(results, "ego"):
         text += ["## The ego keeps its own features (`keep_ego_features: true`, otherwise as the K sweep)", "",
                  own_ego_table(results)]
     if any(r["group"] in ABLATIONS for r in results):
-        text += ["## Ablations (one option changed from K = 64, n_q = 3, C_rr = 16, alpha = 0.8, recon_weight = 1)", "",
+        text += [f"## Ablations (one option changed from K = 64, {base_settings()})", "",
                  ablation_table(results)]
         ablation_plot(results, out / "ablations.png")
     if any(r["group"] in ("prefix", "tile_loss") for r in results):

@@ -170,12 +170,15 @@ def _splits(seed: int, train: tuple[int, int], validate: tuple[int, int], test: 
             SplitConfig("test", *test, seed=seed * 1000 + 3)]
 
 
-PRESETS = ("ci", "small", "full")
+PRESETS = ("ci", "small", "full", "zoo")
 
 
 def make_preset(name: str, seed: int = 0) -> SimConfig:
     """``ci``: seconds (3 + 2 + 2 frames, coarse LiDAR); ``small``: 200 / 50 / 50 frames;
-    ``full``: 2000 / 500 / 500 frames."""
+    ``full``: 2000 / 500 / 500 frames; ``zoo``: the model zoo's benchmark (docs/results.md):
+    2000 / 150 / 300 frames from 100 / 10 / 15 scenes of 20 frames, every scene with
+    exactly 3 agents (the ego, one other CAV within 40 m, the RSU), so that a model with
+    ``max_cav`` 3 sees every agent whose hits the labels count."""
     if name == "ci":
         cfg = SimConfig(preset="ci", seed=seed, splits=_splits(seed, (1, 3), (1, 2), (1, 2)))
         cfg.lidar.azimuth_steps = 720
@@ -184,4 +187,9 @@ def make_preset(name: str, seed: int = 0) -> SimConfig:
         return SimConfig(preset="small", seed=seed, splits=_splits(seed, (10, 20), (5, 10), (5, 10)))
     if name == "full":
         return SimConfig(preset="full", seed=seed, splits=_splits(seed, (40, 50), (10, 50), (10, 50)))
+    if name == "zoo":
+        cfg = SimConfig(preset="zoo", seed=seed, splits=_splits(seed, (100, 20), (10, 15), (15, 20)))
+        cfg.traffic.cavs = (2, 2)
+        cfg.traffic.cav_max_distance = 40.0
+        return cfg
     raise ValueError(f"unknown preset {name!r}; known: {PRESETS}")

@@ -1,0 +1,322 @@
+"""`revqom-zoo`: the model zoo of the synthetic benchmark: train, evaluate and publish.
+
+    revqom-zoo [--data data/synthetic_zoo] [--runs runs/zoo] [--zoo zoo] [--only NAME,NAME]
+               [--steps train,evaluate,publish] [--device cpu|cuda:N] [--num_workers 1]
+
+Every model of :data:`ZOO` is trained with ``revqom-train`` on the ``zoo`` data preset
+(``revqom-make-data --preset zoo``: 2000 / 150 / 300 frames of 3 agents), the ones with
+``init_from`` from the zoo's raw CoBEVT, in the order listed; a run whose last
+checkpoint exists is not trained again and an evaluation whose summary exists is not
+run again, so an interrupted ``make zoo`` resumes. Each model is evaluated on the test
+split (with 95 % intervals over test frames); Where2comm at several communication
+thresholds. ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
+relative to the repository: ``data/synthetic_zoo/...``), the final ``net_epochN.pth``,
+the evaluations (``eval_summary*.json``, ``eval_frames*.json``: every frame's matches,
+for paired comparisons), the tensorboard log, the data protocol and ``recipe.yaml``
+(the command, seed, steps, wall time and machine), and writes ``ZOO/README.md``.
+``report`` writes the tables, the claims and the rate-accuracy plot of the published zoo
+into ``--report_dir`` (:mod:`.zoo_report`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..cli import run_tool
+from ..errors import UsageError
+from ..formats.yaml_files import load_yaml_file, save_yaml_file
+from ..opencood.hypes import load_hypes, save_hypes
+from .compare import format_value
+from .runs import prepare_hypes, train_model
+
+DEFAULT_DATA = "data/synthetic_zoo"
+STEPS = ("train", "evaluate", "publish", "report")
+#: fine-tuning steps (batches of 2 frames) and learning rate of every model initialised from the raw CoBEVT
+FINE_TUNE_STEPS = 300
+FINE_TUNE_LR = 0.001
+
+
+@dataclass(frozen=True)
+class ZooEvaluation:
+    """One evaluation of a zoo model on the test split: ``tag`` names its files
+    (``eval_summary_<tag>.json``); ``comm_thre`` sets Where2comm's threshold, ``coding``
+    the message coding (entropy-coded ones fit their tables on training frames)."""
+
+    tag: str = ""
+    comm_thre: float | None = None
+    coding: str = "fixed"
+    table_frames: int = 0
+
+
+@dataclass(frozen=True)
+class ZooModel:
+    """One model of the zoo.
+
+    Attributes:
+        name: its folder (``runs/zoo/<name>``, ``zoo/<name>``).
+        stem: its hypes file, ``hypes_yaml/synthetic/<stem>.yaml``.
+        label: how tables name it.
+        init_from: the zoo model it is fine-tuned from (None: trained from scratch).
+        epochs: epochs (None: the hypes file's).
+        steps: at most this many steps per epoch (None: whole epochs).
+        seed: ``revqom-train --seed``.
+        lr: the optimizer's learning rate (None: the hypes file's).
+        model_args: values set in ``model.args`` (``compression: 4`` ...).
+        evaluations: what is measured on the test split.
+    """
+
+    name: str
+    stem: str
+    label: str
+    init_from: str | None = None
+    epochs: int | None = None
+    steps: int | None = None
+    seed: int = 0
+    lr: float | None = None
+    model_args: dict[str, Any] = field(default_factory=dict)
+    evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),)
+
+
+WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.1, 0.3, 0.6)
+ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
+
+#: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
+#: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
+RAW_EPOCHS = 1
+
+
+def revqom_entry(seed: int) -> ZooModel:
+    """ReVQom-S fine-tuned from the raw CoBEVT with ``seed`` (seed 0 is also measured entropy-coded)."""
+    return ZooModel(f"cobevt_revqom_k64_seed{seed}", "point_pillar_cobevt_revqom_k64",
+                    f"CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuning seed {seed}", init_from="cobevt_raw",
+                    steps=FINE_TUNE_STEPS, seed=seed,
+                    evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
+
+
+#: the zoo, in training order (every init_from comes first; the models the claims need first)
+ZOO: tuple[ZooModel, ...] = (
+    ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features", epochs=RAW_EPOCHS),
+    revqom_entry(0),
+    ZooModel("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only, CoBEVT's network)",
+             init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR),
+    revqom_entry(1),
+    revqom_entry(2),
+    ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
+             steps=FINE_TUNE_STEPS,
+             evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
+    ZooModel("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)",
+             init_from="cobevt_raw", steps=FINE_TUNE_STEPS),
+    *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
+               init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR, model_args={"compression": n})
+      for n in (4, 32)),
+)
+
+
+def zoo_by_name() -> dict[str, ZooModel]:
+    return {entry.name: entry for entry in ZOO}
+
+
+def zoo_hypes(entry: ZooModel, data: Path, runs: Path) -> tuple[Path, int]:
+    """The entry's hypes file (its stem with ``model_args`` applied) under ``runs/hypes``; and its epochs."""
+    path, epochs = prepare_hypes(entry.stem, data, runs / "hypes", name=entry.name)
+    if entry.model_args or entry.lr:
+        hypes = load_hypes(path)
+        hypes["name"] = f"synthetic_{entry.name}"
+        hypes["model"]["args"].update(entry.model_args)
+        if entry.lr:
+            hypes["optimizer"]["lr"] = entry.lr
+        save_hypes(hypes, path)
+    return path, entry.epochs or epochs
+
+
+def train_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, num_workers: int) -> list[str]:
+    """Train (or resume, or skip) every entry, recording each run's wall time in ``zoo_run.json``;
+    the names of the entries trained (not skipped)."""
+    trained_names = []
+    for entry in entries:
+        hypes_path, epochs = zoo_hypes(entry, data, runs)
+        model_dir = runs / entry.name
+        init_from = runs / entry.init_from if entry.init_from else None
+        if init_from is not None and not list(init_from.glob("net_epoch*.pth")):
+            raise UsageError(f"{entry.name} is fine-tuned from {entry.init_from}, which is not trained in {runs}")
+        start = time.perf_counter()
+        trained = train_model(hypes_path, model_dir, epochs, device, init_from, num_workers, validate=True,
+                              max_batches=entry.steps, seed=entry.seed, tag="[zoo]")
+        if trained:
+            trained_names.append(entry.name)
+            record_path = model_dir / "zoo_run.json"
+            earlier = json.loads(record_path.read_text()) if record_path.is_file() else {"seconds": 0.0}
+            record = {"seconds": earlier["seconds"] + time.perf_counter() - start, "epochs": epochs,
+                      "steps_per_epoch": entry.steps, "seed": entry.seed, "init_from": entry.init_from,
+                      "device": device or "default", "machine": machine_description()}
+            record_path.write_text(json.dumps(record, indent=2))
+    return trained_names
+
+
+def machine_description() -> str:
+    """CPU model and core count (or the CUDA device) of this machine, for the recipes."""
+    import torch
+
+    if torch.cuda.is_available():
+        return f"{torch.cuda.get_device_name(0)} (CUDA)"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}"
+
+
+def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, num_workers: int,
+                 max_frames: int | None = None) -> list[dict[str, Any]]:
+    """Every evaluation of every entry on ``data/test`` (cached by summary); the summaries, labelled."""
+    from ..codec import PLAIN_LINK, Link
+    from ..opencood import inference
+
+    summaries = []
+    for entry in entries:
+        model_dir = runs / entry.name
+        for evaluation in entry.evaluations:
+            path = model_dir / (f"eval_summary_{evaluation.tag}.json" if evaluation.tag else "eval_summary.json")
+            summary = json.loads(path.read_text()) if path.is_file() else None
+            if summary is None or summary.get("dataset") != str(data / "test") or max_frames is not None:
+                print(f"[zoo] evaluating {entry.name} {evaluation.tag or ''}".rstrip())
+                link = PLAIN_LINK if evaluation.coding == "fixed" else Link(coding=evaluation.coding)
+                summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
+                                             num_workers=num_workers, device_name=device, link=link,
+                                             table_frames=evaluation.table_frames, tag=evaluation.tag,
+                                             comm_thre=evaluation.comm_thre)
+            summaries.append({**summary, "zoo_name": entry.name, "label": entry.label, "tag": evaluation.tag})
+    return summaries
+
+
+def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
+    """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md``."""
+    for entry in entries:
+        source, target = runs / entry.name, zoo / entry.name
+        _, epochs = zoo_hypes(entry, data, runs)
+        checkpoint = source / f"net_epoch{epochs}.pth"
+        if not checkpoint.is_file():
+            raise UsageError(f"{entry.name} is not trained: no {checkpoint}")
+        target.mkdir(parents=True, exist_ok=True)
+        config = load_yaml_file(source / "config.yaml")
+        config["root_dir"], config["validate_dir"] = f"{DEFAULT_DATA}/train", f"{DEFAULT_DATA}/validate"
+        save_yaml_file(config, target / "config.yaml")
+        shutil.copy2(checkpoint, target / checkpoint.name)
+        for pattern in ("eval_summary*.json", "eval_frames*.json", "events.out.tfevents.*", "zoo_run.json"):
+            for path in source.glob(pattern):
+                shutil.copy2(path, target / path.name)
+        if (data / "data_protocol.yaml").is_file():
+            shutil.copy2(data / "data_protocol.yaml", target / "data_protocol.yaml")
+        save_yaml_file(recipe(entry, epochs, source), target / "recipe.yaml")
+    (zoo / "README.md").write_text(zoo_readme(entries, zoo))
+
+
+def recipe(entry: ZooModel, epochs: int, source: Path) -> dict[str, Any]:
+    """How the entry was made: the command that retrains it alone, and what the run recorded."""
+    command = ["revqom-train", "--hypes_yaml", f"runs/zoo/hypes/{entry.name}.yaml", "--out", f"runs/zoo/{entry.name}",
+               "--epochs", str(epochs), "--seed", str(entry.seed), "--num_workers", "1"]
+    if entry.steps:
+        command += ["--max_batches", str(entry.steps)]
+    if entry.init_from:
+        command += ["--init_from", f"runs/zoo/{entry.init_from}"]
+    run = json.loads((source / "zoo_run.json").read_text()) if (source / "zoo_run.json").is_file() else {}
+    return {"name": entry.name, "label": entry.label, "hypes": f"hypes_yaml/synthetic/{entry.stem}.yaml",
+            "model_args": dict(entry.model_args), "init_from": entry.init_from, "epochs": epochs,
+            "steps_per_epoch": entry.steps, "seed": entry.seed, "data": f"{DEFAULT_DATA} (revqom-make-data --preset zoo)",
+            "command": " ".join(command), "make": f"revqom-zoo --only {entry.name}",
+            "train_seconds": run.get("seconds"), "machine": run.get("machine")}
+
+
+def zoo_readme(entries: list[ZooModel], zoo: Path) -> str:
+    """The zoo's index: each model with its test-split AP (95 % interval), bytes and training time."""
+    lines = ["# Model zoo of the synthetic benchmark", "",
+             "Written by `revqom-zoo` (`make zoo` retrains everything: data, training, evaluation). Each folder "
+             "holds `config.yaml`, the checkpoint, the test-split evaluations, the tensorboard log, the data "
+             "protocol and `recipe.yaml` (command, seed, steps, wall time, machine). AP on the 300 test frames "
+             "of `revqom-make-data --preset zoo`, with the 95 % bootstrap interval over frames.", "",
+             "| model | what | bytes/agent/frame | AP@0.5 [95 % interval] | AP@0.7 | train time |",
+             "|---|---|---|---|---|---|"]
+    for entry in entries:
+        folder = zoo / entry.name
+        summary_path = folder / "eval_summary.json"
+        if not summary_path.is_file():
+            summary_path = next(iter(sorted(folder.glob("eval_summary_*.json"))), summary_path)
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        run = load_yaml_file(folder / "recipe.yaml") if (folder / "recipe.yaml").is_file() else {}
+        interval = summary.get("ap50_ci95") or [None, None]
+        seconds = run.get("train_seconds")
+        lines.append(f"| `{entry.name}` | {entry.label} | {format_value(summary.get('bytes_per_agent_frame'), '.0f')} | "
+                     f"{format_value(summary.get('ap50'), '.3f')} [{format_value(interval[0], '.3f')}, "
+                     f"{format_value(interval[1], '.3f')}] | {format_value(summary.get('ap70'), '.3f')} | "
+                     f"{'-' if seconds is None else f'{seconds / 60:.0f} min'} |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="revqom-zoo", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default=DEFAULT_DATA, help="the zoo data (revqom-make-data --preset zoo --out DATA)")
+    parser.add_argument("--runs", default="runs/zoo", help="training folders")
+    parser.add_argument("--zoo", default="zoo", help="where publish copies the models")
+    parser.add_argument("--report_dir", default="results/zoo", help="where report writes zoo_results.md and plots")
+    parser.add_argument("--only", default="", help=f"comma-separated subset of {','.join(zoo_by_name())}")
+    parser.add_argument("--steps", default=",".join(STEPS), help=f"comma-separated subset of {','.join(STEPS)}")
+    parser.add_argument("--max_frames", type=int, help="evaluate the first N test frames only (not cached)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
+    parser.add_argument("--num_workers", type=int, default=1, help="DataLoader workers (default 1)")
+    args = parser.parse_args(argv)
+    known = zoo_by_name()
+    args.entries = [known[n] for n in args.only.split(",") if n] if args.only else list(ZOO)
+    unknown = [n for n in args.only.split(",") if n and n not in known] + \
+              [s for s in args.steps.split(",") if s not in STEPS]
+    if unknown:
+        parser.error(f"unknown: {', '.join(unknown)}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``revqom-zoo``; user errors end in one line (exit 2)."""
+    return run_tool("revqom-zoo", zoo_main, argv)
+
+
+def zoo_main(argv: list[str]) -> int:
+    from ..opencood.shims import require_opencood
+
+    args = parse_args(argv)
+    require_opencood()
+    data, runs, zoo = Path(args.data), Path(args.runs), Path(args.zoo)
+    steps = args.steps.split(",")
+    if not (data / "test").is_dir() and set(steps) - {"report"}:
+        raise UsageError(f"no zoo data in {data}: revqom-make-data --preset zoo --out {data}")
+    if "train" in steps:
+        train_zoo(args.entries, data, runs, args.device, args.num_workers)
+    if "evaluate" in steps:
+        for s in evaluate_zoo(args.entries, data, runs, args.device, args.num_workers, args.max_frames):
+            print(f"[zoo] {s['zoo_name']} {s['tag']}: AP@0.5 {format_value(s.get('ap50'), '.3f')} "
+                  f"{s.get('ap50_ci95')}, {format_value(s.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
+    if "publish" in steps:
+        publish(args.entries, data, runs, zoo)
+        print(f"[zoo] published {len(args.entries)} models into {zoo}")
+    if "report" in steps:
+        from .zoo_report import write_report
+
+        path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO})
+        print(f"[zoo] wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""The zoo's evidence: main table with intervals, rate-accuracy plot of every family, claims.
+
+Reads the published zoo (``zoo/<name>/eval_summary*.json`` and ``eval_frames*.json``) and
+writes ``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` (``revqom-zoo --steps report``).
+Differences between two models are paired: both are recomputed on the same resampled test
+frames (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`), so an interval
+that excludes 0 is a difference larger than the spread over test frames.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..opencood.inference import read_frame_matches
+from ..opencood.metrics import paired_bootstrap_difference
+from ..plots import rate_accuracy_plot
+from .compare import format_value
+
+#: tolerances of the paper's claims as the issue states them (AP@0.5 points, as fractions)
+REVQOM_S_TOLERANCE = 0.02
+REVQOM_K4_TOLERANCE = 0.08
+SEED_STD_LIMIT = 0.015
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of one zoo model: its summary and (when published) every frame's matches."""
+
+    name: str
+    tag: str
+    summary: dict[str, Any]
+    folder: Path
+
+    def frames(self, subset: str = "all", iou: float = 0.5) -> list:
+        path = self.folder / (f"eval_frames_{self.tag}.json" if self.tag else "eval_frames.json")
+        return read_frame_matches(path)[subset][iou]
+
+
+def load_zoo(zoo: Path) -> dict[str, dict[str, Evaluation]]:
+    """zoo model name -> evaluation tag ('' for the plain one) -> :class:`Evaluation`."""
+    found: dict[str, dict[str, Evaluation]] = {}
+    for path in sorted(Path(zoo).glob("*/eval_summary*.json")):
+        tag = path.stem.removeprefix("eval_summary").lstrip("_")
+        found.setdefault(path.parent.name, {})[tag] = Evaluation(path.parent.name, tag,
+                                                                 json.loads(path.read_text()), path.parent)
+    return found
+
+
+def _interval(summary: dict[str, Any], key: str) -> str:
+    low, high = summary.get(f"{key}_ci95") or (None, None)
+    return f"{format_value(summary.get(key), '.3f')} [{format_value(low, '.3f')}, {format_value(high, '.3f')}]"
+
+
+def main_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str]) -> str:
+    """One row per plain evaluation (Where2comm: every threshold): bytes, AP with intervals, the visibility split."""
+    lines = ["| model | bpp | bytes/agent/frame | compression | AP@0.3 | AP@0.5 [95 %] | AP@0.7 [95 %] | "
+             "AP@0.5 ego-visible [95 %] | AP@0.5 collab-only [95 %] |", "|" + "---|" * 9]
+    for name, evaluations in zoo.items():
+        for tag, evaluation in sorted(evaluations.items()):
+            s = evaluation.summary
+            if tag and s.get("codec") != "where2comm":
+                continue
+            ratio = s.get("compression_ratio")
+            label = labels.get(name, name) + (f", threshold {s.get('comm_thre'):g}" if tag else "")
+            lines.append(f"| {label} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
+                         f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
+                         f"{'-' if ratio is None else f'{ratio:.0f}x'} | {format_value(s.get('ap30'), '.3f')} | "
+                         f"{_interval(s, 'ap50')} | {_interval(s, 'ap70')} | {_interval(s, 'ap50_ego_visible')} | "
+                         f"{_interval(s, 'ap50_collab_only')} |")
+    return "\n".join(lines) + "\n"
+
+
+def paired(a: Evaluation, b: Evaluation, subset: str = "all") -> tuple[float, float, float]:
+    """AP@0.5(a) - AP@0.5(b) on the same test frames, with its paired 95 % interval."""
+    return paired_bootstrap_difference(a.frames(subset), b.frames(subset))
+
+
+def _difference(value: tuple[float, float, float]) -> str:
+    return f"{value[0] * 100:+.1f} points [{value[1] * 100:+.1f}, {value[2] * 100:+.1f}]"
+
+
+def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
+    """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5)."""
+    plain = {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
+    rows = []
+    raw, alone = plain.get("cobevt_raw"), plain.get("no_collaboration")
+    if raw and alone:
+        gain, collab = paired(raw, alone), paired(raw, alone, "collab_only")
+        verdict = "confirmed" if gain[1] > 0 else ("refuted" if gain[2] < 0 else "not separable")
+        rows.append(("(a) collaboration improves detection over the ego alone",
+                     f"raw CoBEVT - no collaboration: {_difference(gain)}; on collaboration-only objects "
+                     f"{_difference(collab)}", verdict))
+    seeds = [plain[n] for n in ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
+             if n in plain]
+    if raw and seeds:
+        differences = [paired(seed, raw) for seed in seeds]
+        mean = statistics.mean(d[0] for d in differences)
+        spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
+        within = abs(mean) <= REVQOM_S_TOLERANCE and all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)
+        worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
+        verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
+        rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (within 2 points)",
+                     "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
+                     + f"; mean {mean * 100:+.1f}, seed std {spread * 100:.1f} points", verdict))
+    k4 = plain.get("cobevt_revqom_k4")
+    if raw and k4:
+        difference = paired(k4, raw)
+        verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
+            "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
+        rows.append(("(c) graceful at 6-12 bpp: K=4 (6 bpp) within 8 points of raw", _difference(difference), verdict))
+    for claim in ("(d) EMA alpha 0.8 beats 0.99", "(e) n_q = 3 and C_rr = 16 are the best settings",
+                  "(f) K = 1024 detects worse than K = 256"):
+        rows.append((claim, "not measured on the zoo (no converged models of these settings)", "not tested"))
+    lines = ["| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
+    lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
+    return "\n".join(lines) + "\n"
+
+
+def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
+    """Fixed-rate against entropy-coded ReVQom-S, with each stage's most frequent code's share."""
+    lines = ["| model | coding | bpp (with header) | index entropy bpp | top code share per stage | AP@0.5 |",
+             "|---|---|---|---|---|---|"]
+    for name, evaluations in zoo.items():
+        if "entropy" not in evaluations:
+            continue
+        for tag in ("", "entropy"):
+            s = evaluations[tag].summary if tag in evaluations else {}
+            shares = ", ".join(f"{100 * v:.0f} %" for v in s.get("top_code_share_per_stage", []))
+            lines.append(f"| {name} | {'order-0 ANS' if tag else 'fixed rate'} | "
+                         f"{format_value(s.get('bits_per_pixel'), '.2f')} | "
+                         f"{format_value(s.get('index_entropy_bits_per_pixel'), '.2f')} | {shares or '-'} | "
+                         f"{format_value(s.get('ap50'), '.3f')} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
+    """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo."""
+    zoo = load_zoo(zoo_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    points = []
+    for name, evaluations in zoo.items():
+        for tag, evaluation in evaluations.items():
+            if tag == "entropy":
+                continue
+            points.append({**evaluation.summary, "method": labels.get(name, name)})
+    rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
+    text = ["# The zoo on the synthetic benchmark (test split)", "", main_table(zoo, labels),
+            "## The paper's claims", "", claims_table(zoo), "## Entropy coding", "", entropy_table(zoo)]
+    path = out / "zoo_results.md"
+    path.write_text("\n".join(text))
+    return path
