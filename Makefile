@@ -48,8 +48,8 @@ demo: $(STAMP)
 	$(VENV)/bin/revqom-demo --out results/demo
 
 # The model zoo from nothing (resumable): the zoo data (about 13 minutes on 2 cores),
-# every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT about 2.5 hours on
-# 2 cores, each fine-tuned model 10-20 minutes; docs/results.md has the measured times),
+# every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT one epoch, about an hour
+# on 2 cores, each fine-tuned model about 10 minutes; zoo/*/recipe.yaml has the measured times),
 # evaluated on the test split and copied into zoo/.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
@@ -59,8 +59,11 @@ zoo: $(STAMP)
 sweep: demo
 	$(VENV)/bin/revqom-sweep --out results/sweep --demo results/demo
 
+# The codec against vector-quantize-pytorch; with DATA=<an OPV2V-layout folder> also what the
+# codec adds to a training step of CoBEVT (revqom-bench-step).
 bench: $(STAMP)
 	$(VENV)/bin/revqom-bench-codec --json results/benchmark_codec.json
+	$(if $(DATA),$(VENV)/bin/revqom-bench-step --data $(DATA) --json results/benchmark_step.json)
 
 clean-venv:
 	rm -rf $(VENV)

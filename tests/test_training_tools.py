@@ -156,3 +156,12 @@ def test_resume_keeps_the_best_validation_loss(trained: dict[str, Path]) -> None
     after = torch.load(model_dir / "train_state_epoch3.pth", weights_only=True)["best_validation"]
     assert after <= before
     assert len(list(model_dir.glob("net_epoch_bestval_at*.pth"))) == 1
+
+
+def test_step_benchmark_times_both_models_on_the_same_batches(opv2v_root: Path) -> None:
+    from revqom_plugin.experiments import benchmark_step
+
+    report = benchmark_step.measure(opv2v_root, steps=2, k=4, device_name="cpu")
+    assert report["steps"] == 2 and len(report["times"]["raw"]) == len(report["times"]["revqom"]) == 2
+    assert report["raw_seconds"] > 0 and report["revqom_seconds"] > 0
+    assert report["overhead"] == report["revqom_seconds"] / report["raw_seconds"] - 1

@@ -10,10 +10,11 @@ Steps (each one skipped when its output is already there, so an interrupted run 
    ``--data`` an existing zoo data folder (``revqom-make-data --preset zoo``) instead;
 2. the baselines: the zoo's raw CoBEVT, no collaboration, Where2comm and OpenCOOD
    autoencoder (C/32) models, copied from ``--zoo`` into ``OUT/models`` (the zoo folder
-   is never written); without a zoo they are trained here with the zoo's recipes;
+   is never written; a baseline the zoo lacks is left out and named in the results);
+   without the zoo's raw CoBEVT they are all trained here with the zoo's recipes;
 3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from the raw CoBEVT
-   (``--init_from``) and fine-tuned ``--steps`` steps (default 150; the zoo's own
-   ReVQom-S got 300); the zoo's ReVQom-S (seed 0) is evaluated beside it;
+   (``--init_from``) and fine-tuned ``--steps`` steps (default 150, as the zoo's own
+   ReVQom-S); the zoo's ReVQom-S (seed 0) is evaluated beside it;
 4. every model evaluated on the first ``--max_frames`` test frames (default 100), with
    95 % intervals over the frames;
 5. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
@@ -38,7 +39,7 @@ from typing import Any
 from ..cli import run_tool
 from .compare import format_value
 from .runs import prepare_hypes, train_model
-from .zoo import ZooModel, train_zoo, zoo_by_name
+from .zoo import FINE_TUNE_STEPS, ZooModel, train_zoo, zoo_by_name
 
 #: the zoo models the demo shows (demo name -> zoo name), in training order
 BASELINES = {"cobevt_raw": "cobevt_raw", "no_collaboration": "no_collaboration", "where2comm": "where2comm",
@@ -48,7 +49,7 @@ WHERE2COMM_THRESHOLD = 0.01
 #: labels of the rows
 LABELS = {"cobevt_raw": "CoBEVT (raw features)", "no_collaboration": "No collaboration (ego only)",
           "where2comm": f"Where2comm (threshold {WHERE2COMM_THRESHOLD:g})", "autoencoder_c32": "CoBEVT + OpenCOOD autoencoder (C/32)",
-          "zoo_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's (300 steps)",
+          "zoo_revqom_k64": f"CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's ({FINE_TUNE_STEPS} steps)",
           "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here"}
 #: figure role (see figures.write_demo_figures) -> model name
 FIGURE_ROLES = {"revqom": "cobevt_revqom_k64", "raw": "cobevt_raw"}
@@ -107,8 +108,8 @@ def is_zoo_data(data: Path) -> bool:
 
 
 def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
-    """The baselines copied from the zoo into ``out/models`` (config and checkpoint only),
-    or None when the zoo lacks one of them."""
+    """The baselines the zoo has, copied into ``out/models`` (config and checkpoint only),
+    or None when the zoo lacks the raw CoBEVT every other model starts from."""
     if zoo is None:
         return None
     found: dict[str, Path] = {}
@@ -116,8 +117,11 @@ def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
         source = zoo / zoo_name
         checkpoints = sorted(source.glob("net_epoch*.pth"))
         if not (source / "config.yaml").is_file() or not checkpoints:
-            print(f"[demo] the zoo {zoo} has no trained {zoo_name}: training the baselines here instead")
-            return None
+            if name == "cobevt_raw":
+                print(f"[demo] the zoo {zoo} has no trained {zoo_name}: training the baselines here instead")
+                return None
+            print(f"[demo] the zoo {zoo} has no trained {zoo_name}: left out")
+            continue
         target = out / "models" / name
         target.mkdir(parents=True, exist_ok=True)
         for path in (source / "config.yaml", checkpoints[-1]):
@@ -181,6 +185,8 @@ def write_results(summaries: list[dict[str, Any]], out: Path, timings: dict[str,
     trained = ", ".join(f"{name} {format_value(seconds, '.0f')} s" for name, seconds in timings["train_seconds"].items())
     text += [f"Wall time of this run: {timings['total_seconds']:.0f} s (data {timings['data_seconds']:.0f} s). "
              f"Training: {trained or 'none'}; baselines {timings['baselines']}. Details in timings.json.", ""]
+    if timings["left_out"]:
+        text += [f"Not in the zoo, so left out: {', '.join(timings['left_out'])}.", ""]
     (out / "results.md").write_text("\n".join(text))
     rate_accuracy_plot(summaries, out / "rate_accuracy.png", title="revqom-demo" + (" --quick" if quick else ""))
 
@@ -220,6 +226,7 @@ def demo_main(argv: list[str]) -> int:
         model_dirs, trained = train_baselines(data, out, args.quick, args.device, workers)
         if trained:
             timings["train_seconds"]["baselines"] = time.perf_counter() - t
+    timings["left_out"] = [LABELS[name] for name in BASELINES if name not in model_dirs]
 
     t = time.perf_counter()
     hypes_path, _ = prepare_hypes("point_pillar_cobevt_revqom_k64", data, out / "hypes")

@@ -40,8 +40,9 @@ from .runs import prepare_hypes, train_model
 
 DEFAULT_DATA = "data/synthetic_zoo"
 STEPS = ("train", "evaluate", "publish", "report")
-#: fine-tuning steps (batches of 2 frames) and learning rate of every model initialised from the raw CoBEVT
-FINE_TUNE_STEPS = 300
+#: fine-tuning steps (batches of 2 frames) and learning rate of every model initialised from the raw
+#: CoBEVT; fine-tuning runs skip the validation pass (one epoch: no best checkpoint to pick)
+FINE_TUNE_STEPS = 150
 FINE_TUNE_LR = 0.001
 
 
@@ -149,7 +150,8 @@ def train_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, num_
         if init_from is not None and not list(init_from.glob("net_epoch*.pth")):
             raise UsageError(f"{entry.name} is fine-tuned from {entry.init_from}, which is not trained in {runs}")
         start = time.perf_counter()
-        trained = train_model(hypes_path, model_dir, epochs, device, init_from, num_workers, validate=True,
+        trained = train_model(hypes_path, model_dir, epochs, device, init_from, num_workers,
+                              validate=entry.init_from is None,
                               max_batches=entry.steps, seed=entry.seed, tag="[zoo]")
         if trained:
             trained_names.append(entry.name)
