@@ -14,7 +14,7 @@ from revqom_plugin.bitstream import (
 )
 from revqom_plugin.deploy.synthetic_codes import blob_map
 from revqom_plugin.codec import ResidualVQ, ReVQomCodec
-from support.wires import wire_of
+from support.wires import trained_codec, wire_of
 
 
 def test_dropout_is_off_by_default_and_changes_nothing() -> None:
@@ -155,11 +155,7 @@ def test_budget_picks_the_largest_prefix_that_fits(blob_set, coding: str) -> Non
 
 
 def test_codec_budget_per_message() -> None:
-    codec = ReVQomCodec(channels=16, reduction=2, codebook_size=16, num_stages=3)
-    x = torch.randn(2, 16, 8, 8)
-    codec.train()
-    codec(x)
-    codec.eval()
+    codec, x = trained_codec(channels=16, reduction=2, codebook_size=16, num_stages=3)
     full = wire_of(codec).compress(x, coding="fixed")
     one_stage = wire_of(codec).compress(x, coding="fixed", num_stages=1)
     budget = len(one_stage[0]) + 10

@@ -18,15 +18,7 @@ from revqom_plugin.bitstream import (
     load_codebooks,
 )
 from revqom_plugin.codec import CodecOutput, ReVQomCodec, code_usage, dead_codes, perplexity, usage_report
-from support.wires import wire_of
-
-
-def trained_codec(**kwargs) -> tuple[ReVQomCodec, torch.Tensor]:
-    codec = ReVQomCodec(**({"channels": 32, "reduction": 4} | kwargs))
-    x = torch.randn(2, codec.channels, 8, 8)
-    codec.train()
-    codec(x)
-    return codec.eval(), x
+from support.wires import trained_codec, wire_of
 
 
 def test_architecture_follows_the_protocol_table() -> None:

@@ -26,7 +26,7 @@ from revqom_plugin.bitstream import (
 )
 from revqom_plugin.deploy.synthetic_codes import blob_map, iid_map
 from revqom_plugin.codec import ReVQomCodec
-from support.wires import wire_of
+from support.wires import trained_codec, wire_of
 
 K, NQ, DIM = 64, 3, 16
 
@@ -316,11 +316,7 @@ def test_codebook_file_with_tables_round_trip(tmp_path, blob_set) -> None:
 
 
 def test_codec_entropy_coded_messages_decode_to_the_same_features(tmp_path) -> None:
-    codec = ReVQomCodec(channels=32, reduction=4, codebook_size=16, num_stages=2)
-    x = torch.randn(3, 32, 16, 16)
-    codec.train()
-    codec(x)
-    codec.eval()
+    codec, x = trained_codec((3, 16, 16), codebook_size=16, num_stages=2)
     plain_fingerprint = wire_of(codec).fingerprint()
     reference = wire_of(codec).decompress(wire_of(codec).compress(x))
     tables = wire_of(codec).fit_entropy_tables(codec.encode(x), context=True)

@@ -26,6 +26,7 @@ from revqom_plugin.plots import (  # noqa: E402
     draw_code_maps,
     draw_codebook_assignment,
     draw_rate_accuracy,
+    legend_labels,
     rate_accuracy_plot,
 )
 
@@ -135,6 +136,15 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes
     path = rate_accuracy_plot(summaries, tmp_path / "rate.png")
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
+
+
+def test_rate_accuracy_legend_tells_points_of_one_setting_apart() -> None:
+    same = {"codec": "revqom", "K": 64, "n_q": 3, "bytes_per_agent_frame": 9254, "ap50": 0.5, "ap70": 0.3}
+    summaries = [{**same, "method": "the zoo's"}, {**same, "method": "fine-tuned here"},
+                 {**same, "K": 4, "method": "K4", "bytes_per_agent_frame": 3110}]
+    assert legend_labels(summaries) == ["ReVQom K=64, n_q=3 [the zoo's]", "ReVQom K=64, n_q=3 [fine-tuned here]",
+                                        "ReVQom K=4, n_q=3"]
+    assert set(legend_labels(summaries)) <= texts(draw_rate_accuracy(summaries))
 
 
 @pytest.fixture(scope="module")

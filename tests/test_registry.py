@@ -25,7 +25,7 @@ from revqom_plugin.bitstream import (
 from revqom_plugin.deploy.codebook_cli import main as cli
 from revqom_plugin.deploy.synthetic_codes import blob_map
 from revqom_plugin.codec import ReVQomCodec
-from support.wires import wire_of
+from support.wires import trained_codec, wire_of
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -87,11 +87,7 @@ def test_registry_versions_and_lookup(tmp_path) -> None:
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> tuple[Path, ReVQomCodec]:
     torch.manual_seed(0)
-    codec = ReVQomCodec(channels=32, reduction=2, codebook_size=16, num_stages=2)
-    x = torch.randn(2, 32, 12, 12)
-    codec.train()
-    codec(x)
-    codec.eval()
+    codec, x = trained_codec((2, 12, 12), channels=32, reduction=2, codebook_size=16, num_stages=2)
     folder = tmp_path_factory.mktemp("ckpt")
     state = {f"model.fusion.codec.{k}": v for k, v in codec.state_dict().items()}
     path = folder / "net_epoch1.pth"

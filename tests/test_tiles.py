@@ -18,8 +18,8 @@ from revqom_plugin.bitstream import (
     tile_grid,
 )
 from revqom_plugin.deploy.synthetic_codes import blob_map
-from revqom_plugin.codec import ReVQomCodec, fallback_invalid
-from support.wires import wire_of
+from revqom_plugin.codec import fallback_invalid
+from support.wires import trained_codec, wire_of
 
 H, W = 40, 56  # not multiples of the tile size: edge tiles are smaller
 
@@ -186,11 +186,7 @@ def test_fallback_to_ego_or_zeros() -> None:
 
 @torch.no_grad()
 def test_codec_decompress_tiles_matches_full_decode_where_valid() -> None:
-    codec = ReVQomCodec(channels=16, reduction=2, codebook_size=16, num_stages=2)
-    x = torch.randn(2, 16, 20, 12)
-    codec.train()
-    codec(x)
-    codec.eval()
+    codec, x = trained_codec((2, 20, 12), channels=16, reduction=2, codebook_size=16, num_stages=2)
     wire_of(codec).fit_entropy_tables(codec.encode(x), context=True)
     reference = wire_of(codec).decompress(wire_of(codec).compress(x))
     packets = wire_of(codec).compress_tiles(x, tile_size=8, frame_id=3)

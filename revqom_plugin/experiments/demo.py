@@ -13,8 +13,8 @@ Steps (each one skipped when its output is already there, so an interrupted run 
    is never written; a baseline the zoo lacks is left out and named in the results);
    without the zoo's raw CoBEVT they are all trained here with the zoo's recipes;
 3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from the raw CoBEVT
-   (``--init_from``) and fine-tuned ``--steps`` steps (default 150, as the zoo's own
-   ReVQom-S); the zoo's ReVQom-S (seed 0) is evaluated beside it;
+   (``--init_from``) and fine-tuned ``--steps`` steps (default 100, as the zoo's own
+   ReVQom-S: :data:`~.zoo.FINE_TUNE_STEPS`); the zoo's ReVQom-S (seed 0) is evaluated beside it;
 4. every model evaluated on the first ``--max_frames`` test frames (default 100), with
    95 % intervals over the frames;
 5. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
@@ -69,7 +69,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--zoo", default="zoo", help="the model zoo to take the baselines from ('' for none)")
     parser.add_argument("--data", help=f"dataset root, generated when not the zoo's (default {DEMO_DATA}; quick: "
                                        f"{QUICK_DATA}); the zoo data (revqom-make-data --preset zoo) is used as it is")
-    parser.add_argument("--steps", type=int, help="fine-tuning steps of ReVQom-S (default 150, quick 2)")
+    parser.add_argument("--steps", type=int, help=f"fine-tuning steps of ReVQom-S (default {FINE_TUNE_STEPS}, quick 2)")
     parser.add_argument("--max_frames", type=int, help="evaluate the first N test frames (default 100, quick 2)")
     parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
     parser.add_argument("--num_workers", type=int,
@@ -207,7 +207,7 @@ def demo_main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     data = Path(args.data or (QUICK_DATA if args.quick else DEMO_DATA))
     workers = args.num_workers if args.num_workers is not None else (0 if args.quick else 1)
-    steps = args.steps or (2 if args.quick else 150)
+    steps = args.steps or (2 if args.quick else FINE_TUNE_STEPS)
     max_frames = args.max_frames or (2 if args.quick else 100)
     timings: dict[str, Any] = {"quick": args.quick, "train_seconds": {}, "eval_seconds": {}, "steps": steps}
 

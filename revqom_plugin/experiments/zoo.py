@@ -1,7 +1,8 @@
 """`revqom-zoo`: the model zoo of the synthetic benchmark: train, evaluate and publish.
 
     revqom-zoo [--data data/synthetic_zoo] [--runs runs/zoo] [--zoo zoo] [--only NAME,NAME]
-               [--steps train,evaluate,publish] [--device cpu|cuda:N] [--num_workers 1]
+               [--steps train,evaluate,publish,report] [--tags plain,entropy] [--device cpu|cuda:N]
+               [--num_workers 1]
 
 Every model of :data:`ZOO` is trained with ``revqom-train`` on the ``zoo`` data preset
 (``revqom-make-data --preset zoo``: 2000 / 150 / 300 frames of 3 agents), the ones with
@@ -42,7 +43,7 @@ DEFAULT_DATA = "data/synthetic_zoo"
 STEPS = ("train", "evaluate", "publish", "report")
 #: fine-tuning steps (batches of 2 frames) and learning rate of every model initialised from the raw
 #: CoBEVT; fine-tuning runs skip the validation pass (one epoch: no best checkpoint to pick)
-FINE_TUNE_STEPS = 150
+FINE_TUNE_STEPS = 100
 FINE_TUNE_LR = 0.001
 
 
@@ -182,15 +183,16 @@ def machine_description() -> str:
 
 
 def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, num_workers: int,
-                 max_frames: int | None = None) -> list[dict[str, Any]]:
-    """Every evaluation of every entry on ``data/test`` (cached by summary); the summaries, labelled."""
+                 max_frames: int | None = None, tags: set[str] | None = None) -> list[dict[str, Any]]:
+    """Every evaluation of every entry on ``data/test`` (cached by summary), or those whose tag
+    is in ``tags`` (``""`` the plain one); the summaries, labelled."""
     from ..codec import PLAIN_LINK, Link
     from ..opencood import inference
 
     summaries = []
     for entry in entries:
         model_dir = runs / entry.name
-        for evaluation in entry.evaluations:
+        for evaluation in (e for e in entry.evaluations if tags is None or e.tag in tags):
             path = model_dir / (f"eval_summary_{evaluation.tag}.json" if evaluation.tag else "eval_summary.json")
             summary = json.loads(path.read_text()) if path.is_file() else None
             if summary is None or summary.get("dataset") != str(data / "test") or max_frames is not None:
@@ -277,6 +279,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--only", default="", help=f"comma-separated subset of {','.join(zoo_by_name())}")
     parser.add_argument("--steps", default=",".join(STEPS), help=f"comma-separated subset of {','.join(STEPS)}")
     parser.add_argument("--max_frames", type=int, help="evaluate the first N test frames only (not cached)")
+    parser.add_argument("--tags", help="comma-separated evaluations to run ('plain', 'entropy', 'thre0.01' ...; "
+                                       "default all)")
     parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
     parser.add_argument("--num_workers", type=int, default=1, help="DataLoader workers (default 1)")
     args = parser.parse_args(argv)
@@ -306,7 +310,8 @@ def zoo_main(argv: list[str]) -> int:
     if "train" in steps:
         train_zoo(args.entries, data, runs, args.device, args.num_workers)
     if "evaluate" in steps:
-        for s in evaluate_zoo(args.entries, data, runs, args.device, args.num_workers, args.max_frames):
+        tags = None if args.tags is None else {"" if t == "plain" else t for t in args.tags.split(",")}
+        for s in evaluate_zoo(args.entries, data, runs, args.device, args.num_workers, args.max_frames, tags):
             print(f"[zoo] {s['zoo_name']} {s['tag']}: AP@0.5 {format_value(s.get('ap50'), '.3f')} "
                   f"{s.get('ap50_ci95')}, {format_value(s.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
     if "publish" in steps:

@@ -8,9 +8,9 @@ inspect) and a ``*_figure`` / ``*_plot`` function that writes it as a PNG.
 from .code_maps import (DISTINCT_COLOURS, CodePalette, code_maps_figure, code_share_percent, codebook_assignment_figure,
                         draw_code_maps, draw_codebook_assignment)
 from .detections import bev_detection_figure, draw_bev_detections
-from .rate_accuracy import draw_rate_accuracy, point_label, rate_accuracy_plot
+from .rate_accuracy import draw_rate_accuracy, legend_labels, point_label, rate_accuracy_plot
 from .style import headless_pyplot, save_figure
 
 __all__ = ["DISTINCT_COLOURS", "CodePalette", "bev_detection_figure", "code_maps_figure", "code_share_percent",
            "codebook_assignment_figure", "draw_bev_detections", "draw_code_maps", "draw_codebook_assignment",
-           "draw_rate_accuracy", "headless_pyplot", "point_label", "rate_accuracy_plot", "save_figure"]
+           "draw_rate_accuracy", "headless_pyplot", "legend_labels", "point_label", "rate_accuracy_plot", "save_figure"]

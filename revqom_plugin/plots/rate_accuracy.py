@@ -33,6 +33,15 @@ def point_label(summary: dict[str, Any]) -> str:
     return family if codec in FAMILIES else str(summary.get("method", "?"))
 
 
+def legend_labels(summaries: list[dict[str, Any]]) -> list[str]:
+    """:func:`point_label` of each summary; where two summaries share one, both get their
+    ``method`` (or their evaluation ``tag``) in brackets, so every legend entry names one point."""
+    labels = [point_label(s) for s in summaries]
+    shared = {label for label in labels if labels.count(label) > 1}
+    return [f"{label} [{s.get('method') or s.get('tag') or i}]" if label in shared else label
+            for i, (label, s) in enumerate(zip(labels, summaries))]
+
+
 def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = ("ap50", "ap70"),
                        title: str = "") -> Any:
     """A figure with one panel per AP key: every summary with bytes > 0 is a point at its
@@ -40,9 +49,10 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     order of bytes; a summary with 0 bytes (no collaboration) is a dashed level labelled
     inside the panel. Returns the matplotlib figure."""
     plt = headless_pyplot()
-    fig, axes = plt.subplots(1, len(keys), figsize=(6.0 * len(keys) + 2.6, 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(keys), figsize=(6.0 * len(keys), 4.6), squeeze=False)
     sending = [s for s in summaries if s.get("bytes_per_agent_frame")]
     silent = [s for s in summaries if not s.get("bytes_per_agent_frame")]
+    labels = {id(s): label for s, label in zip(sending, legend_labels(sending))}
     families: dict[str, list[dict[str, Any]]] = {}
     for s in sending:
         families.setdefault(str(s.get("codec")), []).append(s)
@@ -58,7 +68,7 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
                 ax.plot(xs, ys, color=colour, linewidth=1.0, alpha=0.6)
             for s, x, y, shade in zip(members, xs, ys, _shades(len(members))):
                 ax.scatter([x], [y], marker=marker, color=colour, alpha=shade, edgecolors="black", linewidths=0.5,
-                           s=46, zorder=3, label=point_label(s))
+                           s=46, zorder=3, label=labels[id(s)])
         ax.set_xscale("log")
         for s in silent:
             level = s.get(key)
@@ -72,10 +82,10 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
         ax.set_ylim(bottom=0.0)
         ax.grid(True, which="both", alpha=0.3)
         ax.set_title(AP_KEYS.get(key, key))
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
-        fig.subplots_adjust(right=0.78)
+    handles, names = axes[0][0].get_legend_handles_labels()
+    if handles:  # under the panels, where long names fit (save_figure crops to what is drawn)
+        fig.legend(handles, names, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8,
+                   frameon=False)
     if title:
         fig.suptitle(title)
     return fig

@@ -61,7 +61,7 @@ from revqom_plugin.formats.dair import (
     write_pcd,
     written_infra_calib,
 )
-from support.opv2v import _box_surface_points, installed_opencood_hypes
+from support.opv2v import _box_surface_points, installed_opencood_hypes, set_tiny_grid
 
 #: the tiny configs' range: x +-25.6 m, y +-12.8 m (128 x 64 pillars of 0.4 m)
 TINY_RANGE = (25.6, 12.8)
@@ -292,18 +292,9 @@ def tiny_dair_hypes(root: Path, core_method: str = "point_pillar_intermediate") 
     train = hypes["train_params"]
     train.update(batch_size=2, epoches=1, eval_freq=1, save_freq=1, num_workers=0, max_cav=2)
 
-    pre = hypes["preprocess"]
-    pre["cav_lidar_range"] = list(lidar_range)
-    pre["args"].update(voxel_size=list(voxel_size), max_points_per_voxel=16,
-                       max_voxel_train=4096, max_voxel_test=8192)
+    args = set_tiny_grid(hypes, lidar_range, voxel_size)
     post = hypes["postprocess"]
-    post["anchor_args"].update(cav_lidar_range=list(lidar_range), l=4.5, w=2.0, h=1.56)
-    post["gt_range"] = list(lidar_range)
-
-    args = hypes["model"]["args"]
-    args["voxel_size"] = list(voxel_size)
-    args["lidar_range"] = list(lidar_range)
-    args["base_bev_backbone"]["layer_nums"] = [1, 1, 1]
+    post["anchor_args"].update(l=4.5, w=2.0, h=1.56)
     if "max_cav" in args:
         args["max_cav"] = 2
     from opencood.hypes_yaml import yaml_utils

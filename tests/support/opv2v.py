@@ -231,6 +231,24 @@ def write_tiny_opv2v(root: Path, split: str = "train", scenarios: int = 1, frame
     return split_dir
 
 
+def set_tiny_grid(hypes: dict, lidar_range: list[float], voxel_size: list[float]) -> dict:
+    """Point ``hypes`` (pre-processing, anchors, ground-truth range, model) at a small grid of
+    ``lidar_range`` (metres) and ``voxel_size`` pillars, one conv per backbone stage; the
+    model's ``args``."""
+    pre = hypes["preprocess"]
+    pre["cav_lidar_range"] = list(lidar_range)
+    pre["args"].update(voxel_size=list(voxel_size), max_points_per_voxel=16,
+                       max_voxel_train=4096, max_voxel_test=8192)
+    post = hypes["postprocess"]
+    post["anchor_args"]["cav_lidar_range"] = list(lidar_range)
+    post["gt_range"] = list(lidar_range)
+    args = hypes["model"]["args"]
+    args["voxel_size"] = list(voxel_size)
+    args["lidar_range"] = list(lidar_range)
+    args["base_bev_backbone"]["layer_nums"] = [1, 1, 1]
+    return args
+
+
 def installed_opencood_hypes(core_method: str, files: dict[str, str]) -> dict:
     """The installed OpenCOOD's own hypes file ``files[core_method]``, read by OpenCOOD's
     ``load_yaml`` (shims applied), deep-copied (YAML anchors share lists between sections)."""
@@ -273,19 +291,7 @@ def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
     train.update(batch_size=2, epoches=1, eval_freq=1, save_freq=1, num_workers=0)
     hypes["fusion"]["args"] = {"proj_first": True}
 
-    pre = hypes["preprocess"]
-    pre["cav_lidar_range"] = list(lidar_range)
-    pre["args"].update(voxel_size=list(voxel_size), max_points_per_voxel=16,
-                       max_voxel_train=4096, max_voxel_test=8192)
-
-    post = hypes["postprocess"]
-    post["anchor_args"]["cav_lidar_range"] = list(lidar_range)
-    post["gt_range"] = list(lidar_range)
-
-    args = hypes["model"]["args"]
-    args["voxel_size"] = list(voxel_size)
-    args["lidar_range"] = list(lidar_range)
-    args["base_bev_backbone"]["layer_nums"] = [1, 1, 1]
+    args = set_tiny_grid(hypes, lidar_range, voxel_size)
     if "max_cav" in args:
         train["max_cav"] = args["max_cav"]
     grid = int(round(2 * TINY_RANGE / voxel_size[0]))
@@ -297,8 +303,9 @@ def tiny_hypes(core_method: str, root: Path) -> dict[str, Any]:
     from opencood.hypes_yaml import yaml_utils
 
     hypes = yaml_utils.load_point_pillar_params(hypes)
-    stride = post["anchor_args"]["feature_stride"]
-    assert post["anchor_args"]["W"] == post["anchor_args"]["H"] == grid
+    anchors = hypes["postprocess"]["anchor_args"]
+    stride = anchors["feature_stride"]
+    assert anchors["W"] == anchors["H"] == grid
     assert (grid // stride) % 4 == 0, "final feature map must be divisible by 4"
     return hypes
 
