@@ -37,5 +37,5 @@ def quick_demo(tmp_path_factory: pytest.TempPathFactory):
 
     root = tmp_path_factory.mktemp("quick_demo")
     out, data = root / "demo", root / "data"
-    assert demo.main(["--quick", "--out", str(out), "--data", str(data)]) == 0
+    assert demo.main(["--quick", "--out", str(out), "--data", str(data), "--zoo", ""]) == 0  # baselines trained here
     return out, data, json.loads((out / "timings.json").read_text())

@@ -47,6 +47,20 @@ def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, 
     assert (out / "models" / "cobevt_revqom_k64" / "net_epoch1.pth").is_file()
 
     # resumable: a second run trains nothing again
-    assert demo.main(["--quick", "--out", str(out), "--data", str(data)]) == 0
+    assert demo.main(["--quick", "--out", str(out), "--data", str(data), "--zoo", ""]) == 0  # baselines trained here
     again = json.loads((out / "timings.json").read_text())
     assert again["train_seconds"] == {}
+
+
+def test_baselines_come_from_the_zoo_as_far_as_it_has_them(tmp_path: Path) -> None:
+    zoo, out = tmp_path / "zoo", tmp_path / "out"
+    for name in ("cobevt_raw", "where2comm"):
+        (zoo / name).mkdir(parents=True)
+        (zoo / name / "config.yaml").write_text("name: x\n")
+        (zoo / name / "net_epoch1.pth").write_bytes(b"weights")
+    found = demo.baseline_dirs(zoo, out)
+    assert found == {"cobevt_raw": out / "models" / "cobevt_raw", "where2comm": out / "models" / "where2comm"}
+    assert (out / "models" / "where2comm" / "net_epoch1.pth").read_bytes() == b"weights"
+    assert demo.baseline_dirs(None, out) is None
+    (zoo / "cobevt_raw" / "net_epoch1.pth").unlink()  # without the raw model every baseline is trained here
+    assert demo.baseline_dirs(zoo, tmp_path / "other") is None

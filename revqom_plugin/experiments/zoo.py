@@ -235,7 +235,7 @@ def recipe(entry: ZooModel, epochs: int, source: Path) -> dict[str, Any]:
     if entry.steps:
         command += ["--max_batches", str(entry.steps)]
     if entry.init_from:
-        command += ["--init_from", f"runs/zoo/{entry.init_from}"]
+        command += ["--init_from", f"runs/zoo/{entry.init_from}", "--no_validation"]
     run = json.loads((source / "zoo_run.json").read_text()) if (source / "zoo_run.json").is_file() else {}
     return {"name": entry.name, "label": entry.label, "hypes": f"hypes_yaml/synthetic/{entry.stem}.yaml",
             "model_args": dict(entry.model_args), "init_from": entry.init_from, "epochs": epochs,

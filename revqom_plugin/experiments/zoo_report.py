@@ -105,7 +105,8 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
         verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
         rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (within 2 points)",
                      "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
-                     + f"; mean {mean * 100:+.1f}, seed std {spread * 100:.1f} points", verdict))
+                     + f"; mean {mean * 100:+.1f} points, seed std "
+                     + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict))
     k4 = plain.get("cobevt_revqom_k4")
     if raw and k4:
         difference = paired(k4, raw)
@@ -134,6 +135,8 @@ def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
                          f"{format_value(s.get('bits_per_pixel'), '.2f')} | "
                          f"{format_value(s.get('index_entropy_bits_per_pixel'), '.2f')} | {shares or '-'} | "
                          f"{format_value(s.get('ap50'), '.3f')} |")
+    if len(lines) == 2:
+        return "No entropy-coded evaluation in the zoo.\n"
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,94 @@
+"""The model zoo: its plan, its report's verdicts, and every published checkpoint.
+
+``test_every_published_checkpoint_loads_strictly_and_evaluates`` runs over the folders of
+the repository's ``zoo/``: each checkpoint is loaded strictly into the model its
+``config.yaml`` builds and evaluated on one frame of a tiny data set.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from revqom_plugin.experiments import zoo, zoo_report
+from revqom_plugin.shipped_hypes import shipped_hypes_file
+
+REPOSITORY_ZOO = Path(__file__).resolve().parents[1] / "zoo"
+PUBLISHED = sorted(p.parent for p in REPOSITORY_ZOO.glob("*/recipe.yaml"))
+
+
+def test_every_model_is_trained_after_the_one_it_starts_from() -> None:
+    names = [entry.name for entry in zoo.ZOO]
+    assert len(names) == len(set(names))
+    for position, entry in enumerate(zoo.ZOO):
+        assert shipped_hypes_file(f"synthetic/{entry.stem}.yaml").is_file()
+        if entry.init_from is not None:
+            assert entry.init_from in names[:position], entry.name
+    assert {e.tag for e in zoo.zoo_by_name()["where2comm"].evaluations} >= {"thre0.001", "thre0.6"}
+
+
+def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none") -> None:
+    """An evaluation of one detection per frame, a true positive where ``hits`` says so."""
+    frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
+    folder.mkdir(parents=True)
+    (folder / "eval_frames.json").write_text(json.dumps({"all": {"0.5": frames}, "collab_only": {"0.5": frames}}))
+    (folder / "eval_summary.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
+                                                          "bytes_per_agent_frame": 100.0}))
+
+
+def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> None:
+    frames = 60
+    _fake_evaluation(tmp_path / "cobevt_raw", [True] * frames)
+    _fake_evaluation(tmp_path / "no_collaboration", [i % 4 == 0 for i in range(frames)])
+    for seed in range(3):  # as good as raw on every frame
+        _fake_evaluation(tmp_path / f"cobevt_revqom_k64_seed{seed}", [True] * frames, codec="revqom")
+    _fake_evaluation(tmp_path / "cobevt_revqom_k4", [i % 2 == 0 for i in range(frames)], codec="revqom")
+
+    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path))
+    verdicts = {line.split("|")[1].strip()[:3]: line.split("|")[3].strip() for line in table.splitlines()[2:]}
+    assert verdicts["(a)"] == "confirmed"  # +75 points on every resampling
+    assert verdicts["(b)"] == "confirmed"  # equal on every frame, seed std 0
+    assert verdicts["(c)"] == "refuted"  # 50 points below raw
+    assert verdicts["(d)"] == verdicts["(e)"] == verdicts["(f)"] == "not tested"
+
+
+def test_zoo_readme_lists_each_model_with_its_interval(tmp_path: Path) -> None:
+    entry = zoo.zoo_by_name()["cobevt_raw"]
+    folder = tmp_path / entry.name
+    folder.mkdir()
+    (folder / "eval_summary.json").write_text(json.dumps({"ap50": 0.61, "ap50_ci95": [0.58, 0.64], "ap70": 0.4,
+                                                          "bytes_per_agent_frame": 2097152.0}))
+    (folder / "recipe.yaml").write_text("train_seconds: 3000.0\n")
+    row = next(line for line in zoo.zoo_readme([entry], tmp_path).splitlines() if "`cobevt_raw`" in line)
+    assert "| 2097152 | 0.610 [0.580, 0.640] | 0.400 | 50 min |" in row
+
+
+def test_the_repository_publishes_a_zoo() -> None:
+    assert PUBLISHED, f"no published models under {REPOSITORY_ZOO}"
+    assert REPOSITORY_ZOO.joinpath("cobevt_raw") in PUBLISHED
+    for folder in PUBLISHED:
+        checkpoints = list(folder.glob("net_epoch*.pth"))
+        assert len(checkpoints) == 1 and checkpoints[0].stat().st_size < 13 * 2**20, folder
+        assert (folder / "config.yaml").is_file() and (folder / "eval_summary.json").is_file() or \
+            list(folder.glob("eval_summary_*.json")), folder
+
+
+@pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])
+def test_every_published_checkpoint_loads_strictly_and_evaluates(folder: Path, opv2v_root: Path,
+                                                                 tmp_path: Path) -> None:
+    from revqom_plugin.opencood import inference
+
+    model_dir = tmp_path / folder.name  # evaluations write into the model folder: not into the zoo
+    model_dir.mkdir()
+    for path in [folder / "config.yaml", *folder.glob("net_epoch*.pth")]:
+        shutil.copy2(path, model_dir / path.name)
+    summary = inference.evaluate(str(model_dir), dataset_dir=str(opv2v_root / "validate"), max_frames=1,
+                                 num_workers=0, device_name="cpu", bootstrap=0)
+    assert summary["num_frames"] == 1 and summary["checkpoint"].startswith("net_epoch")
+    published = json.loads(next(iter(sorted(folder.glob("eval_summary*.json")))).read_text())
+    assert summary["codec"] == published["codec"]
+    if summary["codec"] == "revqom":  # the same message size as on the zoo's test split
+        assert summary["bytes_per_agent_frame"] == published["bytes_per_agent_frame"]
