@@ -66,6 +66,25 @@ def test_zoo_readme_lists_each_model_with_its_interval(tmp_path: Path) -> None:
     assert "| 2097152 | 0.610 [0.580, 0.640] | 0.400 | 50 min |" in row
 
 
+def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: Path) -> None:
+    entry = zoo.zoo_by_name()["cobevt_raw"]
+    runs, target, data = tmp_path / "runs", tmp_path / "zoo", tmp_path / "data"
+    _fake_evaluation(runs / entry.name, [True, False])
+    (runs / entry.name / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
+    data.mkdir()
+    with pytest.raises(zoo.UsageError, match="not trained"):  # no zoo_run.json: training never finished
+        zoo.publish([entry], data, runs, target)
+    (runs / entry.name / "zoo_run.json").write_text(json.dumps({"epochs": 2, "seconds": 60.0}))
+    (runs / entry.name / "net_epoch2.pth").write_bytes(b"weights")
+    zoo.publish([entry], data, runs, target)
+    published = target / entry.name
+    assert (published / "net_epoch2.pth").read_bytes() == b"weights"
+    assert "data/synthetic_zoo/train" in (published / "config.yaml").read_text()
+    assert "--epochs 2" in (published / "recipe.yaml").read_text()
+    assert not (runs / "hypes").exists()  # publishing writes nothing into the runs
+    assert f"`{entry.name}`" in (target / "README.md").read_text()
+
+
 def test_the_repository_publishes_a_zoo() -> None:
     assert PUBLISHED, f"no published models under {REPOSITORY_ZOO}"
     assert REPOSITORY_ZOO.joinpath("cobevt_raw") in PUBLISHED

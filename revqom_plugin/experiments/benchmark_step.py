@@ -46,18 +46,16 @@ class _Trainer:
         import torch
         from opencood.tools import train_utils
 
-        from ..opencood.builder import build_model
         from ..opencood.config import revqom_settings
         from ..opencood.hypes import load_hypes
-        from ..opencood.loss import ReVQomLoss
-        from ..opencood.stack import create_opencood_loss
+        from ..opencood.train import build_trainable
         from .runs import prepare_hypes
 
         path, _ = prepare_hypes(stem, data, folder)
         self.hypes = load_hypes(path)
         torch.manual_seed(0)
-        self.model = build_model(self.hypes, revqom_settings(self.hypes)).to(device).train()
-        self.criterion = ReVQomLoss(create_opencood_loss(self.hypes))
+        self.model, self.criterion = build_trainable(self.hypes, revqom_settings(self.hypes), device)
+        self.model.train()
         self.optimizer = train_utils.setup_optimizer(self.hypes, self.model)
 
     def step(self, batch: dict) -> float:

@@ -210,7 +210,7 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
     """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md``."""
     for entry in entries:
         source, target = runs / entry.name, zoo / entry.name
-        _, epochs = zoo_hypes(entry, data, runs)
+        epochs = trained_epochs(source)
         checkpoint = source / f"net_epoch{epochs}.pth"
         if not checkpoint.is_file():
             raise UsageError(f"{entry.name} is not trained: no {checkpoint}")
@@ -226,6 +226,14 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
             shutil.copy2(data / "data_protocol.yaml", target / "data_protocol.yaml")
         save_yaml_file(recipe(entry, epochs, source), target / "recipe.yaml")
     (zoo / "README.md").write_text(zoo_readme(entries, zoo))
+
+
+def trained_epochs(model_dir: Path) -> int:
+    """The epochs of a finished zoo run, as its ``zoo_run.json`` (written when training ends) records."""
+    record_path = model_dir / "zoo_run.json"
+    if not record_path.is_file():
+        raise UsageError(f"{model_dir.name} is not trained: no {record_path} (revqom-zoo --steps train)")
+    return int(json.loads(record_path.read_text())["epochs"])
 
 
 def recipe(entry: ZooModel, epochs: int, source: Path) -> dict[str, Any]:

@@ -166,6 +166,12 @@ def read_run_hypes(args: argparse.Namespace) -> tuple[dict, ReVQomSettings | Non
     return hypes, settings
 
 
+def build_trainable(hypes: dict, settings: ReVQomSettings | None, device: torch.device) -> tuple[torch.nn.Module,
+                                                                                            ReVQomLoss]:
+    """The hypes' model on ``device`` and its loss: OpenCOOD's detection loss plus the codec's terms."""
+    return build_model(hypes, settings).to(device), ReVQomLoss(create_opencood_loss(hypes))
+
+
 def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings | None, out_dir: Path,
                 rank: int, world_size: int, device: torch.device) -> Run:
     """Build data, model, loss, optimizer and scheduler; resume or initialise."""
@@ -175,8 +181,7 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
     np.random.seed(args.seed)  # OpenCOOD's shuffles and augmentation in this process (num_workers=0)
     random.seed(args.seed)
     train_loader, val_loader, sampler = _loaders(hypes, args, world_size)
-    model = build_model(hypes, settings).to(device)
-    criterion = ReVQomLoss(create_opencood_loss(hypes))
+    model, criterion = build_trainable(hypes, settings, device)
     start_epoch, best_validation = 0, float("inf")
     latest = latest_checkpoint(args.model_dir) if args.model_dir else None
     if latest is not None:
