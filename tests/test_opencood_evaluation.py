@@ -74,6 +74,22 @@ def test_eval_yaml_is_opencoods_with_our_keys_beside(rsu_minus_one: tuple[Path, 
     assert strict_json(model_dir / "eval_summary_format.json")["ap50"] == pytest.approx(summary["ap50"])
 
 
+def test_score_threshold_sets_which_boxes_are_kept_and_is_recorded(rsu_minus_one: tuple[Path, Path]) -> None:
+    _, model_dir = rsu_minus_one
+    kept = {}
+    for threshold in (0.01, 0.5):
+        summary = inference.evaluate(str(model_dir), max_frames=2, num_workers=0, device_name="cpu",
+                                     tag=f"score{threshold:g}", score_threshold=threshold)
+        assert summary["score_threshold"] == threshold
+        frames = strict_json(model_dir / f"eval_frames_score{threshold:g}.json")["all"]["0.5"]
+        scores = [score for frame in frames for score in frame[2]]
+        assert all(score >= threshold for score in scores)
+        kept[threshold] = len(scores)
+    assert kept[0.01] > kept[0.5]
+    assert inference.main(["--model_dir", str(model_dir), "--score_threshold", "1.5", "--max_frames", "1",
+                           "--num_workers", "0"]) == 2
+
+
 def test_no_ground_truth_is_an_error_naming_the_likely_cause(rsu_minus_one: tuple[Path, Path],
                                                               tmp_path: Path) -> None:
     _, model_dir = rsu_minus_one

@@ -66,6 +66,28 @@ def test_zoo_readme_lists_each_model_with_its_interval(tmp_path: Path) -> None:
     assert "| 2097152 | 0.610 [0.580, 0.640] | 0.400 | 50 min |" in row
 
 
+def test_an_evaluation_at_another_score_threshold_is_redone(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from revqom_plugin.opencood import inference
+
+    entry = zoo.zoo_by_name()["cobevt_raw"]
+    data, folder = tmp_path / "data", tmp_path / entry.name
+    calls = []
+
+    def fake_evaluate(model_dir: str, **options: object) -> dict:
+        calls.append(options["score_threshold"])
+        return {"dataset": options["dataset_dir"], "score_threshold": options["score_threshold"]}
+
+    monkeypatch.setattr(inference, "evaluate", fake_evaluate)
+    folder.mkdir()
+    cached = {"dataset": str(data / "test"), "score_threshold": zoo.EVALUATION_SCORE_THRESHOLD}
+    (folder / "eval_summary.json").write_text(json.dumps(cached))
+    zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
+    assert calls == []  # same data, same threshold: the cached summary stands
+    (folder / "eval_summary.json").write_text(json.dumps({**cached, "score_threshold": 0.2}))
+    zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
+    assert calls == [zoo.EVALUATION_SCORE_THRESHOLD]
+
+
 def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: Path) -> None:
     entry = zoo.zoo_by_name()["cobevt_raw"]
     runs, target, data = tmp_path / "runs", tmp_path / "zoo", tmp_path / "data"

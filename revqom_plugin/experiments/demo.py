@@ -39,7 +39,7 @@ from typing import Any
 from ..cli import run_tool
 from .compare import format_value
 from .runs import prepare_hypes, train_model
-from .zoo import FINE_TUNE_STEPS, ZooModel, train_zoo, zoo_by_name
+from .zoo import EVALUATION_SCORE_THRESHOLD, FINE_TUNE_STEPS, ZooModel, train_zoo, zoo_by_name
 
 #: the zoo models the demo shows (demo name -> zoo name), in training order
 BASELINES = {"cobevt_raw": "cobevt_raw", "no_collaboration": "no_collaboration", "where2comm": "where2comm",
@@ -240,7 +240,8 @@ def demo_main(argv: list[str]) -> int:
         t = time.perf_counter()
         summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
                                      num_workers=workers, device_name=args.device,
-                                     comm_thre=WHERE2COMM_THRESHOLD if name == "where2comm" else None)
+                                     comm_thre=WHERE2COMM_THRESHOLD if name == "where2comm" else None,
+                                     score_threshold=EVALUATION_SCORE_THRESHOLD)
         timings["eval_seconds"][name] = time.perf_counter() - t
         summaries.append({**summary, "method": LABELS[name], "model_dir": str(model_dir)})
         print(f"[demo] {LABELS[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "

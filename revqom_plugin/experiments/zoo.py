@@ -47,14 +47,24 @@ FINE_TUNE_STEPS = 100
 FINE_TUNE_LR = 0.001
 
 
+#: the post-processor's confidence threshold of every zoo (and demo) evaluation. The hypes'
+#: 0.2 (OpenCOOD's PointPillars value) made AP measure calibration on these short trainings:
+#: ReVQom-S seed 0's highest score on 40 test frames was 0.204, so it kept 0.08 boxes a frame
+#: (AP@0.5 0.004) while seed 1, equally good in validation loss, kept 9.5 (0.207). Below 0.2
+#: the AP ranks the boxes of every model instead of cutting off the least confident ones.
+EVALUATION_SCORE_THRESHOLD = 0.05
+
+
 @dataclass(frozen=True)
 class ZooEvaluation:
     """One evaluation of a zoo model on the test split: ``tag`` names its files
     (``eval_summary_<tag>.json``); ``comm_thre`` sets Where2comm's threshold, ``coding``
-    the message coding (entropy-coded ones fit their tables on training frames)."""
+    the message coding (entropy-coded ones fit their tables on training frames),
+    ``score_threshold`` the post-processor's confidence threshold."""
 
     tag: str = ""
     comm_thre: float | None = None
+    score_threshold: float = EVALUATION_SCORE_THRESHOLD
     coding: str = "fixed"
     table_frames: int = 0
 
@@ -195,13 +205,16 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
         for evaluation in (e for e in entry.evaluations if tags is None or e.tag in tags):
             path = model_dir / (f"eval_summary_{evaluation.tag}.json" if evaluation.tag else "eval_summary.json")
             summary = json.loads(path.read_text()) if path.is_file() else None
-            if summary is None or summary.get("dataset") != str(data / "test") or max_frames is not None:
+            stale = summary is None or summary.get("dataset") != str(data / "test") or \
+                summary.get("score_threshold") != evaluation.score_threshold
+            if stale or max_frames is not None:
                 print(f"[zoo] evaluating {entry.name} {evaluation.tag or ''}".rstrip())
                 link = PLAIN_LINK if evaluation.coding == "fixed" else Link(coding=evaluation.coding)
                 summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
                                              num_workers=num_workers, device_name=device, link=link,
                                              table_frames=evaluation.table_frames, tag=evaluation.tag,
-                                             comm_thre=evaluation.comm_thre)
+                                             comm_thre=evaluation.comm_thre,
+                                             score_threshold=evaluation.score_threshold)
             summaries.append({**summary, "zoo_name": entry.name, "label": entry.label, "tag": evaluation.tag})
     return summaries
 

@@ -82,6 +82,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--save_npy", action="store_true",
                         help="write every frame's points, predictions, ground truth, scores (and codes) as .npy "
                              "into MODEL_DIR/npy (npy_<tag> with --tag), as OpenCOOD's --save_npy")
+    parser.add_argument("--score_threshold", type=float,
+                        help="confidence below which post-processing drops a box, in (0, 1) (default: the config's "
+                             "postprocess.target_args.score_threshold)")
     parser.add_argument("--comm_thre", type=float,
                         help="Where2comm: communication threshold on the confidence maps, in [0, 1) (default: "
                              "the config's communication.threshold)")
@@ -102,6 +105,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--bootstrap must be >= 0, got {args.bootstrap}")
     if args.vis_frames < 1:
         parser.error(f"--vis_frames must be >= 1, got {args.vis_frames}")
+    if args.score_threshold is not None and not 0.0 < args.score_threshold < 1.0:
+        parser.error(f"--score_threshold must be in (0, 1), got {args.score_threshold}")
     if args.comm_thre is not None and not 0.0 <= args.comm_thre < 1.0:
         parser.error(f"--comm_thre must be in [0, 1), got {args.comm_thre}")
     return args
@@ -218,6 +223,20 @@ def set_where2comm_threshold(hypes: dict, threshold: float) -> None:
     communication["threshold"] = float(threshold)
 
 
+def set_score_threshold(hypes: dict, threshold: float) -> None:
+    """Set the post-processor's confidence threshold (``postprocess.target_args.score_threshold``).
+
+    Raises:
+        UsageError: the hypes have no such entry, or ``threshold`` is not in (0, 1).
+    """
+    target_args = hypes.get("postprocess", {}).get("target_args")
+    if not isinstance(target_args, dict) or "score_threshold" not in target_args:
+        raise UsageError("--score_threshold: the config has no postprocess.target_args.score_threshold")
+    if not 0.0 < threshold < 1.0:
+        raise UsageError(f"--score_threshold must be in (0, 1), got {threshold}")
+    target_args["score_threshold"] = float(threshold)
+
+
 class EvaluationError(UserError, ValueError):
     """An evaluation that cannot give a meaningful number (for example no ground truth at all)."""
 
@@ -288,7 +307,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
              frame_seed: int = 0, save_vis: str | None = None, vis_frames: int = 10, save_npy: bool = False,
-             comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES) -> dict[str, Any]:
+             comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES,
+             score_threshold: float | None = None) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
@@ -306,6 +326,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         save_vis, vis_frames, save_npy: per-frame outputs (:class:`~.visualize.FrameOutputs`).
         comm_thre: Where2comm's communication threshold for this evaluation (written to
             the summary as ``comm_thre``).
+        score_threshold: the post-processor's confidence threshold for this evaluation
+            (default: the config's); the summary records the one used as ``score_threshold``.
         bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
             frame's matches go to ``eval_frames[_tag].json`` for paired comparisons.
     """
@@ -318,6 +340,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
     _check_request(settings, link, table_frames, tag)
     if comm_thre is not None:
         set_where2comm_threshold(hypes, comm_thre)
+    if score_threshold is not None:
+        set_score_threshold(hypes, score_threshold)
     device = resolve_device(device_name)
     checkpoint = resolve_checkpoint(str(model_path), epoch)
     model = build_model(hypes, settings, probe_raw=True)
@@ -342,7 +366,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         summary.update(stats.split.summary(bootstrap))
     summary.update(num_frames=stats.detections.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=stats.seconds / max(1, stats.detections.num_frames),
-                   dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed)
+                   dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed,
+                   score_threshold=hypes["postprocess"]["target_args"].get("score_threshold"))
     if stats.where2comm_rate is not None:
         summary["where2comm_rate"] = stats.where2comm_rate  # the model's own ``com``: selected / (L H W)
         summary["comm_thre"] = where2comm_threshold(hypes)
@@ -439,7 +464,8 @@ def infer_main(argv: list[str]) -> int:
     summary = evaluate(args.model_dir, args.epoch, args.dataset_dir, args.max_frames, args.num_workers, args.device,
                        link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,
                        frame_seed=args.frame_seed, save_vis=args.save_vis, vis_frames=args.vis_frames,
-                       save_npy=args.save_npy, comm_thre=args.comm_thre, bootstrap=args.bootstrap)
+                       save_npy=args.save_npy, comm_thre=args.comm_thre, bootstrap=args.bootstrap,
+                       score_threshold=args.score_threshold)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0
