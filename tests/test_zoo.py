@@ -47,12 +47,24 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
         _fake_evaluation(tmp_path / f"cobevt_revqom_k64_seed{seed}", [True] * frames, codec="revqom")
     _fake_evaluation(tmp_path / "cobevt_revqom_k4", [i % 2 == 0 for i in range(frames)], codec="revqom")
 
-    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path))
-    verdicts = {line.split("|")[1].strip()[:3]: line.split("|")[3].strip() for line in table.splitlines()[2:]}
+    verdicts = _verdicts(zoo_report.claims_table(zoo_report.load_zoo(tmp_path)))
     assert verdicts["(a)"] == "confirmed"  # +75 points on every resampling
     assert verdicts["(b)"] == "confirmed"  # equal on every frame, seed std 0
     assert verdicts["(c)"] == "refuted"  # 50 points below raw
     assert verdicts["(d)"] == verdicts["(e)"] == verdicts["(f)"] == "not tested"
+
+    _fake_evaluation(tmp_path / zoo.CONTROL, [i % 2 == 0 for i in range(frames)])  # the fine-tuned control
+    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path))
+    assert "Reference of (b) and (c): raw CoBEVT with the same fine-tuning" in table
+    verdicts = _verdicts(table)
+    assert verdicts["(b)"] == "confirmed"  # above the control on every resampling: no loss
+    assert verdicts["(c)"] == "confirmed"  # K=4 equals the control on every frame (refuted against raw above)
+
+
+def _verdicts(table: str) -> dict[str, str]:
+    """Claim label ("(a)" ...) -> verdict, from a claims table."""
+    return {line.split("|")[1].strip()[:3]: line.split("|")[3].strip() for line in table.splitlines()
+            if line.startswith("| (")}
 
 
 def test_zoo_readme_lists_each_model_with_its_interval(tmp_path: Path) -> None:

@@ -106,6 +106,11 @@ ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
 RAW_EPOCHS = 1
 
 
+#: raw CoBEVT fine-tuned exactly as the other models (steps, lr): what they are compared with,
+#: so that a difference measures the method and not the 100 extra steps of an unconverged model
+CONTROL = "cobevt_raw_finetuned"
+
+
 def revqom_entry(seed: int) -> ZooModel:
     """ReVQom-S fine-tuned from the raw CoBEVT with ``seed`` (seed 0 is also measured entropy-coded)."""
     return ZooModel(f"cobevt_revqom_k64_seed{seed}", "point_pillar_cobevt_revqom_k64",
@@ -118,6 +123,8 @@ def revqom_entry(seed: int) -> ZooModel:
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features", epochs=RAW_EPOCHS),
     revqom_entry(0),
+    ZooModel(CONTROL, "point_pillar_cobevt", "CoBEVT, raw features, the same fine-tuning (control)",
+             init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR),
     ZooModel("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only, CoBEVT's network)",
              init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR),
     revqom_entry(1),

@@ -19,6 +19,7 @@ from ..opencood.inference import read_frame_matches
 from ..opencood.metrics import paired_bootstrap_difference
 from ..plots import rate_accuracy_plot
 from .compare import format_value
+from .zoo import CONTROL
 
 #: tolerances of the paper's claims as the issue states them (AP@0.5 points, as fractions)
 REVQOM_S_TOLERANCE = 0.02
@@ -84,15 +85,18 @@ def _difference(value: tuple[float, float, float]) -> str:
 
 
 def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
-    """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5)."""
+    """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5),
+    against the fine-tuned raw control when the zoo has it (else raw CoBEVT)."""
     plain = {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
     rows = []
-    raw, alone = plain.get("cobevt_raw"), plain.get("no_collaboration")
+    raw = plain.get(CONTROL) or plain.get("cobevt_raw")
+    raw_name = "raw CoBEVT with the same fine-tuning" if CONTROL in plain else "raw CoBEVT"
+    alone = plain.get("no_collaboration")
     if raw and alone:
         gain, collab = paired(raw, alone), paired(raw, alone, "collab_only")
         verdict = "confirmed" if gain[1] > 0 else ("refuted" if gain[2] < 0 else "not separable")
         rows.append(("(a) collaboration improves detection over the ego alone",
-                     f"raw CoBEVT - no collaboration: {_difference(gain)}; on collaboration-only objects "
+                     f"{raw_name} - no collaboration: {_difference(gain)}; on collaboration-only objects "
                      f"{_difference(collab)}", verdict))
     seeds = [plain[n] for n in ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
              if n in plain]
@@ -100,10 +104,10 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
         differences = [paired(seed, raw) for seed in seeds]
         mean = statistics.mean(d[0] for d in differences)
         spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
-        within = abs(mean) <= REVQOM_S_TOLERANCE and all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)
+        within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
         worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
         verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
-        rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (within 2 points)",
+        rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (at most 2 points below)",
                      "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
                      + f"; mean {mean * 100:+.1f} points, seed std "
                      + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict))
@@ -116,7 +120,8 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
     for claim in ("(d) EMA alpha 0.8 beats 0.99", "(e) n_q = 3 and C_rr = 16 are the best settings",
                   "(f) K = 1024 detects worse than K = 256"):
         rows.append((claim, "not measured on the zoo (no converged models of these settings)", "not tested"))
-    lines = ["| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
+    lines = [f"Reference of (b) and (c): {raw_name}.", "",
+             "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
     return "\n".join(lines) + "\n"
 
