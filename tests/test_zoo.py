@@ -61,6 +61,19 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
     assert verdicts["(c)"] == "confirmed"  # K=4 equals the control on every frame (refuted against raw above)
 
 
+def test_report_names_evaluations_made_at_another_score_threshold(tmp_path: Path) -> None:
+    for name, threshold in (("cobevt_raw", 0.05), ("no_collaboration", 0.05)):
+        _fake_evaluation(tmp_path / name, [True, False])
+        summary = json.loads((tmp_path / name / "eval_summary.json").read_text())
+        (tmp_path / name / "eval_summary.json").write_text(json.dumps({**summary, "score_threshold": threshold}))
+    assert zoo_report.score_threshold_line(zoo_report.load_zoo(tmp_path)) == \
+        "Every evaluation keeps the boxes above confidence 0.05."
+    summary = json.loads((tmp_path / "no_collaboration" / "eval_summary.json").read_text())
+    (tmp_path / "no_collaboration" / "eval_summary.json").write_text(json.dumps({**summary, "score_threshold": 0.2}))
+    line = zoo_report.score_threshold_line(zoo_report.load_zoo(tmp_path))
+    assert "different confidence thresholds" in line and "0.2: no_collaboration" in line
+
+
 def _verdicts(table: str) -> dict[str, str]:
     """Claim label ("(a)" ...) -> verdict, from a claims table."""
     return {line.split("|")[1].strip()[:3]: line.split("|")[3].strip() for line in table.splitlines()

@@ -145,6 +145,18 @@ def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
+    """Which post-processing confidence threshold the evaluations used, naming any that differ."""
+    used: dict[Any, list[str]] = {}
+    for name, evaluations in zoo.items():
+        for tag, evaluation in evaluations.items():
+            used.setdefault(evaluation.summary.get("score_threshold"), []).append(f"{name} {tag}".strip())
+    if len(used) == 1:
+        return f"Every evaluation keeps the boxes above confidence {format_value(next(iter(used)), 'g')}."
+    parts = [f"{format_value(threshold, 'g')}: {', '.join(names)}" for threshold, names in used.items()]
+    return "**The evaluations used different confidence thresholds** (" + "; ".join(parts) + ")."
+
+
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo."""
     zoo = load_zoo(zoo_dir)
@@ -156,7 +168,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
                 continue
             points.append({**evaluation.summary, "method": labels.get(name, name)})
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
-    text = ["# The zoo on the synthetic benchmark (test split)", "", main_table(zoo, labels),
+    text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
+            main_table(zoo, labels),
             "## The paper's claims", "", claims_table(zoo), "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
