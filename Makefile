@@ -48,9 +48,10 @@ demo: $(STAMP)
 	$(VENV)/bin/revqom-demo --out results/demo
 
 # The model zoo from nothing (resumable): the zoo data (about 13 minutes on 2 cores),
-# every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT one epoch, about an hour
-# on 2 cores, each fine-tuned model about 10 minutes; zoo/*/recipe.yaml has the measured times),
-# evaluated on the test split and copied into zoo/.
+# every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT one epoch, about 1.5 hours
+# on 2 cores, each of the 9 fine-tuned models 6-13 minutes; zoo/*/recipe.yaml has the measured
+# times), evaluated on the test split (16 evaluations, 5-11 minutes each) and copied into zoo/:
+# about 5 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
 	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo
