@@ -19,7 +19,7 @@ from ..opencood.inference import read_frame_matches
 from ..opencood.metrics import paired_bootstrap_difference
 from ..plots import rate_accuracy_plot
 from .compare import format_value
-from .zoo import CONTROL
+from .zoo import CONTROL, ZOO
 
 #: tolerances of the paper's claims as the issue states them (AP@0.5 points, as fractions)
 REVQOM_S_TOLERANCE = 0.02
@@ -159,7 +159,8 @@ def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
 
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo."""
-    zoo = load_zoo(zoo_dir)
+    position = {entry.name: i for i, entry in enumerate(ZOO)}
+    zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
     points = []
     for name, evaluations in zoo.items():

@@ -1,0 +1,15 @@
+name: no_collaboration
+label: No collaboration (ego only, CoBEVT's network)
+hypes: hypes_yaml/synthetic/point_pillar_no_collaboration.yaml
+model_args: {}
+init_from: cobevt_raw
+epochs: 1
+steps_per_epoch: 100
+seed: 0
+data: data/synthetic_zoo (revqom-make-data --preset zoo)
+command: revqom-train --hypes_yaml runs/zoo/hypes/no_collaboration.yaml --out runs/zoo/no_collaboration
+  --epochs 1 --seed 0 --num_workers 1 --max_batches 100 --init_from runs/zoo/cobevt_raw
+  --no_validation
+make: revqom-zoo --only no_collaboration
+train_seconds: 358.57165935399826
+machine: AMD EPYC, 2 cores, torch 2.13.0+cpu
