@@ -348,7 +348,7 @@ def zoo_main(argv: list[str]) -> int:
     if "report" in steps:
         from .zoo_report import write_report
 
-        path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO})
+        path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO}, CONTROL)
         print(f"[zoo] wrote {path}")
     return 0
 

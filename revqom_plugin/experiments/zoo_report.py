@@ -19,7 +19,6 @@ from ..opencood.inference import read_frame_matches
 from ..opencood.metrics import paired_bootstrap_difference
 from ..plots import rate_accuracy_plot
 from .compare import format_value
-from .zoo import CONTROL, ZOO
 
 #: tolerances of the paper's claims as the issue states them (AP@0.5 points, as fractions)
 REVQOM_S_TOLERANCE = 0.02
@@ -84,13 +83,15 @@ def _difference(value: tuple[float, float, float]) -> str:
     return f"{value[0] * 100:+.1f} points [{value[1] * 100:+.1f}, {value[2] * 100:+.1f}]"
 
 
-def claims_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
+def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = None) -> str:
     """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5),
-    against the fine-tuned raw control when the zoo has it (else raw CoBEVT)."""
+    against the model named ``control`` (raw CoBEVT fine-tuned like the others) when the zoo
+    has it, else against raw CoBEVT."""
     plain = {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
     rows = []
-    raw = plain.get(CONTROL) or plain.get("cobevt_raw")
-    raw_name = "raw CoBEVT with the same fine-tuning" if CONTROL in plain else "raw CoBEVT"
+    raw = plain.get(control) if control else None
+    raw_name = "raw CoBEVT with the same fine-tuning" if raw else "raw CoBEVT"
+    raw = raw or plain.get("cobevt_raw")
     alone = plain.get("no_collaboration")
     if raw and alone:
         gain, collab = paired(raw, alone), paired(raw, alone, "collab_only")
@@ -157,9 +158,10 @@ def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "**The evaluations used different confidence thresholds** (" + "; ".join(parts) + ")."
 
 
-def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
-    """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo."""
-    position = {entry.name: i for i, entry in enumerate(ZOO)}
+def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], control: str | None = None) -> Path:
+    """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
+    in the order of ``labels`` (name -> row label); ``control`` as in :func:`claims_table`."""
+    position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
     points = []
@@ -171,7 +173,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str]) -> Path:
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
-            "## The paper's claims", "", claims_table(zoo), "## Entropy coding", "", entropy_table(zoo)]
+            "## The paper's claims", "", claims_table(zoo, control), "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
     return path
