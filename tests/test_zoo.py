@@ -30,13 +30,15 @@ def test_every_model_is_trained_after_the_one_it_starts_from() -> None:
     assert {e.tag for e in zoo.zoo_by_name()["where2comm"].evaluations} >= {"thre0.001", "thre0.6"}
 
 
-def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none") -> None:
+def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", **summary: object) -> None:
     """An evaluation of one detection per frame, a true positive where ``hits`` says so."""
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
-    folder.mkdir(parents=True)
-    (folder / "eval_frames.json").write_text(json.dumps({"all": {"0.5": frames}, "collab_only": {"0.5": frames}}))
-    (folder / "eval_summary.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
-                                                          "bytes_per_agent_frame": 100.0}))
+    folder.mkdir(parents=True, exist_ok=True)
+    suffix = f"_{tag}" if tag else ""
+    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({"all": {"0.5": frames},
+                                                                  "collab_only": {"0.5": frames}}))
+    (folder / f"eval_summary{suffix}.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
+                                                                   "bytes_per_agent_frame": 100.0, **summary}))
 
 
 def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> None:
@@ -59,6 +61,27 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
     verdicts = _verdicts(table)
     assert verdicts["(b)"] == "confirmed"  # above the control on every resampling: no loss
     assert verdicts["(c)"] == "confirmed"  # K=4 equals the control on every frame (refuted against raw above)
+
+
+def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_path: Path) -> None:
+    frames = 60
+    for seed in range(3):  # 100 bytes each (the fake's default)
+        _fake_evaluation(tmp_path / f"cobevt_revqom_k64_seed{seed}", [i % 4 != 0 for i in range(frames)],
+                         codec="revqom")
+    w2c = tmp_path / "where2comm"
+    _fake_evaluation(w2c, [i % 2 == 0 for i in range(frames)], "where2comm", "thre0.01", comm_thre=0.01,
+                     bytes_per_agent_frame=5000.0)
+    _fake_evaluation(w2c, [i % 4 == 0 for i in range(frames)], "where2comm", "thre0.3", comm_thre=0.3,
+                     bytes_per_agent_frame=800.0)
+    text = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))
+    rows = [line for line in text.splitlines() if line.startswith("| 0.")]
+    assert [row.split(" | ")[1] for row in rows] == ["800", "5000"]  # the curve by bytes
+    assert "best AP@0.5 is 0.500 at threshold 0.01 (5000 bytes)" in text
+    assert "0.0200 of its bytes: met: every seed above it" in text  # 75 % against 50 % on every frame
+
+    _fake_evaluation(w2c, [True] * frames, "where2comm", "thre0.001", comm_thre=0.001, bytes_per_agent_frame=500.0)
+    assert "missed: ReVQom-S sends 0.20 of the bytes" in zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))
+    assert "No Where2comm curve" in zoo_report.where2comm_comparison({})
 
 
 def test_report_names_evaluations_made_at_another_score_threshold(tmp_path: Path) -> None:
@@ -130,6 +153,14 @@ def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: P
     assert "--epochs 2" in (published / "recipe.yaml").read_text()
     assert not (runs / "hypes").exists()  # publishing writes nothing into the runs
     assert f"`{entry.name}`" in (target / "README.md").read_text()
+    other = zoo.zoo_by_name()["no_collaboration"]
+    _fake_evaluation(runs / other.name, [True])
+    (runs / other.name / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
+    (runs / other.name / "zoo_run.json").write_text(json.dumps({"epochs": 1, "seconds": 6.0}))
+    (runs / other.name / "net_epoch1.pth").write_bytes(b"weights")
+    zoo.publish([other], data, runs, target)  # a subset: the README still lists what was published before
+    readme = (target / "README.md").read_text()
+    assert f"`{entry.name}`" in readme and f"`{other.name}`" in readme
 
 
 def test_the_repository_publishes_a_zoo() -> None:

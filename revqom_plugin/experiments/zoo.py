@@ -99,6 +99,12 @@ class ZooModel:
 
 
 WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.1, 0.3, 0.6)
+#: fine-tuning steps from raw CoBEVT of the baselines whose new layers change the features'
+#: scale, 4x the others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on
+#: the LayerNorm-ed output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up
+#: to 1875), and the autoencoder's random decoder feeds CoBEVT's fusion; their first losses
+#: are 2000-5000 and 740 against 1.3 for ReVQom-S, and after 100 steps both detected nothing
+BASELINE_ADAPTATION_STEPS = 400
 ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -130,12 +136,13 @@ ZOO: tuple[ZooModel, ...] = (
     revqom_entry(1),
     revqom_entry(2),
     ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
-             steps=FINE_TUNE_STEPS,
+             steps=BASELINE_ADAPTATION_STEPS,
              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
     ZooModel("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)",
              init_from="cobevt_raw", steps=FINE_TUNE_STEPS),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
-               init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR, model_args={"compression": n})
+               init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
+               model_args={"compression": n})
       for n in (4, 32)),
 )
 
@@ -227,7 +234,8 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
 
 
 def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
-    """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md``."""
+    """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md`` (every
+    entry of :data:`ZOO` with a folder there, so publishing a subset keeps the others listed)."""
     for entry in entries:
         source, target = runs / entry.name, zoo / entry.name
         epochs = trained_epochs(source)
@@ -245,7 +253,7 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
         if (data / "data_protocol.yaml").is_file():
             shutil.copy2(data / "data_protocol.yaml", target / "data_protocol.yaml")
         save_yaml_file(recipe(entry, epochs, source), target / "recipe.yaml")
-    (zoo / "README.md").write_text(zoo_readme(entries, zoo))
+    (zoo / "README.md").write_text(zoo_readme([entry for entry in ZOO if (zoo / entry.name).is_dir()], zoo))
 
 
 def trained_epochs(model_dir: Path) -> int:
@@ -278,7 +286,9 @@ def zoo_readme(entries: list[ZooModel], zoo: Path) -> str:
              "Written by `revqom-zoo` (`make zoo` retrains everything: data, training, evaluation). Each folder "
              "holds `config.yaml`, the checkpoint, the test-split evaluations, the tensorboard log, the data "
              "protocol and `recipe.yaml` (command, seed, steps, wall time, machine). AP on the 300 test frames "
-             "of `revqom-make-data --preset zoo`, with the 95 % bootstrap interval over frames.", "",
+             "of `revqom-make-data --preset zoo`, with the 95 % bootstrap interval over frames, at the "
+             f"post-processor's confidence threshold {EVALUATION_SCORE_THRESHOLD:g} (`revqom-infer "
+             f"--score_threshold {EVALUATION_SCORE_THRESHOLD:g}`).", "",
              "| model | what | bytes/agent/frame | AP@0.5 [95 % interval] | AP@0.7 | train time |",
              "|---|---|---|---|---|---|"]
     for entry in entries:

@@ -24,6 +24,10 @@ from .compare import format_value
 REVQOM_S_TOLERANCE = 0.02
 REVQOM_K4_TOLERANCE = 0.08
 SEED_STD_LIMIT = 0.015
+#: the ReVQom-S fine-tuning seeds of the zoo
+REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
+#: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
+WHERE2COMM_BYTES_SHARE = 0.1
 
 
 @dataclass
@@ -99,8 +103,7 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = No
         rows.append(("(a) collaboration improves detection over the ego alone",
                      f"{raw_name} - no collaboration: {_difference(gain)}; on collaboration-only objects "
                      f"{_difference(collab)}", verdict))
-    seeds = [plain[n] for n in ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
-             if n in plain]
+    seeds = [plain[n] for n in REVQOM_S_SEEDS if n in plain]
     if raw and seeds:
         differences = [paired(seed, raw) for seed in seeds]
         mean = statistics.mean(d[0] for d in differences)
@@ -124,6 +127,43 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = No
     lines = [f"Reference of (b) and (c): {raw_name}.", "",
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
+    return "\n".join(lines) + "\n"
+
+
+def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]]) -> str:
+    """ReVQom-S (each seed) against every Where2comm threshold: bytes ratio and the paired AP@0.5
+    difference; the verdict on "at or above Where2comm's best AP with <= 1/10 of its bytes"."""
+    curve = sorted((e for e in zoo.get("where2comm", {}).values() if e.summary.get("codec") == "where2comm"),
+                   key=lambda e: e.summary.get("bytes_per_agent_frame") or 0.0)
+    seeds = [zoo[n][""] for n in REVQOM_S_SEEDS if "" in zoo.get(n, {})]
+    if not curve or not seeds:
+        return "No Where2comm curve or no ReVQom-S model in the zoo.\n"
+    lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 | ReVQom-S bytes / its bytes | "
+             + " | ".join(f"ReVQom-S seed {i} - Where2comm" for i in range(len(seeds))) + " |",
+             "|" + "---|" * (4 + len(seeds))]
+    for point in curve:
+        s = point.summary
+        ratio = seeds[0].summary["bytes_per_agent_frame"] / s["bytes_per_agent_frame"] \
+            if s.get("bytes_per_agent_frame") else float("nan")
+        lines.append(f"| {s.get('comm_thre'):g} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
+                     f"{format_value(s.get('ap50'), '.3f')} | {ratio:.4f} | "
+                     + " | ".join(_difference(paired(seed, point)) for seed in seeds) + " |")
+    best = max(curve, key=lambda e: e.summary.get("ap50") or 0.0)
+    differences = [paired(seed, best) for seed in seeds]
+    share = seeds[0].summary["bytes_per_agent_frame"] / best.summary["bytes_per_agent_frame"]
+    if share > WHERE2COMM_BYTES_SHARE:
+        verdict = f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
+    elif all(d[1] > 0 for d in differences):
+        verdict = "met: every seed above it, beyond the interval"
+    elif all(d[1] >= -REVQOM_S_TOLERANCE for d in differences):
+        verdict = "met within the 2-point tolerance"
+    elif all(d[2] < 0 for d in differences):
+        verdict = "missed: every seed below it, beyond the interval"
+    else:
+        verdict = "not separable"
+    lines += ["", f"Where2comm's best AP@0.5 is {format_value(best.summary.get('ap50'), '.3f')} at threshold "
+                  f"{best.summary.get('comm_thre'):g} ({format_value(best.summary.get('bytes_per_agent_frame'), '.0f')} "
+                  f"bytes); ReVQom-S with {share:.4f} of its bytes: {verdict}."]
     return "\n".join(lines) + "\n"
 
 
@@ -173,7 +213,9 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], control: str 
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
-            "## The paper's claims", "", claims_table(zoo, control), "## Entropy coding", "", entropy_table(zoo)]
+            "## The paper's claims", "", claims_table(zoo, control),
+            "## ReVQom-S against Where2comm's curve", "", where2comm_comparison(zoo),
+            "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
     return path
