@@ -49,9 +49,9 @@ demo: $(STAMP)
 
 # The model zoo from nothing (resumable): the zoo data (about 13 minutes on 2 cores),
 # every model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT one epoch, about 1.5 hours
-# on 2 cores, each of the 9 fine-tuned models 6-13 minutes; zoo/*/recipe.yaml has the measured
-# times), evaluated on the test split (16 evaluations, 5-11 minutes each) and copied into zoo/:
-# about 5 hours on 2 cores.
+# on 2 cores; 6 models fine-tuned 100 steps, 6-13 minutes each; Where2comm and the 2 autoencoders
+# 400 steps, 12-20 minutes each; zoo/*/recipe.yaml has the measured times), evaluated on the
+# test split (17 evaluations, 5-11 minutes each) and copied into zoo/: about 6 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
 	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo

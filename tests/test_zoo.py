@@ -8,6 +8,7 @@ the repository's ``zoo/``: each checkpoint is loaded strictly into the model its
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -76,7 +77,9 @@ def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_
     text = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))
     rows = [line for line in text.splitlines() if line.startswith("| 0.")]
     assert [row.split(" | ")[1] for row in rows] == ["800", "5000"]  # the curve by bytes
+    assert [row.split(" | ")[-1] for row in rows] == ["0.1250 |", "0.0200 |"]  # ReVQom-S's 100 bytes / its bytes
     assert "best AP@0.5 is 0.500 at threshold 0.01 (5000 bytes)" in text
+    assert re.search(r"seed 0: \+\d+\.\d points \[\+", text)  # above it, the whole interval too
     assert "0.0200 of its bytes: met: every seed above it" in text  # 75 % against 50 % on every frame
 
     _fake_evaluation(w2c, [True] * frames, "where2comm", "thre0.001", comm_thre=0.001, bytes_per_agent_frame=500.0)

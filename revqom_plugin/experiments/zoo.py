@@ -98,7 +98,7 @@ class ZooModel:
     evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),)
 
 
-WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.1, 0.3, 0.6)
+WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.05, 0.1, 0.3, 0.6)
 #: fine-tuning steps from raw CoBEVT of the baselines whose new layers change the features'
 #: scale, 4x the others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on
 #: the LayerNorm-ed output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up

@@ -131,26 +131,25 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = No
 
 
 def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]]) -> str:
-    """ReVQom-S (each seed) against every Where2comm threshold: bytes ratio and the paired AP@0.5
-    difference; the verdict on "at or above Where2comm's best AP with <= 1/10 of its bytes"."""
+    """Where2comm's curve (each threshold's bytes and AP@0.5) and ReVQom-S (each seed) against
+    its best point: bytes ratio, paired AP@0.5 difference, and the verdict on "at or above
+    Where2comm's best AP with <= 1/10 of its bytes"."""
     curve = sorted((e for e in zoo.get("where2comm", {}).values() if e.summary.get("codec") == "where2comm"),
                    key=lambda e: e.summary.get("bytes_per_agent_frame") or 0.0)
     seeds = [zoo[n][""] for n in REVQOM_S_SEEDS if "" in zoo.get(n, {})]
     if not curve or not seeds:
         return "No Where2comm curve or no ReVQom-S model in the zoo.\n"
-    lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 | ReVQom-S bytes / its bytes | "
-             + " | ".join(f"ReVQom-S seed {i} - Where2comm" for i in range(len(seeds))) + " |",
-             "|" + "---|" * (4 + len(seeds))]
+    revqom_bytes = seeds[0].summary["bytes_per_agent_frame"]
+    lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 [95 %] | ReVQom-S bytes / its bytes |",
+             "|---|---|---|---|"]
     for point in curve:
         s = point.summary
-        ratio = seeds[0].summary["bytes_per_agent_frame"] / s["bytes_per_agent_frame"] \
-            if s.get("bytes_per_agent_frame") else float("nan")
+        ratio = f"{revqom_bytes / s['bytes_per_agent_frame']:.4f}" if s.get("bytes_per_agent_frame") else "-"
         lines.append(f"| {s.get('comm_thre'):g} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
-                     f"{format_value(s.get('ap50'), '.3f')} | {ratio:.4f} | "
-                     + " | ".join(_difference(paired(seed, point)) for seed in seeds) + " |")
+                     f"{_interval(s, 'ap50')} | {ratio} |")
     best = max(curve, key=lambda e: e.summary.get("ap50") or 0.0)
-    differences = [paired(seed, best) for seed in seeds]
-    share = seeds[0].summary["bytes_per_agent_frame"] / best.summary["bytes_per_agent_frame"]
+    differences = [paired(seed, best) for seed in seeds]  # paired against the best point only (each costs seconds)
+    share = revqom_bytes / best.summary["bytes_per_agent_frame"]
     if share > WHERE2COMM_BYTES_SHARE:
         verdict = f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
     elif all(d[1] > 0 for d in differences):
@@ -163,7 +162,9 @@ def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]]) -> str:
         verdict = "not separable"
     lines += ["", f"Where2comm's best AP@0.5 is {format_value(best.summary.get('ap50'), '.3f')} at threshold "
                   f"{best.summary.get('comm_thre'):g} ({format_value(best.summary.get('bytes_per_agent_frame'), '.0f')} "
-                  f"bytes); ReVQom-S with {share:.4f} of its bytes: {verdict}."]
+                  f"bytes). ReVQom-S minus that point: "
+                  + "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
+                  + f". With {share:.4f} of its bytes: {verdict}."]
     return "\n".join(lines) + "\n"
 
 
