@@ -42,6 +42,13 @@ def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: s
                                                                    "bytes_per_agent_frame": 100.0, **summary}))
 
 
+def _fake_finished_run(folder: Path, epochs: int, seconds: float) -> None:
+    """What a finished zoo training leaves beside its evaluation: config, zoo_run.json, checkpoint."""
+    (folder / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
+    (folder / "zoo_run.json").write_text(json.dumps({"epochs": epochs, "seconds": seconds}))
+    (folder / f"net_epoch{epochs}.pth").write_bytes(b"weights")
+
+
 def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> None:
     frames = 60
     _fake_evaluation(tmp_path / "cobevt_raw", [True] * frames)
@@ -85,6 +92,9 @@ def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_
     _fake_evaluation(w2c, [True] * frames, "where2comm", "thre0.001", comm_thre=0.001, bytes_per_agent_frame=500.0)
     assert "missed: ReVQom-S sends 0.20 of the bytes" in zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))
     assert "No Where2comm curve" in zoo_report.where2comm_comparison({})
+    _fake_evaluation(w2c, [True] * frames, "where2comm", "thre0.001", comm_thre=0.001, bytes_per_agent_frame=0.0)
+    assert "missed: Where2comm's best point sends nothing" in \
+        zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))
 
 
 def test_report_names_evaluations_made_at_another_score_threshold(tmp_path: Path) -> None:
@@ -143,12 +153,10 @@ def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: P
     entry = zoo.zoo_by_name()["cobevt_raw"]
     runs, target, data = tmp_path / "runs", tmp_path / "zoo", tmp_path / "data"
     _fake_evaluation(runs / entry.name, [True, False])
-    (runs / entry.name / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
     data.mkdir()
     with pytest.raises(zoo.UsageError, match="not trained"):  # no zoo_run.json: training never finished
         zoo.publish([entry], data, runs, target)
-    (runs / entry.name / "zoo_run.json").write_text(json.dumps({"epochs": 2, "seconds": 60.0}))
-    (runs / entry.name / "net_epoch2.pth").write_bytes(b"weights")
+    _fake_finished_run(runs / entry.name, epochs=2, seconds=60.0)
     zoo.publish([entry], data, runs, target)
     published = target / entry.name
     assert (published / "net_epoch2.pth").read_bytes() == b"weights"
@@ -158,9 +166,7 @@ def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: P
     assert f"`{entry.name}`" in (target / "README.md").read_text()
     other = zoo.zoo_by_name()["no_collaboration"]
     _fake_evaluation(runs / other.name, [True])
-    (runs / other.name / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
-    (runs / other.name / "zoo_run.json").write_text(json.dumps({"epochs": 1, "seconds": 6.0}))
-    (runs / other.name / "net_epoch1.pth").write_bytes(b"weights")
+    _fake_finished_run(runs / other.name, epochs=1, seconds=6.0)
     zoo.publish([other], data, runs, target)  # a subset: the README still lists what was published before
     readme = (target / "README.md").read_text()
     assert f"`{entry.name}`" in readme and f"`{other.name}`" in readme

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import statistics
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +40,13 @@ class Evaluation:
     summary: dict[str, Any]
     folder: Path
 
+    @cached_property
+    def matches(self) -> dict[str, dict[float, list]]:
+        """The per-frame match record, read once (every paired difference uses it)."""
+        return read_frame_matches(self.folder / (f"eval_frames_{self.tag}.json" if self.tag else "eval_frames.json"))
+
     def frames(self, subset: str = "all", iou: float = 0.5) -> list:
-        path = self.folder / (f"eval_frames_{self.tag}.json" if self.tag else "eval_frames.json")
-        return read_frame_matches(path)[subset][iou]
+        return self.matches[subset][iou]
 
 
 def load_zoo(zoo: Path) -> dict[str, dict[str, Evaluation]]:
@@ -149,8 +154,11 @@ def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]]) -> str:
                      f"{_interval(s, 'ap50')} | {ratio} |")
     best = max(curve, key=lambda e: e.summary.get("ap50") or 0.0)
     differences = [paired(seed, best) for seed in seeds]  # paired against the best point only (each costs seconds)
-    share = revqom_bytes / best.summary["bytes_per_agent_frame"]
-    if share > WHERE2COMM_BYTES_SHARE:
+    best_bytes = best.summary.get("bytes_per_agent_frame") or 0.0
+    share = revqom_bytes / best_bytes if best_bytes else float("inf")
+    if not best_bytes:
+        verdict = "missed: Where2comm's best point sends nothing"
+    elif share > WHERE2COMM_BYTES_SHARE:
         verdict = f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
     elif all(d[1] > 0 for d in differences):
         verdict = "met: every seed above it, beyond the interval"
