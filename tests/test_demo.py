@@ -54,7 +54,7 @@ def test_quick_demo_writes_table_plot_and_timings(quick_demo: tuple[Path, Path, 
 
 def test_baselines_come_from_the_zoo_as_far_as_it_has_them(tmp_path: Path) -> None:
     zoo, out = tmp_path / "zoo", tmp_path / "out"
-    for name in ("cobevt_raw", "where2comm"):
+    for name in (demo.FINE_TUNE_BASE, "where2comm"):
         (zoo / name).mkdir(parents=True)
         (zoo / name / "config.yaml").write_text("name: x\n")
         (zoo / name / "net_epoch1.pth").write_bytes(b"weights")
@@ -62,5 +62,5 @@ def test_baselines_come_from_the_zoo_as_far_as_it_has_them(tmp_path: Path) -> No
     assert found == {"cobevt_raw": out / "models" / "cobevt_raw", "where2comm": out / "models" / "where2comm"}
     assert (out / "models" / "where2comm" / "net_epoch1.pth").read_bytes() == b"weights"
     assert demo.baseline_dirs(None, out) is None
-    (zoo / "cobevt_raw" / "net_epoch1.pth").unlink()  # without the raw model every baseline is trained here
+    (zoo / demo.FINE_TUNE_BASE / "net_epoch1.pth").unlink()  # without the base every baseline is trained here
     assert demo.baseline_dirs(zoo, tmp_path / "other") is None

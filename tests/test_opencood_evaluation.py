@@ -81,7 +81,7 @@ def test_score_threshold_sets_which_boxes_are_kept_and_is_recorded(rsu_minus_one
         summary = inference.evaluate(str(model_dir), max_frames=2, num_workers=0, device_name="cpu",
                                      tag=f"score{threshold:g}", score_threshold=threshold)
         assert summary["score_threshold"] == threshold
-        frames = strict_json(model_dir / f"eval_frames_score{threshold:g}.json")["all"]["0.5"]
+        frames = inference.read_frame_matches(model_dir / f"eval_frames_score{threshold:g}.json.gz")["all"][0.5]
         scores = [score for frame in frames for score in frame[2]]
         assert all(score >= threshold for score in scores)
         kept[threshold] = len(scores)

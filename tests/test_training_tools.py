@@ -19,7 +19,7 @@ from revqom_plugin.errors import UsageError  # noqa: E402
 from revqom_plugin.opencood import inference, train  # noqa: E402
 from revqom_plugin.opencood.batch import autocast_context, gradient_scaler, resolve_device  # noqa: E402
 from revqom_plugin.opencood.checkpoint import CheckpointError, resolve_checkpoint  # noqa: E402
-from revqom_plugin.opencood.hypes import save_hypes  # noqa: E402
+from revqom_plugin.opencood.hypes import load_hypes, save_hypes  # noqa: E402
 from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 
 from support.events import read_scalars  # noqa: E402
@@ -156,6 +156,22 @@ def test_resume_keeps_the_best_validation_loss(trained: dict[str, Path]) -> None
     after = torch.load(model_dir / "train_state_epoch3.pth", weights_only=True)["best_validation"]
     assert after <= before
     assert len(list(model_dir.glob("net_epoch_bestval_at*.pth"))) == 1
+
+
+def test_a_per_iteration_schedule_spans_the_steps_that_run(trained: dict[str, Path]) -> None:
+    """--max_batches 2 on a 4-batch loader: the cosine decays over those 2 steps and ends at
+    lr_min (it used to span the loader's 4 batches and stop halfway)."""
+    hypes = load_hypes(trained["hypes"])
+    hypes["optimizer"]["lr"] = 1e-3
+    hypes["lr_scheduler"] = {"core_method": "cosineannealwarm", "epoches": 1, "warmup_lr": 1e-5,
+                             "warmup_epoches": 0, "lr_min": 1e-5}
+    save_hypes(hypes, trained["base"] / "cosine.yaml")
+    model_dir = trained["base"] / "cosine"
+    assert train.main(["--hypes_yaml", str(trained["base"] / "cosine.yaml"), "--out", str(model_dir), "--epochs", "1",
+                       "--max_batches", "2", "--num_workers", "0", "--device", "cpu", "--no_validation"]) == 0
+    logged = [value for _, value in read_scalars(model_dir)["lr"]]  # the rate after each step
+    assert train.steps_per_epoch(4, 2) == 2 and train.steps_per_epoch(4, None) == 4
+    assert logged == pytest.approx([1e-5 + 0.5 * (1e-3 - 1e-5), 1e-5])
 
 
 def test_step_benchmark_times_both_models_on_the_same_batches(opv2v_root: Path) -> None:

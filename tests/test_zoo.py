@@ -64,7 +64,7 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
     assert verdicts["(d)"] == verdicts["(e)"] == verdicts["(f)"] == "not tested"
 
     _fake_evaluation(tmp_path / zoo.CONTROL, [i % 2 == 0 for i in range(frames)])  # the fine-tuned control
-    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), zoo.CONTROL)
+    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.control_name(s) for s in zoo.SEEDS])
     assert "Reference of (b) and (c): raw CoBEVT with the same fine-tuning" in table
     verdicts = _verdicts(table)
     assert verdicts["(b)"] == "confirmed"  # above the control on every resampling: no loss

@@ -8,13 +8,16 @@ Steps (each one skipped when its output is already there, so an interrupted run 
    frames, the first 10 scenes), generated into ``data/synthetic_zoo_demo`` (the scenes
    are the zoo data's own: a scene's seed depends on its split and index only); with
    ``--data`` an existing zoo data folder (``revqom-make-data --preset zoo``) instead;
-2. the baselines: the zoo's raw CoBEVT, no collaboration, Where2comm and OpenCOOD
-   autoencoder (C/32) models, copied from ``--zoo`` into ``OUT/models`` (the zoo folder
-   is never written; a baseline the zoo lacks is left out and named in the results);
-   without the zoo's raw CoBEVT they are all trained here with the zoo's recipes;
-3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from the raw CoBEVT
-   (``--init_from``) and fine-tuned ``--steps`` steps (default 100, as the zoo's own
-   ReVQom-S: :data:`~.zoo.FINE_TUNE_STEPS`); the zoo's ReVQom-S (seed 0) is evaluated beside it;
+2. the baselines: the zoo's raw CoBEVT (its fine-tunes' base, :data:`~.zoo.FINE_TUNE_BASE`),
+   its control (the same fine-tuning with raw features), no collaboration, Where2comm and
+   OpenCOOD autoencoder (C/32) models, copied from ``--zoo`` into ``OUT/models`` (the zoo
+   folder is never written; a baseline the zoo lacks is left out and named in the
+   results); without the zoo's base they are all trained here with the zoo's recipes (the
+   base: the zoo's one-epoch raw CoBEVT);
+3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from that raw CoBEVT
+   (``--init_from``) and fine-tuned ``--steps`` steps with the zoo's recipe (default 100
+   steps, lr decaying from 0.001: :data:`~.zoo.FINE_TUNE_STEPS`, :data:`~.zoo.FINE_TUNE_SCHEDULE`);
+   the zoo's ReVQom-S (seed 0) is evaluated beside it;
 4. every model evaluated on the first ``--max_frames`` test frames (default 100), with
    95 % intervals over the frames;
 5. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
@@ -38,16 +41,19 @@ from typing import Any
 
 from ..cli import run_tool
 from .compare import format_value
-from .runs import prepare_hypes, train_model
-from .zoo import EVALUATION_SCORE_THRESHOLD, FINE_TUNE_STEPS, ZooModel, train_zoo, zoo_by_name
+from .runs import train_model
+from .zoo import (CONTROL, EVALUATION_SCORE_THRESHOLD, FINE_TUNE_BASE, FINE_TUNE_STEPS, ZooModel, revqom_name,
+                  train_zoo, zoo_by_name, zoo_hypes)
 
 #: the zoo models the demo shows (demo name -> zoo name), in training order
-BASELINES = {"cobevt_raw": "cobevt_raw", "no_collaboration": "no_collaboration", "where2comm": "where2comm",
-             "autoencoder_c32": "cobevt_autoencoder_c32", "zoo_revqom_k64": "cobevt_revqom_k64_seed0"}
+BASELINES = {"cobevt_raw": FINE_TUNE_BASE, "control": CONTROL, "no_collaboration": "no_collaboration",
+             "where2comm": "where2comm", "autoencoder_c32": "cobevt_autoencoder_c32",
+             "zoo_revqom_k64": revqom_name(0)}
 #: Where2comm's communication threshold in the demo (and the sweep's reference rows)
 WHERE2COMM_THRESHOLD = 0.01
 #: labels of the rows
-LABELS = {"cobevt_raw": "CoBEVT (raw features)", "no_collaboration": "No collaboration (ego only)",
+LABELS = {"cobevt_raw": "CoBEVT (raw features)", "control": "CoBEVT (raw features), the zoo's control",
+          "no_collaboration": "No collaboration (ego only)",
           "where2comm": f"Where2comm (threshold {WHERE2COMM_THRESHOLD:g})", "autoencoder_c32": "CoBEVT + OpenCOOD autoencoder (C/32)",
           "zoo_revqom_k64": f"CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's ({FINE_TUNE_STEPS} steps)",
           "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here"}
@@ -132,15 +138,15 @@ def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
 
 
 def train_baselines(data: Path, out: Path, quick: bool, device: str, workers: int) -> tuple[dict[str, Path], bool]:
-    """Without a zoo: the baselines trained into ``out/models`` with the zoo's recipes
-    (quick: one epoch of 2 steps each); their folders, and whether any was trained (not all found)."""
+    """Without a zoo: the baselines trained into ``out/models`` with the zoo's recipes, the raw
+    CoBEVT as the zoo's one-epoch ``cobevt_raw`` and the others fine-tuned from it (quick: one
+    epoch of 2 steps each); their folders, and whether any was trained (not all found)."""
     known = zoo_by_name()
     entries: list[ZooModel] = []
     for name, zoo_name in BASELINES.items():
-        entry = known[zoo_name]
-        entries.append(dataclasses.replace(entry, name=name, epochs=1, steps=2,
-                                           init_from="cobevt_raw" if entry.init_from else None) if quick else
-                       dataclasses.replace(entry, name=name, init_from="cobevt_raw" if entry.init_from else None))
+        entry = known["cobevt_raw" if name == "cobevt_raw" else zoo_name]
+        entry = dataclasses.replace(entry, name=name, init_from="cobevt_raw" if entry.init_from else None)
+        entries.append(dataclasses.replace(entry, epochs=1, steps=2) if quick else entry)
     trained = train_zoo(entries, data, out / "models", device, workers)
     return {name: out / "models" / name for name in BASELINES}, bool(trained)
 
@@ -229,7 +235,8 @@ def demo_main(argv: list[str]) -> int:
     timings["left_out"] = [LABELS[name] for name in BASELINES if name not in model_dirs]
 
     t = time.perf_counter()
-    hypes_path, _ = prepare_hypes("point_pillar_cobevt_revqom_k64", data, out / "hypes")
+    recipe = dataclasses.replace(zoo_by_name()[revqom_name(0)], name="cobevt_revqom_k64", steps=steps)
+    hypes_path, _ = zoo_hypes(recipe, data, out)
     model_dirs["cobevt_revqom_k64"] = out / "models" / "cobevt_revqom_k64"
     if train_model(hypes_path, model_dirs["cobevt_revqom_k64"], 1, args.device, model_dirs["cobevt_raw"], workers,
                    validate=False, max_batches=steps, tag="[demo]"):

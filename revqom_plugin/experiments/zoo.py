@@ -12,7 +12,7 @@ run again, so an interrupted ``make zoo`` resumes. Each model is evaluated on th
 split (with 95 % intervals over test frames); Where2comm at several communication
 thresholds. ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
 relative to the repository: ``data/synthetic_zoo/...``), the final ``net_epochN.pth``,
-the evaluations (``eval_summary*.json``, ``eval_frames*.json``: every frame's matches,
+the evaluations (``eval_summary*.json``, ``eval_frames*.json.gz``: every frame's matches,
 for paired comparisons), the tensorboard log, the data protocol and ``recipe.yaml``
 (the command, seed, steps, wall time and machine), and writes ``ZOO/README.md``.
 ``report`` writes the tables, the claims and the rate-accuracy plot of the published zoo
@@ -45,6 +45,15 @@ STEPS = ("train", "evaluate", "publish", "report")
 #: CoBEVT; fine-tuning runs skip the validation pass (one epoch: no best checkpoint to pick)
 FINE_TUNE_STEPS = 100
 FINE_TUNE_LR = 0.001
+#: the fine-tunes' learning rate decays from FINE_TUNE_LR to this along a cosine over their steps
+FINE_TUNE_LR_MIN = 1e-5
+#: the fine-tunes' schedule: OpenCOOD main's per-iteration ``cosineannealwarm`` (no warm-up) over
+#: the steps that run (revqom-train spans ``--max_batches`` steps, not the loader's length).
+#: Release 3's fine-tunes kept lr 0.001 to their last step
+FINE_TUNE_SCHEDULE = {"core_method": "cosineannealwarm", "epoches": 1, "warmup_lr": FINE_TUNE_LR_MIN,
+                      "warmup_epoches": 0, "lr_min": FINE_TUNE_LR_MIN}
+#: decaying steps that turn the one-epoch raw CoBEVT into FINE_TUNE_BASE
+BASE_DECAY_STEPS = 300
 
 
 #: the post-processor's confidence threshold of every zoo (and demo) evaluation. The hypes'
@@ -82,7 +91,9 @@ class ZooModel:
         steps: at most this many steps per epoch (None: whole epochs).
         seed: ``revqom-train --seed``.
         lr: the optimizer's learning rate (None: the hypes file's).
-        model_args: values set in ``model.args`` (``compression: 4`` ...).
+        schedule: the ``lr_scheduler`` block (None: the hypes file's).
+        model_args: values set in ``model.args`` (``compression: 4`` ...); a dict value
+            (``revqom: {keep_ego_features: true}``) updates the block it names.
         evaluations: what is measured on the test split.
     """
 
@@ -94,6 +105,7 @@ class ZooModel:
     steps: int | None = None
     seed: int = 0
     lr: float | None = None
+    schedule: dict[str, Any] | None = None
     model_args: dict[str, Any] = field(default_factory=dict)
     evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),)
 
@@ -112,34 +124,72 @@ ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
 RAW_EPOCHS = 1
 
 
-#: raw CoBEVT fine-tuned exactly as the other models (steps, lr): what they are compared with,
-#: so that a difference measures the method and not the 100 extra steps of an unconverged model
+#: raw CoBEVT one epoch, then BASE_DECAY_STEPS decaying steps: what every decaying fine-tune starts from
+FINE_TUNE_BASE = "cobevt_raw_decayed"
+#: raw CoBEVT fine-tuned exactly as the other models (steps, schedule, seed 0): what they are
+#: compared with, so that a difference measures the method and not the extra steps
 CONTROL = "cobevt_raw_finetuned"
+#: the fine-tuning seeds of ReVQom-S, its control and its own-ego variant
+SEEDS = (0, 1, 2)
+
+
+def fine_tune(name: str, stem: str, label: str, seed: int = 0, **changes: Any) -> ZooModel:
+    """A model fine-tuned from FINE_TUNE_BASE: FINE_TUNE_STEPS steps, lr decaying from FINE_TUNE_LR."""
+    return ZooModel(name, stem, label, init_from=FINE_TUNE_BASE, epochs=1, steps=FINE_TUNE_STEPS, seed=seed,
+                    lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE, **changes)
+
+
+def control_name(seed: int) -> str:
+    """The control of fine-tuning seed ``seed`` (seed 0's is CONTROL)."""
+    return CONTROL if seed == 0 else f"{CONTROL}_seed{seed}"
+
+
+def revqom_name(seed: int) -> str:
+    return f"cobevt_revqom_k64_seed{seed}"
+
+
+def own_ego_name(seed: int) -> str:
+    return f"cobevt_revqom_k64_own_ego_seed{seed}"
+
+
+def control_entry(seed: int) -> ZooModel:
+    return fine_tune(control_name(seed), "point_pillar_cobevt",
+                     f"CoBEVT, raw features, the same fine-tuning (control), seed {seed}", seed)
 
 
 def revqom_entry(seed: int) -> ZooModel:
-    """ReVQom-S fine-tuned from the raw CoBEVT with ``seed`` (seed 0 is also measured entropy-coded)."""
-    return ZooModel(f"cobevt_revqom_k64_seed{seed}", "point_pillar_cobevt_revqom_k64",
-                    f"CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuning seed {seed}", init_from="cobevt_raw",
-                    steps=FINE_TUNE_STEPS, seed=seed,
-                    evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
+    """ReVQom-S fine-tuned with ``seed`` (seed 0 is also measured entropy-coded)."""
+    return fine_tune(revqom_name(seed), "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuning seed {seed}", seed,
+                     evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
-#: the zoo, in training order (every init_from comes first; the models the claims need first)
+def own_ego_entry(seed: int) -> ZooModel:
+    """ReVQom-S whose ego fuses its own raw features: only what crosses the link is quantized."""
+    return fine_tune(own_ego_name(seed), "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + ReVQom-S, the ego keeps its own features, seed {seed}", seed,
+                     model_args={"revqom": {"keep_ego_features": True}})
+
+
+#: the zoo, in training order (every init_from comes first; the models the claims need first).
+#: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
+#: raw CoBEVT (their recipe is unchanged, so they were not retrained)
 ZOO: tuple[ZooModel, ...] = (
-    ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features", epochs=RAW_EPOCHS),
+    ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
+    ZooModel(FINE_TUNE_BASE, "point_pillar_cobevt",
+             f"CoBEVT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (the fine-tunes' base)",
+             init_from="cobevt_raw", epochs=1, steps=BASE_DECAY_STEPS, lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE),
     revqom_entry(0),
-    ZooModel(CONTROL, "point_pillar_cobevt", "CoBEVT, raw features, the same fine-tuning (control)",
-             init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR),
-    ZooModel("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only, CoBEVT's network)",
-             init_from="cobevt_raw", epochs=1, steps=FINE_TUNE_STEPS, lr=FINE_TUNE_LR),
-    revqom_entry(1),
-    revqom_entry(2),
+    control_entry(0),
+    own_ego_entry(0),
+    fine_tune("no_collaboration", "point_pillar_no_collaboration", "No collaboration (ego only, CoBEVT's network)"),
+    *(revqom_entry(seed) for seed in SEEDS[1:]),
+    fine_tune("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)"),
+    *(control_entry(seed) for seed in SEEDS[1:]),
+    *(own_ego_entry(seed) for seed in SEEDS[1:]),
     ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
              steps=BASELINE_ADAPTATION_STEPS,
              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
-    ZooModel("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)",
-             init_from="cobevt_raw", steps=FINE_TUNE_STEPS),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
@@ -154,12 +204,16 @@ def zoo_by_name() -> dict[str, ZooModel]:
 def zoo_hypes(entry: ZooModel, data: Path, runs: Path) -> tuple[Path, int]:
     """The entry's hypes file (its stem with ``model_args`` applied) under ``runs/hypes``; and its epochs."""
     path, epochs = prepare_hypes(entry.stem, data, runs / "hypes", name=entry.name)
-    if entry.model_args or entry.lr:
+    if entry.model_args or entry.lr or entry.schedule:
         hypes = load_hypes(path)
         hypes["name"] = f"synthetic_{entry.name}"
-        hypes["model"]["args"].update(entry.model_args)
+        args = hypes["model"]["args"]
+        for key, value in entry.model_args.items():
+            args[key] = {**args.get(key, {}), **value} if isinstance(value, dict) else value
         if entry.lr:
             hypes["optimizer"]["lr"] = entry.lr
+        if entry.schedule:
+            hypes["lr_scheduler"] = dict(entry.schedule)
         save_hypes(hypes, path)
     return path, entry.epochs or epochs
 
@@ -242,12 +296,14 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
         checkpoint = source / f"net_epoch{epochs}.pth"
         if not checkpoint.is_file():
             raise UsageError(f"{entry.name} is not trained: no {checkpoint}")
-        target.mkdir(parents=True, exist_ok=True)
+        if target.is_dir():
+            shutil.rmtree(target)  # a republished model replaces every file of its earlier release
+        target.mkdir(parents=True)
         config = load_yaml_file(source / "config.yaml")
         config["root_dir"], config["validate_dir"] = f"{DEFAULT_DATA}/train", f"{DEFAULT_DATA}/validate"
         save_yaml_file(config, target / "config.yaml")
         shutil.copy2(checkpoint, target / checkpoint.name)
-        for pattern in ("eval_summary*.json", "eval_frames*.json", "events.out.tfevents.*", "zoo_run.json"):
+        for pattern in ("eval_summary*.json", "eval_frames*.json*", "events.out.tfevents.*", "zoo_run.json"):
             for path in source.glob(pattern):
                 shutil.copy2(path, target / path.name)
         if (data / "data_protocol.yaml").is_file():
@@ -275,7 +331,9 @@ def recipe(entry: ZooModel, epochs: int, source: Path) -> dict[str, Any]:
     run = json.loads((source / "zoo_run.json").read_text()) if (source / "zoo_run.json").is_file() else {}
     return {"name": entry.name, "label": entry.label, "hypes": f"hypes_yaml/synthetic/{entry.stem}.yaml",
             "model_args": dict(entry.model_args), "init_from": entry.init_from, "epochs": epochs,
-            "steps_per_epoch": entry.steps, "seed": entry.seed, "data": f"{DEFAULT_DATA} (revqom-make-data --preset zoo)",
+            "steps_per_epoch": entry.steps, "seed": entry.seed, "lr": entry.lr,
+            "lr_scheduler": dict(entry.schedule) if entry.schedule else None,
+            "data": f"{DEFAULT_DATA} (revqom-make-data --preset zoo)",
             "command": " ".join(command), "make": f"revqom-zoo --only {entry.name}",
             "train_seconds": run.get("seconds"), "machine": run.get("machine")}
 
@@ -358,7 +416,11 @@ def zoo_main(argv: list[str]) -> int:
     if "report" in steps:
         from .zoo_report import write_report
 
-        path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO}, CONTROL)
+        families = {"control (raw, the same fine-tuning)": [control_name(seed) for seed in SEEDS],
+                    "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
+                    "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS]}
+        path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
+                            [control_name(seed) for seed in SEEDS], families)
         print(f"[zoo] wrote {path}")
     return 0
 

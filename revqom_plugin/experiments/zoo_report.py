@@ -1,6 +1,6 @@
 """The zoo's evidence: main table with intervals, rate-accuracy plot of every family, claims.
 
-Reads the published zoo (``zoo/<name>/eval_summary*.json`` and ``eval_frames*.json``) and
+Reads the published zoo (``zoo/<name>/eval_summary*.json`` and ``eval_frames*.json[.gz]``) and
 writes ``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` (``revqom-zoo --steps report``).
 Differences between two models are paired: both are recomputed on the same resampled test
 frames (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`), so an interval
@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import json
 import statistics
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from ..opencood.inference import read_frame_matches
+from ..opencood.inference import frame_matches_file, read_frame_matches
 from ..opencood.metrics import paired_bootstrap_difference
 from ..plots import rate_accuracy_plot
 from .compare import format_value
@@ -27,6 +28,8 @@ REVQOM_K4_TOLERANCE = 0.08
 SEED_STD_LIMIT = 0.015
 #: the ReVQom-S fine-tuning seeds of the zoo
 REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
+#: ReVQom-S whose ego keeps its own features, the same seeds
+OWN_EGO_SEEDS = tuple(name.replace("_seed", "_own_ego_seed") for name in REVQOM_S_SEEDS)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
 
@@ -43,7 +46,7 @@ class Evaluation:
     @cached_property
     def matches(self) -> dict[str, dict[float, list]]:
         """The per-frame match record, read once (every paired difference uses it)."""
-        return read_frame_matches(self.folder / (f"eval_frames_{self.tag}.json" if self.tag else "eval_frames.json"))
+        return read_frame_matches(frame_matches_file(self.folder, self.tag))
 
     def frames(self, subset: str = "all", iou: float = 0.5) -> list:
         return self.matches[subset][iou]
@@ -92,13 +95,21 @@ def _difference(value: tuple[float, float, float]) -> str:
     return f"{value[0] * 100:+.1f} points [{value[1] * 100:+.1f}, {value[2] * 100:+.1f}]"
 
 
-def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = None) -> str:
-    """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5),
-    against the model named ``control`` (raw CoBEVT fine-tuned like the others) when the zoo
-    has it, else against raw CoBEVT."""
-    plain = {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
+def plain_evaluations(zoo: dict[str, dict[str, Evaluation]]) -> dict[str, Evaluation]:
+    """Each model's plain evaluation (fixed-rate coding, no threshold tag)."""
+    return {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
+
+
+def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] = ()) -> str:
+    """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5).
+
+    ``controls`` names raw CoBEVT fine-tuned like the others, one per fine-tuning seed:
+    ReVQom-S seed i is paired with ``controls[i]`` where the zoo has it, else with
+    ``controls[0]``; without any, the reference is raw CoBEVT."""
+    plain = plain_evaluations(zoo)
     rows = []
-    raw = plain.get(control) if control else None
+    references = [plain[name] for name in controls if name in plain]
+    raw = references[0] if references else None
     raw_name = "raw CoBEVT with the same fine-tuning" if raw else "raw CoBEVT"
     raw = raw or plain.get("cobevt_raw")
     alone = plain.get("no_collaboration")
@@ -110,14 +121,15 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = No
                      f"{_difference(collab)}", verdict))
     seeds = [plain[n] for n in REVQOM_S_SEEDS if n in plain]
     if raw and seeds:
-        differences = [paired(seed, raw) for seed in seeds]
+        differences = [paired(seed, seed_reference(plain, controls, i, raw)) for i, seed in enumerate(seeds)]
         mean = statistics.mean(d[0] for d in differences)
         spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
         within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
         worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
         verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
         rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (at most 2 points below)",
-                     "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
+                     "; ".join(f"seed {i} - {seed_reference(plain, controls, i, raw).name}: {_difference(d)}"
+                               for i, d in enumerate(differences))
                      + f"; mean {mean * 100:+.1f} points, seed std "
                      + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict))
     k4 = plain.get("cobevt_revqom_k4")
@@ -132,6 +144,52 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], control: str | None = No
     lines = [f"Reference of (b) and (c): {raw_name}.", "",
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
+    return "\n".join(lines) + "\n"
+
+
+def seed_reference(plain: dict[str, Evaluation], controls: Sequence[str], seed: int,
+                   fallback: Evaluation) -> Evaluation:
+    """The control of fine-tuning seed ``seed`` when the zoo has it, else ``fallback``."""
+    return plain.get(controls[seed]) if seed < len(controls) and controls[seed] in plain else fallback
+
+
+def seed_table(zoo: dict[str, dict[str, Evaluation]], families: dict[str, Sequence[str]]) -> str:
+    """Per family of fine-tuning seeds (label -> model names by seed): each seed's AP@0.5,
+    the mean and the standard deviation over seeds, and the means on the visibility split."""
+    plain = plain_evaluations(zoo)
+    lines = ["| family | AP@0.5 per seed | mean | seed std | ego-visible mean | collab-only mean |",
+             "|---|---|---|---|---|---|"]
+    for label, names in families.items():
+        found = [plain[n].summary for n in names if n in plain]
+        if not found:
+            continue
+        values = [s["ap50"] for s in found]
+        spread = f"{100 * statistics.stdev(values):.1f} points" if len(values) > 1 else "-"
+        lines.append(f"| {label} | {' / '.join(f'{v:.3f}' for v in values)} | {statistics.mean(values):.3f} | "
+                     f"{spread} | {_mean_of(found, 'ap50_ego_visible')} | {_mean_of(found, 'ap50_collab_only')} |")
+    return "\n".join(lines) + "\n"
+
+
+def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
+    values = [s[key] for s in summaries if s.get(key) is not None]
+    return f"{statistics.mean(values):.3f}" if values else "-"
+
+
+def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str]) -> str:
+    """Where ReVQom-S loses: per seed, the own-ego variant (the ego fuses its raw map, only the
+    collaborators' maps are quantized) against ReVQom-S and against the control, paired."""
+    plain = plain_evaluations(zoo)
+    lines = ["| seed | own ego - ReVQom-S | own ego - control | ReVQom-S - control | "
+             "own ego - ReVQom-S, collab-only |", "|---|---|---|---|---|"]
+    for seed, (own, revqom) in enumerate(zip(OWN_EGO_SEEDS, REVQOM_S_SEEDS)):
+        control = controls[seed] if seed < len(controls) else None
+        if own not in plain or revqom not in plain or control not in plain:
+            continue
+        a, b, c = plain[own], plain[revqom], plain[control]
+        lines.append(f"| {seed} | {_difference(paired(a, b))} | {_difference(paired(a, c))} | "
+                     f"{_difference(paired(b, c))} | {_difference(paired(a, b, 'collab_only'))} |")
+    if len(lines) == 2:
+        return "No own-ego ReVQom-S with its ReVQom-S and control seeds in the zoo.\n"
     return "\n".join(lines) + "\n"
 
 
@@ -207,9 +265,11 @@ def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "**The evaluations used different confidence thresholds** (" + "; ".join(parts) + ")."
 
 
-def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], control: str | None = None) -> Path:
+def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
+                 families: dict[str, Sequence[str]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
-    in the order of ``labels`` (name -> row label); ``control`` as in :func:`claims_table`."""
+    in the order of ``labels`` (name -> row label); ``controls`` as in :func:`claims_table`,
+    ``families`` as in :func:`seed_table`."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
@@ -222,7 +282,9 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], control: str 
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
-            "## The paper's claims", "", claims_table(zoo, control),
+            "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
+            "## The paper's claims", "", claims_table(zoo, controls),
+            "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## ReVQom-S against Where2comm's curve", "", where2comm_comparison(zoo),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"

@@ -27,6 +27,7 @@ objects the ego sees and objects only collaborators see (``ap30_ego_visible``,
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import math
 import re
@@ -329,7 +330,7 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         score_threshold: the post-processor's confidence threshold for this evaluation
             (default: the config's); the summary records the one used as ``score_threshold``.
         bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
-            frame's matches go to ``eval_frames[_tag].json`` for paired comparisons.
+            frame's matches go to ``eval_frames[_tag].json.gz`` for paired comparisons.
     """
     require_opencood()
     model_path = Path(model_dir)
@@ -379,32 +380,49 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
     if table_frames:
         summary["table_frames"] = used_table_frames
     write_results(model_path, summary, stats.detections, tag)
-    write_frame_matches(model_path / (f"eval_frames_{tag}.json" if tag else "eval_frames.json"), stats)
+    write_frame_matches(model_path / f"{frame_matches_stem(tag)}.json.gz", stats)
     return summary
+
+
+def frame_matches_stem(tag: str = "") -> str:
+    """The file name, without suffix, of an evaluation's per-frame matches: ``eval_frames[_tag]``."""
+    return f"eval_frames_{tag}" if tag else "eval_frames"
+
+
+def frame_matches_file(folder: Path, tag: str = "") -> Path:
+    """The per-frame match record of the evaluation ``tag`` in ``folder``: the gzip-compressed
+    ``.json.gz`` that :func:`write_frame_matches` writes, else a plain ``.json`` of earlier releases."""
+    stem = frame_matches_stem(tag)
+    compressed = Path(folder) / f"{stem}.json.gz"
+    return compressed if compressed.is_file() else Path(folder) / f"{stem}.json"
 
 
 def write_frame_matches(path: Path, stats: FrameStats) -> None:
     """Every frame's matches per IoU (and per visibility subset): ``{"all": {"0.5": [[tp],
     [fp], [score], num_gt] per frame, ...}, "ego_visible": ..., "collab_only": ...}``, read by
-    :func:`read_frame_matches` for the paired bootstrap of two evaluations."""
+    :func:`read_frame_matches` for the paired bootstrap of two evaluations. A ``.gz`` path is
+    written gzip-compressed (no time stamp: the same matches give the same bytes)."""
     record: dict[str, Any] = {"all": {str(iou): frames for iou, frames in stats.detections.frames.items()}}
     if stats.split is not None and stats.split.num_frames:
         for subset, per_iou in stats.split.frames.items():
             record[subset] = {str(iou): frames for iou, frames in per_iou.items()}
-    path.write_text(json.dumps(record, separators=(",", ":")))
+    text = json.dumps(record, separators=(",", ":")).encode()
+    Path(path).write_bytes(gzip.compress(text, mtime=0) if Path(path).suffix == ".gz" else text)
 
 
 def read_frame_matches(path: Path) -> dict[str, dict[float, list[FrameMatches]]]:
-    """What :func:`write_frame_matches` wrote: subset -> IoU -> per-frame matches.
+    """What :func:`write_frame_matches` wrote (``.json`` or ``.json.gz``): subset -> IoU ->
+    per-frame matches.
 
     Raises:
         UsageError: the file is missing or not such a record.
     """
     try:
-        record = json.loads(Path(path).read_text())
+        raw = Path(path).read_bytes()
+        record = json.loads(gzip.decompress(raw) if Path(path).suffix == ".gz" else raw)
         return {subset: {float(iou): [(list(f[0]), list(f[1]), list(f[2]), int(f[3])) for f in frames]
                          for iou, frames in per_iou.items()} for subset, per_iou in record.items()}
-    except (OSError, ValueError, TypeError, IndexError, AttributeError) as error:
+    except (OSError, EOFError, ValueError, TypeError, IndexError, AttributeError) as error:
         raise UsageError(f"{path}: not a per-frame match record of revqom-infer ({error})") from error
 
 

@@ -193,7 +193,7 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
         if rank == 0:
             print(report.summary())
     optimizer = train_utils.setup_optimizer(hypes, model)
-    scheduler = setup_lr_scheduler(hypes, optimizer, len(train_loader))
+    scheduler = setup_lr_scheduler(hypes, optimizer, steps_per_epoch(len(train_loader), args.max_batches))
     if start_epoch:
         state = read_train_state(out_dir, start_epoch, reset=args.reset_optimizer)
         if state is not None:
@@ -212,6 +212,13 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
                scaler=gradient_scaler(device, args.half), best_validation=best_validation)
 
 
+def steps_per_epoch(loader_batches: int, max_batches: int | None) -> int:
+    """Optimizer steps one epoch runs: the loader's batches, or ``--max_batches`` when fewer.
+    A per-iteration schedule (``cosineannealwarm``) spans these, so that it decays over the
+    steps that really run and not over the loader's length."""
+    return loader_batches if max_batches is None else min(max_batches, loader_batches)
+
+
 def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any, log_every: int = 10) -> None:
     """One pass over the training loader (at most ``max_batches`` steps), logging every step
     (losses, ``lr``) and the codec's health every ``log_every`` steps."""
@@ -219,7 +226,7 @@ def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any, log_
         run.sampler.set_epoch(epoch)
     run.model.train()
     autocast = autocast_context(run.device, run.half)
-    batches = len(run.train_loader) if max_batches is None else min(max_batches, len(run.train_loader))
+    batches = steps_per_epoch(len(run.train_loader), max_batches)
     progress = tqdm(run.train_loader, total=batches, desc=f"epoch {epoch}", disable=not run.is_main, leave=False)
     for i, batch in enumerate(progress):
         if i >= batches:
