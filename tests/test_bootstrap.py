@@ -13,6 +13,7 @@ from revqom_plugin.opencood.metrics import (  # noqa: E402
     DetectionStats,
     bootstrap_ap_interval,
     paired_bootstrap_difference,
+    resampled_aps,
 )
 from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.opencood.stack.evaluation import global_sort_ap  # noqa: E402
@@ -43,6 +44,30 @@ def test_the_interval_holds_the_estimate_and_shrinks_with_more_frames() -> None:
     perfect = [([1, 1], [0, 0], [0.9, 0.8], 2)] * 10
     assert bootstrap_ap_interval(perfect, 100) == (pytest.approx(1.0), pytest.approx(1.0))
     assert all(math.isnan(v) for v in bootstrap_ap_interval([], 10))
+
+
+def test_resampled_aps_equal_opencoods_ap_of_each_pooled_resample() -> None:
+    """The weighted AP of a resample is OpenCOOD's voc_ap of its frames' detections pooled
+    (a frame drawn k times k times), also with empty frames, frames without ground truth
+    and resamples that draw no ground truth at all."""
+    apply_compat_shims()
+    rng = np.random.default_rng(5)
+    sample = []
+    for _ in range(40):
+        n = int(rng.integers(0, 12))
+        tp = (rng.random(n) < 0.4).astype(int).tolist()
+        sample.append((tp, [1 - t for t in tp], rng.random(n).tolist(), int(rng.integers(0, 4))))
+    counts = np.stack([np.bincount(rng.integers(0, 40, 40), minlength=40) for _ in range(70)])
+    counts[0] = 0
+    counts[0, [i for i, f in enumerate(sample) if f[3] == 0][0]] = 3  # draws no ground-truth box
+    fast = resampled_aps(sample, counts)
+    for row, value in zip(counts, fast):
+        pooled = [f for f, k in zip(sample, row) for _ in range(k)]
+        total = sum(f[3] for f in pooled)
+        expected = global_sort_ap(sum((f[0] for f in pooled), []), sum((f[1] for f in pooled), []),
+                                  sum((f[2] for f in pooled), []), total) if total else math.nan
+        assert value == pytest.approx(expected, abs=1e-12, nan_ok=True)
+    assert math.isnan(fast[0]) and not np.isnan(fast[1:]).any()
 
 
 def test_paired_difference() -> None:

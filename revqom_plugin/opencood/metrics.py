@@ -32,6 +32,8 @@ FrameMatches = tuple[list[int], list[int], list[float], int]
 
 #: resamples of the bootstrap intervals in the evaluation summaries
 BOOTSTRAP_RESAMPLES = 500
+#: resamples computed at once by :func:`resampled_aps` (bounds its memory: block x detections)
+RESAMPLE_BLOCK = 64
 
 
 def _pooled_ap(frames: Sequence[FrameMatches], picks: np.ndarray) -> float:
@@ -45,6 +47,54 @@ def _pooled_ap(frames: Sequence[FrameMatches], picks: np.ndarray) -> float:
     return global_sort_ap(tp, fp, score, gt) if gt else math.nan
 
 
+def resampled_aps(frames: Sequence[FrameMatches], counts: np.ndarray) -> np.ndarray:
+    """The global-sort AP of each resample of the test frames, computed at once.
+
+    A resample that draws frame f ``counts[r, f]`` times pools that frame's detections as
+    many times. Sorted by score, copies of one detection sit side by side, and VOC's
+    all-point AP (OpenCOOD's ``voc_ap``) of such a list equals the AP computed with each
+    detection weighted by its count: a run of true-positive copies raises precision along
+    the run, so the interpolated precision of each copy is that at the run's end, and
+    false-positive copies add no recall. So the cumulative true and false positives are
+    weighted sums over one global sort.
+
+    Args:
+        frames: every test frame's matches at one IoU.
+        counts: [resamples, frames] draws of each frame.
+
+    Returns:
+        [resamples] APs; NaN where a resample holds no ground-truth box.
+    """
+    counts = np.asarray(counts, dtype=np.float64)
+    tp = np.fromiter((t for frame in frames for t in frame[0]), dtype=np.float64)
+    fp = np.fromiter((f for frame in frames for f in frame[1]), dtype=np.float64)
+    scores = np.fromiter((v for frame in frames for v in frame[2]), dtype=np.float64)
+    owner = np.repeat(np.arange(len(frames)), [len(frame[0]) for frame in frames])
+    gt = np.asarray([frame[3] for frame in frames], dtype=np.float64)
+    order = np.argsort(-scores, kind="stable")
+    tp, fp, owner = tp[order], fp[order], owner[order]
+    aps = np.empty(len(counts))
+    for start in range(0, len(counts), RESAMPLE_BLOCK):
+        block = counts[start:start + RESAMPLE_BLOCK]
+        weights = block[:, owner]
+        true_positives = np.cumsum(weights * tp, axis=1)
+        false_positives = np.cumsum(weights * fp, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            recall = true_positives / (block @ gt)[:, None]
+        precision = true_positives / np.maximum(true_positives + false_positives, 1e-12)
+        envelope = np.maximum.accumulate(precision[:, ::-1], axis=1)[:, ::-1]
+        recall_steps = np.diff(recall, axis=1, prepend=0.0)
+        aps[start:start + RESAMPLE_BLOCK] = (recall_steps * envelope).sum(axis=1)
+    aps[counts @ gt == 0] = math.nan
+    return aps
+
+
+def _resample_counts(rng: np.random.Generator, frames: int, resamples: int) -> np.ndarray:
+    """[resamples, frames]: how often each frame is drawn in ``resamples`` draws of ``frames``
+    frames with replacement."""
+    return np.stack([np.bincount(rng.integers(0, frames, frames), minlength=frames) for _ in range(resamples)])
+
+
 def bootstrap_ap_interval(frames: Sequence[FrameMatches], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
                           level: float = 0.95) -> tuple[float, float]:
     """Percentile interval of the global-sort AP over test frames resampled with
@@ -54,8 +104,7 @@ def bootstrap_ap_interval(frames: Sequence[FrameMatches], resamples: int = BOOTS
     """
     if not frames or not sum(frame[3] for frame in frames):
         return math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    draws = [_pooled_ap(frames, rng.integers(0, len(frames), len(frames))) for _ in range(resamples)]
+    draws = resampled_aps(frames, _resample_counts(np.random.default_rng(seed), len(frames), resamples))
     low, high = np.nanpercentile(draws, [50 * (1 - level), 50 * (1 + level)])
     return float(low), float(high)
 
@@ -75,11 +124,8 @@ def paired_bootstrap_difference(frames_a: Sequence[FrameMatches], frames_b: Sequ
         raise ValueError(f"paired bootstrap needs the same frames: {len(frames_a)} against {len(frames_b)}")
     everything = np.arange(len(frames_a))
     difference = _pooled_ap(frames_a, everything) - _pooled_ap(frames_b, everything)
-    rng = np.random.default_rng(seed)
-    draws = []
-    for _ in range(resamples):
-        picks = rng.integers(0, len(frames_a), len(frames_a))
-        draws.append(_pooled_ap(frames_a, picks) - _pooled_ap(frames_b, picks))
+    counts = _resample_counts(np.random.default_rng(seed), len(frames_a), resamples)
+    draws = resampled_aps(frames_a, counts) - resampled_aps(frames_b, counts)
     low, high = np.nanpercentile(draws, [50 * (1 - level), 50 * (1 + level)])
     return float(difference), float(low), float(high)
 
