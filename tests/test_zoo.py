@@ -31,6 +31,25 @@ def test_every_model_is_trained_after_the_one_it_starts_from() -> None:
     assert {e.tag for e in zoo.zoo_by_name()["where2comm"].evaluations} >= {"thre0.001", "thre0.6"}
 
 
+def test_fine_tunes_decay_their_lr_and_the_own_ego_family_keeps_the_ego_map(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    for seed in zoo.SEEDS:
+        for name in (zoo.control_name(seed), zoo.revqom_name(seed), zoo.own_ego_name(seed)):
+            entry = known[name]
+            assert (entry.init_from, entry.seed, entry.steps) == (zoo.FINE_TUNE_BASE, seed, zoo.FINE_TUNE_STEPS)
+            hypes = load_hypes(zoo.zoo_hypes(entry, tmp_path / "data", tmp_path / "runs")[0])
+            assert hypes["optimizer"]["lr"] == zoo.FINE_TUNE_LR
+            assert hypes["lr_scheduler"] == zoo.FINE_TUNE_SCHEDULE
+            revqom = hypes["model"]["args"].get("revqom")
+            assert (revqom or {}).get("keep_ego_features", False) == (name == zoo.own_ego_name(seed))
+            if name != zoo.control_name(seed):  # the block is updated, not replaced
+                assert revqom["codebook_size"] == 64 and revqom["num_stages"] == 3
+    assert known[zoo.FINE_TUNE_BASE].steps == zoo.BASE_DECAY_STEPS
+    assert known[zoo.FINE_TUNE_BASE].init_from == "cobevt_raw"
+
+
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", **summary: object) -> None:
     """An evaluation of one detection per frame, a true positive where ``hits`` says so."""
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
@@ -69,6 +88,25 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
     verdicts = _verdicts(table)
     assert verdicts["(b)"] == "confirmed"  # above the control on every resampling: no loss
     assert verdicts["(c)"] == "confirmed"  # K=4 equals the control on every frame (refuted against raw above)
+
+
+def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_path: Path) -> None:
+    frames = 40
+    for seed in zoo.SEEDS:
+        _fake_evaluation(tmp_path / zoo.control_name(seed), [True] * frames, ap50_collab_only=0.5)
+        _fake_evaluation(tmp_path / zoo.revqom_name(seed), [i % 2 == 0 for i in range(frames)], codec="revqom")
+    _fake_evaluation(tmp_path / zoo.own_ego_name(0), [True] * frames, codec="revqom")
+    found = zoo_report.load_zoo(tmp_path)
+    families = {"control": [zoo.control_name(s) for s in zoo.SEEDS], "ReVQom-S": [zoo.revqom_name(s) for s in zoo.SEEDS],
+                "own ego": [zoo.own_ego_name(s) for s in zoo.SEEDS]}
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in zoo_report.seed_table(found, families).splitlines()}
+    assert "| 1.000 / 1.000 / 1.000 | 1.000 | 0.0 points | - | 0.500 |" in rows["control"]
+    assert "| 1.000 | 1.000 | - |" in rows["own ego"]  # one seed: no spread
+    comparison = zoo_report.own_ego_comparison(found, families["control"])
+    seed_rows = [line for line in comparison.splitlines() if line.startswith("| 0 |")]
+    assert len(seed_rows) == 1 and "| 0 | +" in seed_rows[0]  # own ego above ReVQom-S
+    assert "+0.0 points [+0.0, +0.0]" in seed_rows[0]  # own ego equals the control on every frame
+    assert "No own-ego" in zoo_report.own_ego_comparison(found, [])
 
 
 def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_path: Path) -> None:
