@@ -107,6 +107,12 @@ def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_p
     assert len(seed_rows) == 1 and "| 0 | +" in seed_rows[0]  # own ego above ReVQom-S
     assert "+0.0 points [+0.0, +0.0]" in seed_rows[0]  # own ego equals the control on every frame
     assert "No own-ego" in zoo_report.own_ego_comparison(found, [])
+    differences = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:]
+                   for line in zoo_report.control_differences(found, families["control"]).splitlines()[2:]}
+    assert set(differences) == {zoo.revqom_name(s) for s in zoo.SEEDS} | {zoo.own_ego_name(0)}
+    assert differences[zoo.revqom_name(2)][0] == zoo.control_name(2)  # each seed against its own control
+    assert re.fullmatch(r"-\d+\.\d points \[-\d+\.\d, -\d+\.\d\]", differences[zoo.revqom_name(1)][1])  # below it
+    assert differences[zoo.own_ego_name(0)][2] == "-"  # the fakes have no ego-visible subset
 
 
 def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_path: Path) -> None:

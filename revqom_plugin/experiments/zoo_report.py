@@ -175,6 +175,28 @@ def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
     return f"{statistics.mean(values):.3f}" if values else "-"
 
 
+def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str]) -> str:
+    """Every other model's plain evaluation minus the control (the one of its own fine-tuning
+    seed when its name ends in ``_seed<i>`` and the zoo has that control, else ``controls[0]``),
+    paired, on all objects and on each visibility subset."""
+    plain = plain_evaluations(zoo)
+    if not controls or controls[0] not in plain:
+        return "No control in the zoo.\n"
+    lines = ["| model - its control | control | AP@0.5 | ego-visible | collab-only |", "|---|---|---|---|---|"]
+    for name, evaluation in plain.items():
+        if name in controls:
+            continue
+        stem, _, seed = name.rpartition("_seed")
+        reference = seed_reference(plain, controls, int(seed), plain[controls[0]]) if stem and seed.isdigit() \
+            else plain[controls[0]]
+        subsets = [subset for subset in ("ego_visible", "collab_only")
+                   if subset in evaluation.matches and subset in reference.matches]
+        cells = [_difference(paired(evaluation, reference, subset)) if subset in subsets else "-"
+                 for subset in ("all", "ego_visible", "collab_only")]
+        lines.append(f"| {name} | {reference.name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str]) -> str:
     """Where ReVQom-S loses: per seed, the own-ego variant (the ego fuses its raw map, only the
     collaborators' maps are quantized) against ReVQom-S and against the control, paired."""
@@ -282,6 +304,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
+            "## Paired differences to the control", "", control_differences(zoo, controls),
             "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
             "## The paper's claims", "", claims_table(zoo, controls),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
