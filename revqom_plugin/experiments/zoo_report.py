@@ -189,9 +189,8 @@ def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequenc
         stem, _, seed = name.rpartition("_seed")
         reference = seed_reference(plain, controls, int(seed), plain[controls[0]]) if stem and seed.isdigit() \
             else plain[controls[0]]
-        subsets = [subset for subset in ("ego_visible", "collab_only")
-                   if subset in evaluation.matches and subset in reference.matches]
-        cells = [_difference(paired(evaluation, reference, subset)) if subset in subsets else "-"
+        cells = [_difference(paired(evaluation, reference, subset))
+                 if subset in evaluation.matches and subset in reference.matches else "-"
                  for subset in ("all", "ego_visible", "collab_only")]
         lines.append(f"| {name} | {reference.name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
