@@ -147,6 +147,21 @@ def test_rate_accuracy_legend_tells_points_of_one_setting_apart() -> None:
     assert set(legend_labels(summaries)) <= texts(draw_rate_accuracy(summaries))
 
 
+def test_rate_accuracy_families_are_drawn_apart_with_their_seed_spread() -> None:
+    """Points with their own ``family`` are not joined to the codec's other points; a mean
+    over seeds (``ap50_std``) gets an error bar of that length."""
+    base = {"codec": "revqom", "K": 64, "n_q": 3, "bytes_per_agent_frame": 9254, "ap70": 0.3}
+    summaries = [{**base, "method": "seeds", "family": "ReVQom-S", "ap50": 0.5, "ap50_std": 0.04},
+                 {**base, "method": "own ego", "family": "own ego", "ap50": 0.6},
+                 {**base, "method": "K4", "K": 4, "bytes_per_agent_frame": 3110, "ap50": 0.3}]
+    axis = draw_rate_accuracy(summaries, keys=("ap50",)).axes[0]
+    assert not [line for line in axis.get_lines() if len(line.get_xdata()) > 1]  # one point a family: no joins
+    bars = [c for c in axis.collections if c.__class__.__name__ == "LineCollection"]
+    assert len(bars) == 1
+    (_, low), (_, high) = bars[0].get_segments()[0]
+    assert (low, high) == pytest.approx((0.46, 0.54))
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     pytest.importorskip("open3d")

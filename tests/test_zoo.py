@@ -107,6 +107,9 @@ def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_p
     assert len(seed_rows) == 1 and "| 0 | +" in seed_rows[0]  # own ego above ReVQom-S
     assert "+0.0 points [+0.0, +0.0]" in seed_rows[0]  # own ego equals the control on every frame
     assert "No own-ego" in zoo_report.own_ego_comparison(found, [])
+    points = {p["family"]: p for p in zoo_report.seed_family_points(found, families)}
+    assert points["ReVQom-S"]["ap50"] == pytest.approx(0.5) and points["ReVQom-S"]["ap50_std"] == pytest.approx(0.0)
+    assert points["own ego"]["ap50_std"] is None and points["own ego"]["method"] == "own ego, mean of 1 seed"
     differences = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:]
                    for line in zoo_report.control_differences(found, families["control"]).splitlines()[2:]}
     assert set(differences) == {zoo.revqom_name(s) for s in zoo.SEEDS} | {zoo.own_ego_name(0)}

@@ -286,6 +286,29 @@ def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "**The evaluations used different confidence thresholds** (" + "; ".join(parts) + ")."
 
 
+def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str, Sequence[str]]) -> list[dict]:
+    """One rate-accuracy point per family of fine-tuning seeds: the mean AP over its seeds
+    (``ap50``, ``ap70``) with the standard deviation (``ap50_std``, ``ap70_std``; absent
+    for one seed), at the first seed's bytes, as a family of its own."""
+    plain = plain_evaluations(zoo)
+    points = []
+    for label, names in families.items():
+        found = [plain[n].summary for n in names if n in plain]
+        if not found:
+            continue
+        point = {**found[0], "family": label,
+                 "method": f"{label}, mean of {len(found)} seed{'s' if len(found) > 1 else ''}"
+                           + (" +- 1 std" if len(found) > 1 else "")}
+        for key in ("ap50", "ap70"):
+            values = [s[key] for s in found if s.get(key) is not None]
+            if not values:
+                continue
+            point[key] = statistics.mean(values)
+            point[f"{key}_std"] = statistics.stdev(values) if len(values) > 1 else None
+        points.append(point)
+    return points
+
+
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
                  families: dict[str, Sequence[str]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
@@ -294,10 +317,11 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
-    points = []
+    points = seed_family_points(zoo, families or {})
+    in_families = {name for names in (families or {}).values() for name in names}
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
-            if tag == "entropy":
+            if tag == "entropy" or (name in in_families and not tag):
                 continue
             points.append({**evaluation.summary, "method": labels.get(name, name)})
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")

@@ -45,9 +45,10 @@ def legend_labels(summaries: list[dict[str, Any]]) -> list[str]:
 def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = ("ap50", "ap70"),
                        title: str = "") -> Any:
     """A figure with one panel per AP key: every summary with bytes > 0 is a point at its
-    measured bytes per agent and frame (log axis), the points of one family joined in
-    order of bytes; a summary with 0 bytes (no collaboration) is a dashed level labelled
-    inside the panel. Returns the matplotlib figure."""
+    measured bytes per agent and frame (log axis), the points of one family (the summary's
+    ``family``, else its codec) joined in order of bytes, with an error bar where the summary
+    has ``<key>_std`` (a mean over seeds); a summary with 0 bytes (no collaboration) is a
+    dashed level labelled inside the panel. Returns the matplotlib figure."""
     plt = headless_pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(6.0 * len(keys), 4.6), squeeze=False)
     sending = [s for s in summaries if s.get("bytes_per_agent_frame")]
@@ -55,12 +56,12 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     labels = {id(s): label for s, label in zip(sending, legend_labels(sending))}
     families: dict[str, list[dict[str, Any]]] = {}
     for s in sending:
-        families.setdefault(str(s.get("codec")), []).append(s)
+        families.setdefault(str(s.get("family") or s.get("codec")), []).append(s)
     colours = plt.get_cmap("tab10").colors
     for ax, key in zip(axes[0], keys):
-        for i, (codec, members) in enumerate(families.items()):
+        for i, members in enumerate(families.values()):
             members = sorted(members, key=lambda s: s["bytes_per_agent_frame"])
-            marker = FAMILIES.get(codec, ("", "x"))[1]
+            marker = FAMILIES.get(str(members[0].get("codec")), ("", "x"))[1]
             colour = colours[i % len(colours)]
             xs = [s["bytes_per_agent_frame"] for s in members]
             ys = [s.get(key) for s in members]
@@ -69,6 +70,8 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
             for s, x, y, shade in zip(members, xs, ys, _shades(len(members))):
                 ax.scatter([x], [y], marker=marker, color=colour, alpha=shade, edgecolors="black", linewidths=0.5,
                            s=46, zorder=3, label=labels[id(s)])
+                if s.get(f"{key}_std") is not None:
+                    ax.errorbar([x], [y], yerr=[s[f"{key}_std"]], fmt="none", ecolor=colour, capsize=3, zorder=2)
         ax.set_xscale("log")
         for s in silent:
             level = s.get(key)
