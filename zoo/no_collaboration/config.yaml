@@ -162,7 +162,8 @@ optimizer:
     eps: 1.0e-10
     weight_decay: 0.0001
 lr_scheduler:
-  core_method: multistep
-  gamma: 0.1
-  step_size:
-  - 2
+  core_method: cosineannealwarm
+  epoches: 1
+  warmup_lr: 1.0e-05
+  warmup_epoches: 0
+  lr_min: 1.0e-05
