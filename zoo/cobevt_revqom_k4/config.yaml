@@ -1,4 +1,4 @@
-name: synthetic_point_pillar_cobevt_revqom_k4
+name: synthetic_cobevt_revqom_k4
 root_dir: data/synthetic_zoo/train
 validate_dir: data/synthetic_zoo/validate
 yaml_parser: load_point_pillar_params
@@ -177,7 +177,8 @@ optimizer:
     eps: 1.0e-10
     weight_decay: 0.0001
 lr_scheduler:
-  core_method: multistep
-  gamma: 0.1
-  step_size:
-  - 1
+  core_method: cosineannealwarm
+  epoches: 1
+  warmup_lr: 1.0e-05
+  warmup_epoches: 0
+  lr_min: 1.0e-05
