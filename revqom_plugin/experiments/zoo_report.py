@@ -121,15 +121,16 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
                      f"{_difference(collab)}", verdict))
     seeds = [plain[n] for n in REVQOM_S_SEEDS if n in plain]
     if raw and seeds:
-        differences = [paired(seed, seed_reference(plain, controls, i, raw)) for i, seed in enumerate(seeds)]
+        seed_controls = [seed_reference(plain, controls, i, raw) for i in range(len(seeds))]
+        differences = [paired(seed, control) for seed, control in zip(seeds, seed_controls)]
         mean = statistics.mean(d[0] for d in differences)
         spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
         within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
         worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
         verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
         rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (at most 2 points below)",
-                     "; ".join(f"seed {i} - {seed_reference(plain, controls, i, raw).name}: {_difference(d)}"
-                               for i, d in enumerate(differences))
+                     "; ".join(f"seed {i} - {control.name}: {_difference(d)}"
+                               for i, (control, d) in enumerate(zip(seed_controls, differences)))
                      + f"; mean {mean * 100:+.1f} points, seed std "
                      + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict))
     k4 = plain.get("cobevt_revqom_k4")
