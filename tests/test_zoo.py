@@ -118,6 +118,28 @@ def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_p
     assert differences[zoo.own_ego_name(0)][2] == "-"  # the fakes have no ego-visible subset
 
 
+def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_control(tmp_path: Path) -> None:
+    references = zoo.long_references()
+    known = zoo.zoo_by_name()
+    assert references[zoo.LONG_CONTROL] == zoo.CONTROL
+    for name in ("where2comm", "cobevt_autoencoder_c4", zoo.LONG_REVQOM):
+        assert references[name] == zoo.LONG_CONTROL
+        assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
+        assert known[name].init_from == zoo.FINE_TUNE_BASE
+    frames = 40
+    _fake_evaluation(tmp_path / zoo.CONTROL, [i % 2 == 0 for i in range(frames)])
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)
+    _fake_evaluation(tmp_path / zoo.LONG_REVQOM, [True] * frames, codec="revqom")
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:]
+            for line in zoo_report.control_differences(zoo_report.load_zoo(tmp_path), [zoo.CONTROL],
+                                                       references).splitlines()[2:]}
+    assert rows[zoo.LONG_REVQOM][:2] == [zoo.LONG_CONTROL, "+0.0 points [+0.0, +0.0]"]  # equal on every frame
+    assert rows[zoo.LONG_CONTROL][0] == zoo.CONTROL  # the long control against the short one: above it
+    assert re.fullmatch(r"\+\d+\.\d points \[\+\d+\.\d, \+\d+\.\d\]", rows[zoo.LONG_CONTROL][1])
+    without = zoo_report.control_differences(zoo_report.load_zoo(tmp_path), [zoo.CONTROL]).splitlines()[2:]
+    assert all(f"| {zoo.CONTROL} |" in line for line in without)  # no references: the first control
+
+
 def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_path: Path) -> None:
     frames = 60
     for seed in range(3):  # 100 bytes each (the fake's default)

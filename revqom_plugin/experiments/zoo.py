@@ -111,11 +111,12 @@ class ZooModel:
 
 
 WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.05, 0.1, 0.3, 0.6)
-#: fine-tuning steps from raw CoBEVT of the baselines whose new layers change the features'
-#: scale, 4x the others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on
-#: the LayerNorm-ed output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up
-#: to 1875), and the autoencoder's random decoder feeds CoBEVT's fusion; their first losses
-#: are 2000-5000 and 740 against 1.3 for ReVQom-S, and after 100 steps both detected nothing
+#: fine-tuning steps of the baselines whose new layers change the features' scale, 4x the
+#: others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on the LayerNorm-ed
+#: output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up to 1875), and the
+#: autoencoder's random decoder feeds CoBEVT's fusion; from the one-epoch raw CoBEVT (release 3)
+#: their first losses were 2000-5000 and 740 against 1.3 for ReVQom-S, and after 100 steps both
+#: detected nothing. LONG_REVQOM and LONG_CONTROL get as many, so that they compare at equal length
 BASELINE_ADAPTATION_STEPS = 400
 ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
 
@@ -133,9 +134,10 @@ CONTROL = "cobevt_raw_finetuned"
 SEEDS = (0, 1, 2)
 
 
-def fine_tune(name: str, stem: str, label: str, seed: int = 0, **changes: Any) -> ZooModel:
-    """A model fine-tuned from FINE_TUNE_BASE: FINE_TUNE_STEPS steps, lr decaying from FINE_TUNE_LR."""
-    return ZooModel(name, stem, label, init_from=FINE_TUNE_BASE, epochs=1, steps=FINE_TUNE_STEPS, seed=seed,
+def fine_tune(name: str, stem: str, label: str, seed: int = 0, steps: int = FINE_TUNE_STEPS,
+              **changes: Any) -> ZooModel:
+    """A model fine-tuned from FINE_TUNE_BASE: ``steps`` steps, lr decaying from FINE_TUNE_LR."""
+    return ZooModel(name, stem, label, init_from=FINE_TUNE_BASE, epochs=1, steps=steps, seed=seed,
                     lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE, **changes)
 
 
@@ -164,6 +166,11 @@ def revqom_entry(seed: int) -> ZooModel:
                      evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
+#: ReVQom-S and its control fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS, seed 0)
+LONG_REVQOM = "cobevt_revqom_k64_long"
+LONG_CONTROL = "cobevt_raw_finetuned_long"
+
+
 def own_ego_entry(seed: int) -> ZooModel:
     """ReVQom-S whose ego fuses its own raw features: only what crosses the link is quantized."""
     return fine_tune(own_ego_name(seed), "point_pillar_cobevt_revqom_k64",
@@ -171,9 +178,7 @@ def own_ego_entry(seed: int) -> ZooModel:
                      model_args={"revqom": {"keep_ego_features": True}})
 
 
-#: the zoo, in training order (every init_from comes first; the models the claims need first).
-#: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
-#: raw CoBEVT (their recipe is unchanged, so they were not retrained)
+#: the zoo, in training order (every init_from comes first; the models the claims need first)
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
     ZooModel(FINE_TUNE_BASE, "point_pillar_cobevt",
@@ -187,14 +192,25 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)"),
     *(control_entry(seed) for seed in SEEDS[1:]),
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
-    ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
-             steps=BASELINE_ADAPTATION_STEPS,
-             evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
-    *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
-               init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
-               model_args={"compression": n})
+    fine_tune("where2comm", "point_pillar_where2comm", "Where2comm", steps=BASELINE_ADAPTATION_STEPS,
+              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
+    *(fine_tune(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
+                steps=BASELINE_ADAPTATION_STEPS, model_args={"compression": n})
       for n in (4, 32)),
+    fine_tune(LONG_REVQOM, "point_pillar_cobevt_revqom_k64",
+              f"CoBEVT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0", steps=BASELINE_ADAPTATION_STEPS,
+              evaluations=(ZooEvaluation(), ENTROPY)),
+    fine_tune(LONG_CONTROL, "point_pillar_cobevt",
+              f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
+              steps=BASELINE_ADAPTATION_STEPS),
 )
+
+
+def long_references() -> dict[str, str]:
+    """Each model fine-tuned for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL (LONG_CONTROL -> CONTROL),
+    so that a paired difference compares equal fine-tuning lengths."""
+    long = [e.name for e in ZOO if e.init_from == FINE_TUNE_BASE and e.steps == BASELINE_ADAPTATION_STEPS]
+    return {name: CONTROL if name == LONG_CONTROL else LONG_CONTROL for name in long}
 
 
 def zoo_by_name() -> dict[str, ZooModel]:
@@ -420,7 +436,7 @@ def zoo_main(argv: list[str]) -> int:
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS]}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            [control_name(seed) for seed in SEEDS], families)
+                            [control_name(seed) for seed in SEEDS], families, long_references())
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -176,20 +176,27 @@ def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
     return f"{statistics.mean(values):.3f}" if values else "-"
 
 
-def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str]) -> str:
-    """Every other model's plain evaluation minus the control (the one of its own fine-tuning
-    seed when its name ends in ``_seed<i>`` and the zoo has that control, else ``controls[0]``),
-    paired, on all objects and on each visibility subset."""
+def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str],
+                        references: dict[str, str] | None = None) -> str:
+    """Every other model's plain evaluation minus its control, paired, on all objects and on
+    each visibility subset. A model's control is ``references[name]`` where that names a model
+    of the zoo (one fine-tuned as long, say), else the control of its own fine-tuning seed when
+    its name ends in ``_seed<i>`` and the zoo has that control, else ``controls[0]``."""
     plain = plain_evaluations(zoo)
     if not controls or controls[0] not in plain:
         return "No control in the zoo.\n"
+    references = references or {}
     lines = ["| model - its control | control | AP@0.5 | ego-visible | collab-only |", "|---|---|---|---|---|"]
     for name, evaluation in plain.items():
         if name in controls:
             continue
         stem, _, seed = name.rpartition("_seed")
-        reference = seed_reference(plain, controls, int(seed), plain[controls[0]]) if stem and seed.isdigit() \
-            else plain[controls[0]]
+        if references.get(name) in plain:
+            reference = plain[references[name]]
+        elif stem and seed.isdigit():
+            reference = seed_reference(plain, controls, int(seed), plain[controls[0]])
+        else:
+            reference = plain[controls[0]]
         cells = [_difference(paired(evaluation, reference, subset))
                  if subset in evaluation.matches and subset in reference.matches else "-"
                  for subset in ("all", "ego_visible", "collab_only")]
@@ -311,10 +318,10 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
 
 
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
-                 families: dict[str, Sequence[str]] | None = None) -> Path:
+                 families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` as in :func:`claims_table`,
-    ``families`` as in :func:`seed_table`."""
+    ``families`` as in :func:`seed_table`, ``references`` as in :func:`control_differences`."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
@@ -328,7 +335,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
-            "## Paired differences to the control", "", control_differences(zoo, controls),
+            "## Paired differences to the control", "", control_differences(zoo, controls, references),
             "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
             "## The paper's claims", "", claims_table(zoo, controls),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
