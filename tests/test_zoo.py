@@ -122,7 +122,8 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     references = zoo.long_references()
     known = zoo.zoo_by_name()
     assert references[zoo.LONG_CONTROL] == zoo.CONTROL
-    for name in ("where2comm", "cobevt_autoencoder_c4", zoo.LONG_REVQOM):
+    assert "cobevt_autoencoder_c4" not in references  # release 3's, from the one-epoch model
+    for name in ("where2comm", zoo.LONG_REVQOM):
         assert references[name] == zoo.LONG_CONTROL
         assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
         assert known[name].init_from == zoo.FINE_TUNE_BASE
@@ -249,6 +250,21 @@ def test_the_repository_publishes_a_zoo() -> None:
         assert len(checkpoints) == 1 and checkpoints[0].stat().st_size < 13 * 2**20, folder
         assert (folder / "config.yaml").is_file() and (folder / "eval_summary.json").is_file() or \
             list(folder.glob("eval_summary_*.json")), folder
+
+
+def test_every_published_model_was_made_by_its_current_recipe() -> None:
+    """A recipe changed in zoo.py without retraining would publish a model its recipe.yaml misdescribes."""
+    from revqom_plugin.formats.yaml_files import load_yaml_file
+
+    known = zoo.zoo_by_name()
+    for folder in PUBLISHED:
+        entry, made = known[folder.name], load_yaml_file(folder / "recipe.yaml")
+        expected = zoo.recipe(entry, made["epochs"], folder)
+        for key in ("hypes", "model_args", "init_from", "steps_per_epoch", "seed", "command"):
+            assert made[key] == expected[key], (folder.name, key)
+        # release 3's recipes predate the lr keys: their models ran at the hypes' constant rate
+        assert made.get("lr", expected["lr"]) == expected["lr"], folder.name
+        assert made.get("lr_scheduler") == expected["lr_scheduler"], folder.name
 
 
 @pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])

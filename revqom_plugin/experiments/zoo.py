@@ -178,7 +178,9 @@ def own_ego_entry(seed: int) -> ZooModel:
                      model_args={"revqom": {"keep_ego_features": True}})
 
 
-#: the zoo, in training order (every init_from comes first; the models the claims need first)
+#: the zoo, in training order (every init_from comes first; the models the claims need first).
+#: The autoencoders are release 3's: 400 constant-rate steps from the one-epoch raw CoBEVT
+#: (not yet retrained from FINE_TUNE_BASE, so their comparisons cross bases)
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
     ZooModel(FINE_TUNE_BASE, "point_pillar_cobevt",
@@ -194,8 +196,9 @@ ZOO: tuple[ZooModel, ...] = (
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
     fine_tune("where2comm", "point_pillar_where2comm", "Where2comm", steps=BASELINE_ADAPTATION_STEPS,
               evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
-    *(fine_tune(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
-                steps=BASELINE_ADAPTATION_STEPS, model_args={"compression": n})
+    *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
+               init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
+               model_args={"compression": n})
       for n in (4, 32)),
     fine_tune(LONG_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0", steps=BASELINE_ADAPTATION_STEPS,
