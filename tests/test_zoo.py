@@ -123,6 +123,7 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     known = zoo.zoo_by_name()
     assert references[zoo.LONG_CONTROL] == zoo.CONTROL
     assert "cobevt_autoencoder_c4" not in references  # release 3's, from the one-epoch model
+    assert known["where2comm"].schedule is None  # the hypes' constant rate (see zoo.py)
     for name in ("where2comm", zoo.LONG_REVQOM):
         assert references[name] == zoo.LONG_CONTROL
         assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS

@@ -179,7 +179,9 @@ def own_ego_entry(seed: int) -> ZooModel:
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
-#: The autoencoders are release 3's: 400 constant-rate steps from the one-epoch raw CoBEVT
+#: Where2comm keeps the hypes' constant rate: with FINE_TUNE_SCHEDULE its 400 steps from the base
+#: ended at task loss 1.8 and AP@0.5 0.005 (AP@0.3 0.06) at 2 MB, the decay too early for a
+#: fusion whose first losses are 2000. The autoencoders are release 3's: 400 constant-rate steps from the one-epoch raw CoBEVT
 #: (not yet retrained from FINE_TUNE_BASE, so their comparisons cross bases)
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
@@ -194,8 +196,9 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)"),
     *(control_entry(seed) for seed in SEEDS[1:]),
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
-    fine_tune("where2comm", "point_pillar_where2comm", "Where2comm", steps=BASELINE_ADAPTATION_STEPS,
-              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
+    ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from=FINE_TUNE_BASE, epochs=1,
+             steps=BASELINE_ADAPTATION_STEPS,
+             evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
