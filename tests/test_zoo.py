@@ -90,6 +90,24 @@ def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> 
     assert verdicts["(c)"] == "confirmed"  # K=4 equals the control on every frame (refuted against raw above)
 
 
+def test_claim_b_gets_a_row_per_recipe_each_seed_against_that_recipe_s_control(tmp_path: Path) -> None:
+    frames = 60
+    _fake_evaluation(tmp_path / zoo.CONTROL, [True] * frames)
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [i % 2 == 0 for i in range(frames)])
+    for seed in zoo.SEEDS:  # short: half the control's hits; long: as good as the long control
+        _fake_evaluation(tmp_path / zoo.revqom_name(seed), [i % 2 == 0 for i in range(frames)], codec="revqom")
+        _fake_evaluation(tmp_path / zoo.long_revqom_name(seed), [i % 2 == 0 for i in range(frames)], codec="revqom")
+    recipes = {"short": ([zoo.revqom_name(s) for s in zoo.SEEDS], [zoo.CONTROL]),
+               "long": ([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL])}
+    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.CONTROL], recipes)
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in table.splitlines() if line.startswith("| (b)")}
+    short, long = (next(row for claim, row in rows.items() if claim.endswith(label)) for label in ("short", "long"))
+    assert short.endswith("| refuted |") and f"seed 2 - {zoo.CONTROL}:" in short
+    assert long.endswith("| confirmed |") and f"seed 1 - {zoo.LONG_CONTROL}: +0.0 points" in long
+    report = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path), recipes["long"][0])
+    assert "No Where2comm curve" in report  # the fakes have none: said, not raised
+
+
 def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_path: Path) -> None:
     frames = 40
     for seed in zoo.SEEDS:
@@ -122,9 +140,9 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     references = zoo.long_references()
     known = zoo.zoo_by_name()
     assert references[zoo.LONG_CONTROL] == zoo.CONTROL
-    assert "cobevt_autoencoder_c4" not in references  # release 3's, from the one-epoch model
-    assert known["where2comm"].schedule is None  # the hypes' constant rate (see zoo.py)
-    for name in ("where2comm", zoo.LONG_REVQOM):
+    for name in ("where2comm", "cobevt_autoencoder_c4"):  # release 3's, from the one-epoch model
+        assert name not in references and known[name].init_from == "cobevt_raw"
+    for name in (zoo.long_revqom_name(seed) for seed in zoo.SEEDS):
         assert references[name] == zoo.LONG_CONTROL
         assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
         assert known[name].init_from == zoo.FINE_TUNE_BASE

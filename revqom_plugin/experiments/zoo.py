@@ -166,9 +166,22 @@ def revqom_entry(seed: int) -> ZooModel:
                      evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
-#: ReVQom-S and its control fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS, seed 0)
+#: ReVQom-S fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS; seed 0's name,
+#: seeds 1-2 add ``_seed<i>``) and its control (seed 0)
 LONG_REVQOM = "cobevt_revqom_k64_long"
 LONG_CONTROL = "cobevt_raw_finetuned_long"
+
+
+def long_revqom_name(seed: int) -> str:
+    return LONG_REVQOM if seed == 0 else f"{LONG_REVQOM}_seed{seed}"
+
+
+def long_revqom_entry(seed: int) -> ZooModel:
+    """ReVQom-S fine-tuned BASELINE_ADAPTATION_STEPS steps (seed 0 is also measured entropy-coded)."""
+    return fine_tune(long_revqom_name(seed), "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed {seed}", seed,
+                     steps=BASELINE_ADAPTATION_STEPS,
+                     evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
 def own_ego_entry(seed: int) -> ZooModel:
@@ -179,10 +192,10 @@ def own_ego_entry(seed: int) -> ZooModel:
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
-#: Where2comm keeps the hypes' constant rate: with FINE_TUNE_SCHEDULE its 400 steps from the base
-#: ended at task loss 1.8 and AP@0.5 0.005 (AP@0.3 0.06) at 2 MB, the decay too early for a
-#: fusion whose first losses are 2000. The autoencoders are release 3's: 400 constant-rate steps from the one-epoch raw CoBEVT
-#: (not yet retrained from FINE_TUNE_BASE, so their comparisons cross bases)
+#: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
+#: raw CoBEVT (not retrained, so their comparisons cross bases). Where2comm fine-tuned from
+#: FINE_TUNE_BASE with FINE_TUNE_SCHEDULE (release 5's try) ended at task loss 1.8 and AP@0.5
+#: 0.005 (AP@0.3 0.06) at 2 MB: the decay comes too early for a fusion whose first losses are 2000
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
     ZooModel(FINE_TUNE_BASE, "point_pillar_cobevt",
@@ -196,19 +209,18 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune("cobevt_revqom_k4", "point_pillar_cobevt_revqom_k4", "CoBEVT + ReVQom (K=4, n_q=3)"),
     *(control_entry(seed) for seed in SEEDS[1:]),
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
-    ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from=FINE_TUNE_BASE, epochs=1,
+    ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
              steps=BASELINE_ADAPTATION_STEPS,
              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
       for n in (4, 32)),
-    fine_tune(LONG_REVQOM, "point_pillar_cobevt_revqom_k64",
-              f"CoBEVT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0", steps=BASELINE_ADAPTATION_STEPS,
-              evaluations=(ZooEvaluation(), ENTROPY)),
+    long_revqom_entry(0),
     fine_tune(LONG_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
               steps=BASELINE_ADAPTATION_STEPS),
+    *(long_revqom_entry(seed) for seed in SEEDS[1:]),
 )
 
 
@@ -438,11 +450,16 @@ def zoo_main(argv: list[str]) -> int:
     if "report" in steps:
         from .zoo_report import write_report
 
-        families = {"control (raw, the same fine-tuning)": [control_name(seed) for seed in SEEDS],
+        controls = [control_name(seed) for seed in SEEDS]
+        long_revqom = [long_revqom_name(seed) for seed in SEEDS]
+        families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
-                    "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS]}
+                    "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
+                    f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom}
+        recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": ([revqom_name(seed) for seed in SEEDS], controls),
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (long_revqom, [LONG_CONTROL])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            [control_name(seed) for seed in SEEDS], families, long_references())
+                            controls, families, long_references(), recipes)
         print(f"[zoo] wrote {path}")
     return 0
 

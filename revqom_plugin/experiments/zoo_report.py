@@ -100,12 +100,19 @@ def plain_evaluations(zoo: dict[str, dict[str, Evaluation]]) -> dict[str, Evalua
     return {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
 
 
-def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] = ()) -> str:
+#: a ReVQom-S recipe of the zoo: its models by fine-tuning seed and their controls by seed
+Recipe = tuple[Sequence[str], Sequence[str]]
+
+
+def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] = (),
+                 recipes: dict[str, Recipe] | None = None) -> str:
     """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5).
 
     ``controls`` names raw CoBEVT fine-tuned like the others, one per fine-tuning seed:
     ReVQom-S seed i is paired with ``controls[i]`` where the zoo has it, else with
-    ``controls[0]``; without any, the reference is raw CoBEVT."""
+    ``controls[0]``; without any, the reference is raw CoBEVT. Claim (b) gets one row per
+    entry of ``recipes`` (label -> ReVQom-S names and control names by seed, paired the
+    same way); without it, one row for REVQOM_S_SEEDS and ``controls``."""
     plain = plain_evaluations(zoo)
     rows = []
     references = [plain[name] for name in controls if name in plain]
@@ -119,20 +126,12 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         rows.append(("(a) collaboration improves detection over the ego alone",
                      f"{raw_name} - no collaboration: {_difference(gain)}; on collaboration-only objects "
                      f"{_difference(collab)}", verdict))
-    seeds = [plain[n] for n in REVQOM_S_SEEDS if n in plain]
-    if raw and seeds:
-        seed_controls = [seed_reference(plain, controls, i, raw) for i in range(len(seeds))]
-        differences = [paired(seed, control) for seed, control in zip(seeds, seed_controls)]
-        mean = statistics.mean(d[0] for d in differences)
-        spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
-        within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
-        worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
-        verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
-        rows.append(("(b) ReVQom-S (18 bpp) detects as well as raw features (at most 2 points below)",
-                     "; ".join(f"seed {i} - {control.name}: {_difference(d)}"
-                               for i, (control, d) in enumerate(zip(seed_controls, differences)))
-                     + f"; mean {mean * 100:+.1f} points, seed std "
-                     + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict))
+    for label, (names, recipe_controls) in (recipes or {"": (REVQOM_S_SEEDS, controls)}).items():
+        seeds = [plain[n] for n in names if n in plain]
+        fallback = next((plain[n] for n in recipe_controls if n in plain), raw)
+        if fallback and seeds:
+            rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe_controls, i, fallback)
+                                                for i in range(len(seeds))], label))
     k4 = plain.get("cobevt_revqom_k4")
     if raw and k4:
         difference = paired(k4, raw)
@@ -146,6 +145,23 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
     return "\n".join(lines) + "\n"
+
+
+def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], label: str) -> tuple[str, str, str]:
+    """Claim (b)'s row for one recipe: each seed paired with its control; confirmed when no
+    seed's interval reaches below -2 points and the seed std is at most 1.5 points."""
+    differences = [paired(seed, control) for seed, control in zip(seeds, seed_controls)]
+    mean = statistics.mean(d[0] for d in differences)
+    spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
+    within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
+    worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
+    verdict = "confirmed" if within and spread <= SEED_STD_LIMIT else ("refuted" if worse else "not separable")
+    claim = "(b) ReVQom-S (18 bpp) detects as well as raw features (at most 2 points below)"
+    return (f"{claim}, {label}" if label else claim,
+            "; ".join(f"seed {i} - {control.name}: {_difference(d)}"
+                      for i, (control, d) in enumerate(zip(seed_controls, differences)))
+            + f"; mean {mean * 100:+.1f} points, seed std "
+            + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict)
 
 
 def seed_reference(plain: dict[str, Evaluation], controls: Sequence[str], seed: int,
@@ -222,13 +238,13 @@ def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence
     return "\n".join(lines) + "\n"
 
 
-def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]]) -> str:
-    """Where2comm's curve (each threshold's bytes and AP@0.5) and ReVQom-S (each seed) against
-    its best point: bytes ratio, paired AP@0.5 difference, and the verdict on "at or above
-    Where2comm's best AP with <= 1/10 of its bytes"."""
+def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str] = REVQOM_S_SEEDS) -> str:
+    """Where2comm's curve (each threshold's bytes and AP@0.5) and ReVQom-S (each seed of
+    ``names``) against its best point: bytes ratio, paired AP@0.5 difference, and the verdict
+    on "at or above Where2comm's best AP with <= 1/10 of its bytes"."""
     curve = sorted((e for e in zoo.get("where2comm", {}).values() if e.summary.get("codec") == "where2comm"),
                    key=lambda e: e.summary.get("bytes_per_agent_frame") or 0.0)
-    seeds = [zoo[n][""] for n in REVQOM_S_SEEDS if "" in zoo.get(n, {})]
+    seeds = [zoo[n][""] for n in names if "" in zoo.get(n, {})]
     if not curve or not seeds:
         return "No Where2comm curve or no ReVQom-S model in the zoo.\n"
     revqom_bytes = seeds[0].summary["bytes_per_agent_frame"]
@@ -318,10 +334,12 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
 
 
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
-                 families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None) -> Path:
+                 families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None,
+                 recipes: dict[str, Recipe] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
-    in the order of ``labels`` (name -> row label); ``controls`` as in :func:`claims_table`,
-    ``families`` as in :func:`seed_table`, ``references`` as in :func:`control_differences`."""
+    in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
+    :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
+    :func:`seed_table`, ``references`` as in :func:`control_differences`."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
@@ -337,9 +355,11 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             main_table(zoo, labels),
             "## Paired differences to the control", "", control_differences(zoo, controls, references),
             "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
-            "## The paper's claims", "", claims_table(zoo, controls),
+            "## The paper's claims", "", claims_table(zoo, controls, recipes),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
-            "## ReVQom-S against Where2comm's curve", "", where2comm_comparison(zoo),
+            "## ReVQom-S against Where2comm's curve", "",
+            *(part for label, (names, _) in (recipes or {"": (REVQOM_S_SEEDS, ())}).items()
+              for part in ((f"### ReVQom-S, {label}\n" if label else ""), where2comm_comparison(zoo, names))),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
