@@ -142,7 +142,8 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     assert references[zoo.LONG_CONTROL] == zoo.CONTROL
     for name in ("where2comm", "cobevt_autoencoder_c4"):  # release 3's, from the one-epoch model
         assert name not in references and known[name].init_from == "cobevt_raw"
-    for name in (zoo.long_revqom_name(seed) for seed in zoo.SEEDS):
+    assert known[zoo.LONG_OWN_EGO].model_args == {"revqom": {"keep_ego_features": True}}
+    for name in [zoo.long_revqom_name(seed) for seed in zoo.SEEDS] + [zoo.LONG_OWN_EGO]:
         assert references[name] == zoo.LONG_CONTROL
         assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
         assert known[name].init_from == zoo.FINE_TUNE_BASE

@@ -170,6 +170,8 @@ def revqom_entry(seed: int) -> ZooModel:
 #: seeds 1-2 add ``_seed<i>``) and its control (seed 0)
 LONG_REVQOM = "cobevt_revqom_k64_long"
 LONG_CONTROL = "cobevt_raw_finetuned_long"
+#: the own-ego variant fine-tuned as long (seed 0)
+LONG_OWN_EGO = "cobevt_revqom_k64_long_own_ego"
 
 
 def long_revqom_name(seed: int) -> str:
@@ -184,11 +186,12 @@ def long_revqom_entry(seed: int) -> ZooModel:
                      evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
-def own_ego_entry(seed: int) -> ZooModel:
+def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STEPS) -> ZooModel:
     """ReVQom-S whose ego fuses its own raw features: only what crosses the link is quantized."""
-    return fine_tune(own_ego_name(seed), "point_pillar_cobevt_revqom_k64",
-                     f"CoBEVT + ReVQom-S, the ego keeps its own features, seed {seed}", seed,
-                     model_args={"revqom": {"keep_ego_features": True}})
+    length = "" if steps == FINE_TUNE_STEPS else f", {steps} fine-tuning steps"
+    return fine_tune(name or own_ego_name(seed), "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + ReVQom-S, the ego keeps its own features{length}, seed {seed}", seed,
+                     steps=steps, model_args={"revqom": {"keep_ego_features": True}})
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
@@ -220,7 +223,9 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(LONG_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
               steps=BASELINE_ADAPTATION_STEPS),
-    *(long_revqom_entry(seed) for seed in SEEDS[1:]),
+    long_revqom_entry(1),
+    own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
+    *(long_revqom_entry(seed) for seed in SEEDS[2:]),
 )
 
 
