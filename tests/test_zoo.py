@@ -104,7 +104,7 @@ def test_claim_b_gets_a_row_per_recipe_each_seed_against_that_recipe_s_control(t
     short, long = (next(row for claim, row in rows.items() if claim.endswith(label)) for label in ("short", "long"))
     assert short.endswith("| refuted |") and f"seed 2 - {zoo.CONTROL}:" in short
     assert long.endswith("| confirmed |") and f"seed 1 - {zoo.LONG_CONTROL}: +0.0 points" in long
-    report = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path), recipes["long"][0])
+    report = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path), {"long": recipes["long"][0]})
     assert "No Where2comm curve" in report  # the fakes have none: said, not raised
 
 
@@ -178,6 +178,15 @@ def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_
     assert "best AP@0.5 is 0.500 at threshold 0.01 (5000 bytes)" in text
     assert re.search(r"seed 0: \+\d+\.\d points \[\+", text)  # above it, the whole interval too
     assert "0.0200 of its bytes: met: every seed above it" in text  # 75 % against 50 % on every frame
+    for seed in range(2):  # a second recipe: one curve, one verdict per recipe
+        _fake_evaluation(tmp_path / f"long_seed{seed}", [i % 4 == 0 for i in range(frames)], codec="revqom")
+    both = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path),
+                                            {"short": [f"cobevt_revqom_k64_seed{s}" for s in range(3)],
+                                             "long": ["long_seed0", "long_seed1"]})
+    assert both.count("| 0.01 | 5000 |") == 1 and "ReVQom-S, short, minus that point: seed 0: +" in both
+    long = both.split("ReVQom-S, long, minus that point:")[1]
+    assert re.match(r" seed 0: -\d+\.\d points .*; seed 1: -", long)
+    assert long.rstrip().endswith("With 0.0200 of its bytes: missed: every seed below it, beyond the interval.")
 
     _fake_evaluation(w2c, [True] * frames, "where2comm", "thre0.001", comm_thre=0.001, bytes_per_agent_frame=500.0)
     assert "missed: ReVQom-S sends 0.20 of the bytes" in zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path))

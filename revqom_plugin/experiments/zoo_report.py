@@ -238,16 +238,20 @@ def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence
     return "\n".join(lines) + "\n"
 
 
-def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str] = REVQOM_S_SEEDS) -> str:
-    """Where2comm's curve (each threshold's bytes and AP@0.5) and ReVQom-S (each seed of
-    ``names``) against its best point: bytes ratio, paired AP@0.5 difference, and the verdict
-    on "at or above Where2comm's best AP with <= 1/10 of its bytes"."""
+def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]],
+                          recipes: dict[str, Sequence[str]] | None = None) -> str:
+    """Where2comm's curve (each threshold's bytes and AP@0.5) and, per ReVQom-S recipe (label ->
+    model names by seed; default REVQOM_S_SEEDS), each seed against its best point: bytes ratio,
+    paired AP@0.5 difference, and the verdict on "at or above Where2comm's best AP with <= 1/10
+    of its bytes"."""
     curve = sorted((e for e in zoo.get("where2comm", {}).values() if e.summary.get("codec") == "where2comm"),
                    key=lambda e: e.summary.get("bytes_per_agent_frame") or 0.0)
-    seeds = [zoo[n][""] for n in names if "" in zoo.get(n, {})]
-    if not curve or not seeds:
+    found = {label: [zoo[n][""] for n in names if "" in zoo.get(n, {})]
+             for label, names in (recipes or {"": REVQOM_S_SEEDS}).items()}
+    found = {label: seeds for label, seeds in found.items() if seeds}
+    if not curve or not found:
         return "No Where2comm curve or no ReVQom-S model in the zoo.\n"
-    revqom_bytes = seeds[0].summary["bytes_per_agent_frame"]
+    revqom_bytes = next(iter(found.values()))[0].summary["bytes_per_agent_frame"]
     lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 [95 %] | ReVQom-S bytes / its bytes |",
              "|---|---|---|---|"]
     for point in curve:
@@ -256,27 +260,30 @@ def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]], names: Sequence
         lines.append(f"| {s.get('comm_thre'):g} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
                      f"{_interval(s, 'ap50')} | {ratio} |")
     best = max(curve, key=lambda e: e.summary.get("ap50") or 0.0)
-    differences = [paired(seed, best) for seed in seeds]  # paired against the best point only (each costs seconds)
     best_bytes = best.summary.get("bytes_per_agent_frame") or 0.0
-    share = revqom_bytes / best_bytes if best_bytes else float("inf")
-    if not best_bytes:
-        verdict = "missed: Where2comm's best point sends nothing"
-    elif share > WHERE2COMM_BYTES_SHARE:
-        verdict = f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
-    elif all(d[1] > 0 for d in differences):
-        verdict = "met: every seed above it, beyond the interval"
-    elif all(d[1] >= -REVQOM_S_TOLERANCE for d in differences):
-        verdict = "met within the 2-point tolerance"
-    elif all(d[2] < 0 for d in differences):
-        verdict = "missed: every seed below it, beyond the interval"
-    else:
-        verdict = "not separable"
     lines += ["", f"Where2comm's best AP@0.5 is {format_value(best.summary.get('ap50'), '.3f')} at threshold "
-                  f"{best.summary.get('comm_thre'):g} ({format_value(best.summary.get('bytes_per_agent_frame'), '.0f')} "
-                  f"bytes). ReVQom-S minus that point: "
+                  f"{best.summary.get('comm_thre'):g} ({format_value(best_bytes, '.0f')} bytes)."]
+    for label, seeds in found.items():
+        share = seeds[0].summary["bytes_per_agent_frame"] / best_bytes if best_bytes else float("inf")
+        differences = [paired(seed, best) for seed in seeds]  # against the best point only (each costs seconds)
+        lines += ["", f"ReVQom-S{f', {label},' if label else ''} minus that point: "
                   + "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
-                  + f". With {share:.4f} of its bytes: {verdict}."]
+                  + f". With {share:.4f} of its bytes: {_where2comm_verdict(differences, share, best_bytes)}."]
     return "\n".join(lines) + "\n"
+
+
+def _where2comm_verdict(differences: list[tuple[float, float, float]], share: float, best_bytes: float) -> str:
+    if not best_bytes:
+        return "missed: Where2comm's best point sends nothing"
+    if share > WHERE2COMM_BYTES_SHARE:
+        return f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
+    if all(d[1] > 0 for d in differences):
+        return "met: every seed above it, beyond the interval"
+    if all(d[1] >= -REVQOM_S_TOLERANCE for d in differences):
+        return "met within the 2-point tolerance"
+    if all(d[2] < 0 for d in differences):
+        return "missed: every seed below it, beyond the interval"
+    return "not separable"
 
 
 def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
@@ -358,8 +365,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             "## The paper's claims", "", claims_table(zoo, controls, recipes),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## ReVQom-S against Where2comm's curve", "",
-            *(part for label, (names, _) in (recipes or {"": (REVQOM_S_SEEDS, ())}).items()
-              for part in ((f"### ReVQom-S, {label}\n" if label else ""), where2comm_comparison(zoo, names))),
+            where2comm_comparison(zoo, {label: names for label, (names, _) in recipes.items()} if recipes else None),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
