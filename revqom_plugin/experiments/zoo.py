@@ -460,7 +460,8 @@ def zoo_main(argv: list[str]) -> int:
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
-                    f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom}
+                    f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
+                    f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO]}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": ([revqom_name(seed) for seed in SEEDS], controls),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (long_revqom, [LONG_CONTROL])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
