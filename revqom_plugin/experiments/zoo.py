@@ -159,10 +159,14 @@ def control_entry(seed: int) -> ZooModel:
                      f"CoBEVT, raw features, the same fine-tuning (control), seed {seed}", seed)
 
 
-def revqom_entry(seed: int) -> ZooModel:
-    """ReVQom-S fine-tuned with ``seed`` (seed 0 is also measured entropy-coded)."""
-    return fine_tune(revqom_name(seed), "point_pillar_cobevt_revqom_k64",
-                     f"CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuning seed {seed}", seed,
+def revqom_entry(seed: int, steps: int = FINE_TUNE_STEPS) -> ZooModel:
+    """ReVQom-S fine-tuned ``steps`` steps with ``seed`` (seed 0 is also measured entropy-coded);
+    the models of BASELINE_ADAPTATION_STEPS steps are named by :func:`long_revqom_name`."""
+    if steps == FINE_TUNE_STEPS:
+        name, label = revqom_name(seed), f"CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuning seed {seed}"
+    else:
+        name, label = long_revqom_name(seed), f"CoBEVT + ReVQom-S, {steps} fine-tuning steps, seed {seed}"
+    return fine_tune(name, "point_pillar_cobevt_revqom_k64", label, seed, steps=steps,
                      evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
@@ -176,14 +180,6 @@ LONG_OWN_EGO = "cobevt_revqom_k64_long_own_ego"
 
 def long_revqom_name(seed: int) -> str:
     return LONG_REVQOM if seed == 0 else f"{LONG_REVQOM}_seed{seed}"
-
-
-def long_revqom_entry(seed: int) -> ZooModel:
-    """ReVQom-S fine-tuned BASELINE_ADAPTATION_STEPS steps (seed 0 is also measured entropy-coded)."""
-    return fine_tune(long_revqom_name(seed), "point_pillar_cobevt_revqom_k64",
-                     f"CoBEVT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed {seed}", seed,
-                     steps=BASELINE_ADAPTATION_STEPS,
-                     evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
 def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STEPS) -> ZooModel:
@@ -219,13 +215,13 @@ ZOO: tuple[ZooModel, ...] = (
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
       for n in (4, 32)),
-    long_revqom_entry(0),
+    revqom_entry(0, BASELINE_ADAPTATION_STEPS),
     fine_tune(LONG_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
               steps=BASELINE_ADAPTATION_STEPS),
-    long_revqom_entry(1),
+    revqom_entry(1, BASELINE_ADAPTATION_STEPS),
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
-    *(long_revqom_entry(seed) for seed in SEEDS[2:]),
+    *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
 )
 
 
