@@ -134,8 +134,13 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     level = next(t for t in fig.axes[0].texts if t.get_text().startswith("No collaboration (0 bytes)"))
     x, y = level.get_position()
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes
+    assert level.get_horizontalalignment() == "right"  # nothing sends just above 0.4
     path = rate_accuracy_plot(summaries, tmp_path / "rate.png")
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
+    near_the_level_on_the_right = {**summaries[0], "ap50": 0.42}  # raw features at 2e6 bytes, just above 0.4
+    fig = draw_rate_accuracy([near_the_level_on_the_right, *summaries[1:]])
+    level = next(t for t in fig.axes[0].texts if t.get_text().startswith("No collaboration (0 bytes)"))
+    assert level.get_horizontalalignment() == "left" and level.get_position()[0] == 0.02  # written where it is free
 
 
 def test_rate_accuracy_legend_tells_points_of_one_setting_apart() -> None:

@@ -97,15 +97,62 @@ def test_claim_b_gets_a_row_per_recipe_each_seed_against_that_recipe_s_control(t
     for seed in zoo.SEEDS:  # short: half the control's hits; long: as good as the long control
         _fake_evaluation(tmp_path / zoo.revqom_name(seed), [i % 2 == 0 for i in range(frames)], codec="revqom")
         _fake_evaluation(tmp_path / zoo.long_revqom_name(seed), [i % 2 == 0 for i in range(frames)], codec="revqom")
-    recipes = {"short": ([zoo.revqom_name(s) for s in zoo.SEEDS], [zoo.CONTROL]),
-               "long": ([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL])}
+    recipes = {"short": zoo_report.Recipe([zoo.revqom_name(s) for s in zoo.SEEDS], [zoo.CONTROL]),
+               "long": zoo_report.Recipe([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL])}
     table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.CONTROL], recipes)
     rows = {line.split(" | ")[0].lstrip("| "): line for line in table.splitlines() if line.startswith("| (b)")}
     short, long = (next(row for claim, row in rows.items() if claim.endswith(label)) for label in ("short", "long"))
     assert short.endswith("| refuted |") and f"seed 2 - {zoo.CONTROL}:" in short
     assert long.endswith("| confirmed |") and f"seed 1 - {zoo.LONG_CONTROL}: +0.0 points" in long
-    report = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path), {"long": recipes["long"][0]})
+    report = zoo_report.where2comm_comparison(zoo_report.load_zoo(tmp_path), {"long": recipes["long"].seeds})
     assert "No Where2comm curve" in report  # the fakes have none: said, not raised
+
+
+def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed_spread(tmp_path: Path) -> None:
+    frames = 80
+    hits = lambda count: [i < count for i in range(frames)]  # noqa: E731 - a hit on the first count frames
+    names = zoo.LONG_SETTINGS
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)
+    for seed, share in zip(zoo.SEEDS, (50, 48, 46)):  # seed spread: 4 of 80 frames, 5 points
+        _fake_evaluation(tmp_path / zoo.long_revqom_name(seed), hits(share), codec="revqom")
+    _fake_evaluation(tmp_path / names["alpha_099"], hits(47), codec="revqom")  # 3.75 points below: within the spread
+    _fake_evaluation(tmp_path / names["nq2"], hits(20), codec="revqom")  # far below n_q = 3
+    _fake_evaluation(tmp_path / names["nq4"], hits(70), codec="revqom")  # far above: n_q = 3 is not the best
+    _fake_evaluation(tmp_path / names["k256"], hits(60), codec="revqom")
+    _fake_evaluation(tmp_path / names["k1024"], hits(30), codec="revqom")
+    _fake_evaluation(tmp_path / names["k4"], hits(10), codec="revqom")
+    recipe = zoo_report.Recipe([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL], **names)
+    found = zoo_report.load_zoo(tmp_path)
+    table = zoo_report.claims_table(found, [zoo.CONTROL], {"long": recipe})
+    verdicts = _verdicts(table)
+    assert verdicts["(d)"] == "not separable"  # 3.75 points < the 5-point seed spread
+    assert verdicts["(e)"] == "refuted (n_q only)"  # n_q = 4 beats n_q = 3 beyond both
+    assert verdicts["(f)"] == "confirmed"  # K=256 37.5 points over K=1024
+    assert verdicts["(c)"] == "refuted"  # K=4 87.5 points below the control
+    assert "seed spread of ReVQom-S 5.0 points" in table and "C_rr not trained" in table
+    assert zoo_report.separation((0.04, 0.01, 0.07), 0.05) == 0 and zoo_report.separation((0.06, 0.01, 0.1), 0.05) == 1
+    assert zoo_report.separation((-0.06, -0.1, -0.01), 0.05) == -1
+
+    rows = zoo_report.settings_table(found, recipe, {names["k4"]: "K=4"}).splitlines()
+    assert len(rows) == 2 + 7  # K = 4, 64 (seed 0), 256, 1024; alpha 0.99, n_q 2, n_q 4
+    k4_row = next(row for row in rows if row.startswith("| K=4 |")).split(" | ")
+    assert k4_row[-2].startswith("-50.0 points") and k4_row[-1].startswith("-87.5 points")  # - seed 0, - control
+    assert "| - |" in next(row for row in rows if row.startswith(f"| {zoo.LONG_REVQOM} |"))  # itself: no difference
+    assert "No K sweep" in zoo_report.settings_table(found, zoo_report.Recipe([], []), {})
+
+
+def test_paired_differences_reuse_each_model_s_draws_and_equal_the_paired_bootstrap(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.metrics import paired_bootstrap_difference
+
+    _fake_evaluation(tmp_path / "a", [i % 3 != 0 for i in range(60)])
+    _fake_evaluation(tmp_path / "b", [i % 2 == 0 for i in range(60)])
+    _fake_evaluation(tmp_path / "shorter", [True] * 59)
+    found = zoo_report.plain_evaluations(zoo_report.load_zoo(tmp_path))
+    a, b = found["a"], found["b"]
+    assert zoo_report.paired(a, b) == pytest.approx(paired_bootstrap_difference(a.frames(), b.frames()))
+    assert a.draws() is a.draws()  # computed once, whatever it is paired with
+    with pytest.raises(ValueError, match="different numbers of frames"):
+        zoo_report.paired(a, found["shorter"])
 
 
 def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_path: Path) -> None:

@@ -190,6 +190,31 @@ def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STE
                      steps=steps, model_args={"revqom": {"keep_ego_features": True}})
 
 
+def setting_entry(name: str, stem: str, setting: str, model_args: dict[str, Any] | None = None) -> ZooModel:
+    """ReVQom with one setting changed from ReVQom-S (seed 0, BASELINE_ADAPTATION_STEPS steps):
+    the K sweep and the ablations, each paired with LONG_REVQOM and LONG_CONTROL."""
+    return fine_tune(name, stem, f"CoBEVT + ReVQom, {setting}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
+                     steps=BASELINE_ADAPTATION_STEPS, model_args=model_args or {})
+
+
+#: the K sweep and the ablations at BASELINE_ADAPTATION_STEPS, one seed each, in the order the
+#: claims need them: their role in the claims (a field of :class:`~.zoo_report.Recipe`) ->
+#: (zoo name, hypes stem, the setting in words, model_args)
+SETTINGS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
+    "k4": ("cobevt_revqom_k4_long", "point_pillar_cobevt_revqom_k4", "K=4 (6 bpp)", {}),
+    "alpha_099": ("cobevt_revqom_k64_long_alpha099", "point_pillar_cobevt_revqom_k64", "EMA alpha 0.99",
+                  {"revqom": {"ema_alpha": 0.99}}),
+    "k256": ("cobevt_revqom_k256_long", "point_pillar_cobevt_revqom_k256", "K=256 (24 bpp)", {}),
+    "k1024": ("cobevt_revqom_k1024_long", "point_pillar_cobevt_revqom_k1024", "K=1024 (30 bpp)", {}),
+    "nq4": ("cobevt_revqom_k64_long_nq4", "point_pillar_cobevt_revqom_k64", "n_q=4 (24 bpp)",
+            {"revqom": {"num_stages": 4}}),
+    "nq2": ("cobevt_revqom_k64_long_nq2", "point_pillar_cobevt_revqom_k64", "n_q=2 (12 bpp)",
+            {"revqom": {"num_stages": 2}}),
+}
+#: role -> zoo name of the SETTINGS models
+LONG_SETTINGS = {role: name for role, (name, *_) in SETTINGS.items()}
+
+
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
 #: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
 #: raw CoBEVT (not retrained, so their comparisons cross bases). Where2comm fine-tuned from
@@ -222,6 +247,7 @@ ZOO: tuple[ZooModel, ...] = (
     revqom_entry(1, BASELINE_ADAPTATION_STEPS),
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
+    *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
 )
 
 
@@ -449,7 +475,7 @@ def zoo_main(argv: list[str]) -> int:
         publish(args.entries, data, runs, zoo)
         print(f"[zoo] published {len(args.entries)} models into {zoo}")
     if "report" in steps:
-        from .zoo_report import write_report
+        from .zoo_report import Recipe, write_report
 
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
@@ -458,8 +484,9 @@ def zoo_main(argv: list[str]) -> int:
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
                     f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO]}
-        recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": ([revqom_name(seed) for seed in SEEDS], controls),
-                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (long_revqom, [LONG_CONTROL])}
+        recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
+                                                                  k4="cobevt_revqom_k4"),
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL], **LONG_SETTINGS)}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes)
         print(f"[zoo] wrote {path}")

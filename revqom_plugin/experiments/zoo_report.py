@@ -12,13 +12,15 @@ from __future__ import annotations
 import json
 import statistics
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..opencood.inference import frame_matches_file, read_frame_matches
-from ..opencood.metrics import paired_bootstrap_difference
+from ..opencood.metrics import bootstrap_draws, paired_interval
 from ..plots import rate_accuracy_plot
 from .compare import format_value
 
@@ -42,6 +44,7 @@ class Evaluation:
     tag: str
     summary: dict[str, Any]
     folder: Path
+    _draws: dict[str, tuple[float, np.ndarray]] = field(default_factory=dict, repr=False)
 
     @cached_property
     def matches(self) -> dict[str, dict[float, list]]:
@@ -50,6 +53,12 @@ class Evaluation:
 
     def frames(self, subset: str = "all", iou: float = 0.5) -> list:
         return self.matches[subset][iou]
+
+    def draws(self, subset: str = "all") -> tuple[float, np.ndarray]:
+        """AP@0.5 on ``subset`` and its bootstrap draws, computed once (each costs about a second)."""
+        if subset not in self._draws:
+            self._draws[subset] = bootstrap_draws(self.frames(subset))
+        return self._draws[subset]
 
 
 def load_zoo(zoo: Path) -> dict[str, dict[str, Evaluation]]:
@@ -87,8 +96,15 @@ def main_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str]) ->
 
 
 def paired(a: Evaluation, b: Evaluation, subset: str = "all") -> tuple[float, float, float]:
-    """AP@0.5(a) - AP@0.5(b) on the same test frames, with its paired 95 % interval."""
-    return paired_bootstrap_difference(a.frames(subset), b.frames(subset))
+    """AP@0.5(a) - AP@0.5(b) on the same test frames, with its paired 95 % interval
+    (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`, each side's draws kept).
+
+    Raises:
+        ValueError: the two evaluations have different numbers of frames.
+    """
+    if len(a.frames(subset)) != len(b.frames(subset)):
+        raise ValueError(f"{a.name} and {b.name} were evaluated on different numbers of frames")
+    return paired_interval(a.draws(subset), b.draws(subset))
 
 
 def _difference(value: tuple[float, float, float]) -> str:
@@ -100,19 +116,63 @@ def plain_evaluations(zoo: dict[str, dict[str, Evaluation]]) -> dict[str, Evalua
     return {name: evaluations[""] for name, evaluations in zoo.items() if "" in evaluations}
 
 
-#: a ReVQom-S recipe of the zoo: its models by fine-tuning seed and their controls by seed
-Recipe = tuple[Sequence[str], Sequence[str]]
+@dataclass(frozen=True)
+class Recipe:
+    """One fine-tuning recipe of the zoo, by model name: ReVQom-S per fine-tuning seed, the raw
+    control per seed (seed i pairs with ``controls[i]``, else ``controls[0]``), ReVQom K=4, and
+    the K sweep's and the ablations' models (one seed, None where not trained this way), which
+    are held against ``seeds[0]`` (the same seed, so the same data order)."""
+
+    seeds: Sequence[str]
+    controls: Sequence[str]
+    k4: str | None = None
+    k256: str | None = None
+    k1024: str | None = None
+    alpha_099: str | None = None
+    nq2: str | None = None
+    nq4: str | None = None
+
+    def k_sweep(self) -> list[str]:
+        """ReVQom at K = 4, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
+        return [n for n in (self.k4, self.seeds[0] if self.seeds else None, self.k256, self.k1024) if n]
+
+    def ablations(self) -> dict[str, str]:
+        """The one-setting changes from ReVQom-S the recipe has: setting in words -> model name."""
+        found = {"EMA alpha 0.99": self.alpha_099, "n_q = 2 (12 bpp)": self.nq2, "n_q = 4 (24 bpp)": self.nq4}
+        return {setting: name for setting, name in found.items() if name}
+
+
+#: what a claim's difference is: +1 above 0 beyond both the paired interval over test frames and
+#: the seed spread, -1 below beyond both, 0 neither
+Separation = int
+
+
+def separation(difference: tuple[float, float, float], seed_spread: float) -> Separation:
+    """Whether a paired AP difference (value, low, high) counts: it must exclude 0 from its
+    interval and exceed ``seed_spread`` (what fine-tuning seeds alone move a model by)."""
+    value, low, high = difference
+    if low > 0 and value > seed_spread:
+        return 1
+    if high < 0 and value < -seed_spread:
+        return -1
+    return 0
+
+
+def seed_spread(plain: dict[str, Evaluation], names: Sequence[str]) -> float:
+    """The range (max - min) of AP@0.5 over the fine-tuning seeds ``names`` the zoo has (0 for one)."""
+    values = [plain[n].summary["ap50"] for n in names if n in plain]
+    return max(values) - min(values) if len(values) > 1 else 0.0
 
 
 def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] = (),
                  recipes: dict[str, Recipe] | None = None) -> str:
     """The paper's six claims, each with a verdict from the zoo's paired differences (AP@0.5).
 
-    ``controls`` names raw CoBEVT fine-tuned like the others, one per fine-tuning seed:
-    ReVQom-S seed i is paired with ``controls[i]`` where the zoo has it, else with
-    ``controls[0]``; without any, the reference is raw CoBEVT. Claim (b) gets one row per
-    entry of ``recipes`` (label -> ReVQom-S names and control names by seed, paired the
-    same way); without it, one row for REVQOM_S_SEEDS and ``controls``."""
+    ``controls`` names raw CoBEVT fine-tuned like the others, one per fine-tuning seed; without
+    any, the reference is raw CoBEVT. Claims (b) and (c) get one row per entry of ``recipes``
+    (label -> :class:`Recipe`; default: REVQOM_S_SEEDS and ``controls`` with the zoo's K=4);
+    (d)-(f) one per recipe that trained their settings, where a difference counts only beyond
+    both its interval and the recipe's seed spread (:func:`separation`)."""
     plain = plain_evaluations(zoo)
     rows = []
     references = [plain[name] for name in controls if name in plain]
@@ -126,24 +186,83 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         rows.append(("(a) collaboration improves detection over the ego alone",
                      f"{raw_name} - no collaboration: {_difference(gain)}; on collaboration-only objects "
                      f"{_difference(collab)}", verdict))
-    for label, (names, recipe_controls) in (recipes or {"": (REVQOM_S_SEEDS, controls)}).items():
-        seeds = [plain[n] for n in names if n in plain]
-        fallback = next((plain[n] for n in recipe_controls if n in plain), raw)
+    recipes = recipes or {"": Recipe(REVQOM_S_SEEDS, controls, k4="cobevt_revqom_k4")}
+    for label, recipe in recipes.items():
+        seeds = [plain[n] for n in recipe.seeds if n in plain]
+        fallback = next((plain[n] for n in recipe.controls if n in plain), raw)
         if fallback and seeds:
-            rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe_controls, i, fallback)
+            rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe.controls, i, fallback)
                                                 for i in range(len(seeds))], label))
-    k4 = plain.get("cobevt_revqom_k4")
-    if raw and k4:
-        difference = paired(k4, raw)
-        verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
-            "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
-        rows.append(("(c) graceful at 6-12 bpp: K=4 (6 bpp) within 8 points of raw", _difference(difference), verdict))
+        if fallback and recipe.k4 in plain:
+            difference = paired(plain[recipe.k4], fallback)
+            verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
+                "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
+            claim = "(c) graceful at 6-12 bpp: K=4 (6 bpp) within 8 points of raw"
+            rows.append((f"{claim}, {label}" if label else claim,
+                         f"K=4 - {fallback.name}: {_difference(difference)}", verdict))
+    setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
+    tested = {row[0][:3] for row in setting_rows}
     for claim in ("(d) EMA alpha 0.8 beats 0.99", "(e) n_q = 3 and C_rr = 16 are the best settings",
                   "(f) K = 1024 detects worse than K = 256"):
-        rows.append((claim, "not measured on the zoo (no converged models of these settings)", "not tested"))
+        if claim[:3] not in tested:
+            setting_rows.append((claim, "not measured: no zoo model of these settings",
+                                 "not tested"))
+    rows = sorted(rows + setting_rows, key=lambda row: row[0][:3])  # by claim; recipes in their order
     lines = [f"Reference of (b) and (c): {raw_name}.", "",
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) -> list[tuple[str, str, str]]:
+    """Claims (d)-(f) for one recipe: each setting's model against ReVQom-S of the same seed."""
+    if not recipe.seeds or recipe.seeds[0] not in plain:
+        return []
+    reference, spread = plain[recipe.seeds[0]], seed_spread(plain, recipe.seeds)
+    suffix = f", {label}" if label else ""
+    noise = (f"seed spread of ReVQom-S {spread * 100:.1f} points" if spread
+             else "seed spread not measured (one seed)")
+    verdicts = {1: "confirmed", -1: "refuted", 0: "not separable"}
+    rows = []
+    if recipe.alpha_099 in plain:
+        difference = paired(reference, plain[recipe.alpha_099])
+        rows.append((f"(d) EMA alpha 0.8 beats 0.99{suffix}",
+                     f"alpha 0.8 - alpha 0.99: {_difference(difference)}; {noise}",
+                     verdicts[separation(difference, spread)]))
+    if recipe.nq2 in plain and recipe.nq4 in plain:
+        over2, over4 = (paired(reference, plain[n]) for n in (recipe.nq2, recipe.nq4))
+        beats2, beats4 = separation(over2, spread), separation(over4, spread)
+        verdict = "refuted" if -1 in (beats2, beats4) else ("confirmed" if beats2 == 1 else "not separable")
+        rows.append((f"(e) n_q = 3 and C_rr = 16 are the best settings{suffix}",
+                     f"n_q 3 - n_q 2: {_difference(over2)}; n_q 3 - n_q 4: {_difference(over4)}; {noise}; "
+                     "C_rr not trained: the verdict is on n_q only",
+                     f"{verdict} (n_q only)"))
+    if recipe.k256 in plain and recipe.k1024 in plain:
+        difference = paired(plain[recipe.k256], plain[recipe.k1024])
+        rows.append((f"(f) K = 1024 detects worse than K = 256{suffix}",
+                     f"K=256 - K=1024: {_difference(difference)}; {noise}",
+                     verdicts[separation(difference, spread)]))
+    return rows
+
+
+def settings_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: dict[str, str]) -> str:
+    """The K sweep and the ablations of one recipe: bits, bytes, AP with intervals, and each
+    model paired with ReVQom-S of the same seed and with the recipe's control of seed 0."""
+    plain = plain_evaluations(zoo)
+    names = [n for n in recipe.k_sweep() + list(recipe.ablations().values()) if n in plain]
+    reference = plain.get(recipe.seeds[0]) if recipe.seeds else None
+    control = next((plain[n] for n in recipe.controls if n in plain), None)
+    if not names or reference is None:
+        return "No K sweep or ablation in the zoo.\n"
+    lines = ["| model | bpp | bytes/agent/frame | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S (K=64, n_q=3), same seed | "
+             "- control |", "|---|---|---|---|---|---|---|"]
+    for name in names:
+        s = plain[name].summary
+        against = "-" if name == reference.name else _difference(paired(plain[name], reference))
+        lines.append(f"| {labels.get(name, name)} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
+                     f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {_interval(s, 'ap50')} | "
+                     f"{_interval(s, 'ap70')} | {against} | "
+                     f"{_difference(paired(plain[name], control)) if control else '-'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -346,26 +465,33 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
-    :func:`seed_table`, ``references`` as in :func:`control_differences`."""
+    :func:`seed_table`, ``references`` as in :func:`control_differences`. A recipe's K sweep
+    is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
     points = seed_family_points(zoo, families or {})
     in_families = {name for names in (families or {}).values() for name in names}
+    curves = {name: f"ReVQom K sweep, {label}" for label, recipe in (recipes or {}).items()
+              if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
+    unplotted = {name for recipe in (recipes or {}).values() for name in recipe.ablations().values()}
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
-            if tag == "entropy" or (name in in_families and not tag):
+            if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
                 continue
-            points.append({**evaluation.summary, "method": labels.get(name, name)})
+            points.append({**evaluation.summary, "method": labels.get(name, name),
+                           **({"family": curves[name]} if name in curves and not tag else {})})
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
             "## Paired differences to the control", "", control_differences(zoo, controls, references),
             "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
             "## The paper's claims", "", claims_table(zoo, controls, recipes),
+            *(line for label, recipe in (recipes or {}).items() if len(recipe.k_sweep()) > 2 or recipe.ablations()
+              for line in (f"## The K sweep and the ablations, {label}", "", settings_table(zoo, recipe, labels))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## ReVQom-S against Where2comm's curve", "",
-            where2comm_comparison(zoo, {label: names for label, (names, _) in recipes.items()} if recipes else None),
+            where2comm_comparison(zoo, {label: recipe.seeds for label, recipe in recipes.items()} if recipes else None),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))

@@ -109,6 +109,22 @@ def bootstrap_ap_interval(frames: Sequence[FrameMatches], resamples: int = BOOTS
     return float(low), float(high)
 
 
+def bootstrap_draws(frames: Sequence[FrameMatches], resamples: int = 1000, seed: int = 0) -> tuple[float, np.ndarray]:
+    """The global-sort AP of the test frames and its [resamples] APs on frames resampled with
+    replacement (numpy seeded ``seed``): two evaluations of equally many frames are resampled
+    alike, so their draws pair (:func:`paired_interval`)."""
+    ap = _pooled_ap(frames, np.arange(len(frames)))
+    return ap, resampled_aps(frames, _resample_counts(np.random.default_rng(seed), len(frames), resamples))
+
+
+def paired_interval(a: tuple[float, np.ndarray], b: tuple[float, np.ndarray],
+                    level: float = 0.95) -> tuple[float, float, float]:
+    """AP(a) - AP(b) from two :func:`bootstrap_draws` of the same frames, and the percentile
+    interval of the paired differences. Returns (difference on all frames, low, high)."""
+    low, high = np.nanpercentile(a[1] - b[1], [50 * (1 - level), 50 * (1 + level)])
+    return float(a[0] - b[0]), float(low), float(high)
+
+
 def paired_bootstrap_difference(frames_a: Sequence[FrameMatches], frames_b: Sequence[FrameMatches],
                                 resamples: int = 1000, seed: int = 0,
                                 level: float = 0.95) -> tuple[float, float, float]:
@@ -122,12 +138,7 @@ def paired_bootstrap_difference(frames_a: Sequence[FrameMatches], frames_b: Sequ
     """
     if len(frames_a) != len(frames_b):
         raise ValueError(f"paired bootstrap needs the same frames: {len(frames_a)} against {len(frames_b)}")
-    everything = np.arange(len(frames_a))
-    difference = _pooled_ap(frames_a, everything) - _pooled_ap(frames_b, everything)
-    counts = _resample_counts(np.random.default_rng(seed), len(frames_a), resamples)
-    draws = resampled_aps(frames_a, counts) - resampled_aps(frames_b, counts)
-    low, high = np.nanpercentile(draws, [50 * (1 - level), 50 * (1 + level)])
-    return float(difference), float(low), float(high)
+    return paired_interval(bootstrap_draws(frames_a, resamples, seed), bootstrap_draws(frames_b, resamples, seed), level)
 
 
 class DetectionStats:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -73,16 +74,18 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
                 if s.get(f"{key}_std") is not None:
                     ax.errorbar([x], [y], yerr=[s[f"{key}_std"]], fmt="none", ecolor=colour, capsize=3, zorder=2)
         ax.set_xscale("log")
+        ax.set_ylim(bottom=0.0)
         for s in silent:
             level = s.get(key)
             if level is None:
                 continue
             ax.axhline(level, linestyle="--", linewidth=1.0, color="0.3")
-            ax.text(0.98, level, f"{s.get('method', 'no collaboration')} (0 bytes): {level:.3f}",
-                    transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=8, color="0.2")
+            side = _free_side(ax, [(p["bytes_per_agent_frame"], p.get(key)) for p in sending], level)
+            ax.text(0.02 if side == "left" else 0.98, level, f"{s.get('method', 'no collaboration')} (0 bytes): "
+                    f"{level:.3f}", transform=ax.get_yaxis_transform(), ha=side, va="bottom", fontsize=8,
+                    color="0.2")
         ax.set_xlabel("bytes sent per agent and frame (measured messages, log scale)")
         ax.set_ylabel(f"{AP_KEYS.get(key, key)} (test split)")
-        ax.set_ylim(bottom=0.0)
         ax.grid(True, which="both", alpha=0.3)
         ax.set_title(AP_KEYS.get(key, key))
     handles, names = axes[0][0].get_legend_handles_labels()
@@ -92,6 +95,18 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _free_side(ax: Any, points: list[tuple[float, Any]], level: float) -> str:
+    """"left" or "right": the half of the panel with fewer of ``points`` (bytes, AP) just above
+    ``level`` (within a tenth of the AP axis), where a label written over the level goes."""
+    low, high = ax.get_ylim()
+    band = 0.1 * (high - low)
+    x_low, x_high = (math.log10(v) for v in ax.get_xlim())
+    middle = (x_low + x_high) / 2
+    near = [math.log10(x) for x, y in points if y is not None and level - 0.2 * band <= y <= level + band]
+    left = sum(x < middle for x in near)
+    return "left" if left < len(near) - left else "right"
 
 
 def _shades(count: int) -> list[float]:
