@@ -131,7 +131,8 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     assert {"ReVQom K=64, n_q=3", "ReVQom K=4, n_q=3", "Where2comm threshold 0.1", "raw features"} <= shown
     assert {"AP@0.5", "AP@0.7", "AP@0.5 (test split)"} <= shown
     assert not any(t.startswith("AP@3") or t.startswith("AP@5") for t in shown)
-    level = next(t for t in fig.axes[0].texts if t.get_text().startswith("No collaboration (0 bytes)"))
+    assert "No collaboration (0 bytes, -- level)" in shown  # named in the legend, its value in the panel
+    level = next(t for t in fig.axes[0].texts if t.get_text() == "0.400")
     x, y = level.get_position()
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes
     assert level.get_horizontalalignment() == "right"  # nothing sends just above 0.4
@@ -139,8 +140,8 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     assert path.read_bytes()[:8] == PNG and path.stat().st_size > 5000
     near_the_level_on_the_right = {**summaries[0], "ap50": 0.42}  # raw features at 2e6 bytes, just above 0.4
     fig = draw_rate_accuracy([near_the_level_on_the_right, *summaries[1:]])
-    level = next(t for t in fig.axes[0].texts if t.get_text().startswith("No collaboration (0 bytes)"))
-    assert level.get_horizontalalignment() == "left" and level.get_position()[0] == 0.02  # written where it is free
+    level = next(t for t in fig.axes[0].texts if t.get_text() == "0.400")
+    assert level.get_horizontalalignment() == "left" and level.get_position()[0] == 0.01  # written where it is free
 
 
 def test_rate_accuracy_legend_tells_points_of_one_setting_apart() -> None:

@@ -479,8 +479,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
         for tag, evaluation in evaluations.items():
             if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
                 continue
-            points.append({**evaluation.summary, "method": labels.get(name, name),
-                           **({"family": curves[name]} if name in curves and not tag else {})})
+            curve = {"family": curves[name], "method": curves[name]} if name in curves and not tag else {}
+            points.append({**evaluation.summary, "method": labels.get(name, name), **curve})
     rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),

@@ -11,6 +11,9 @@ from .style import headless_pyplot, save_figure
 #: AP keys of an evaluation summary -> axis title
 AP_KEYS = {"ap30": "AP@0.3", "ap50": "AP@0.5", "ap70": "AP@0.7"}
 
+#: line styles of the 0-bytes levels (no collaboration, a method that sends nothing), in turn
+SILENT_STYLES = ("--", ":", "-.")
+
 #: codec of a summary -> (family shown in the legend, marker)
 FAMILIES = {
     "revqom": ("ReVQom", "o"),
@@ -35,11 +38,12 @@ def point_label(summary: dict[str, Any]) -> str:
 
 
 def legend_labels(summaries: list[dict[str, Any]]) -> list[str]:
-    """:func:`point_label` of each summary; where two summaries share one, both get their
-    ``method`` (or their evaluation ``tag``) in brackets, so every legend entry names one point."""
+    """:func:`point_label` of each summary; where two summaries share one, and for every
+    member of a named ``family``, the ``method`` (or the evaluation ``tag``) follows in
+    brackets, so every legend entry names one point."""
     labels = [point_label(s) for s in summaries]
     shared = {label for label in labels if labels.count(label) > 1}
-    return [f"{label} [{s.get('method') or s.get('tag') or i}]" if label in shared else label
+    return [f"{label} [{s.get('method') or s.get('tag') or i}]" if label in shared or s.get("family") else label
             for i, (label, s) in enumerate(zip(labels, summaries))]
 
 
@@ -49,7 +53,8 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     measured bytes per agent and frame (log axis), the points of one family (the summary's
     ``family``, else its codec) joined in order of bytes, with an error bar where the summary
     has ``<key>_std`` (a mean over seeds); a summary with 0 bytes (no collaboration) is a
-    dashed level labelled inside the panel. Returns the matplotlib figure."""
+    level (dashed, then dotted ...) named in the legend, its value written inside the panel at
+    the end where no point sits just above it. Returns the matplotlib figure."""
     plt = headless_pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(6.0 * len(keys), 4.6), squeeze=False)
     sending = [s for s in summaries if s.get("bytes_per_agent_frame")]
@@ -75,15 +80,15 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
                     ax.errorbar([x], [y], yerr=[s[f"{key}_std"]], fmt="none", ecolor=colour, capsize=3, zorder=2)
         ax.set_xscale("log")
         ax.set_ylim(bottom=0.0)
-        for s in silent:
+        for s, style in zip(silent, SILENT_STYLES * len(silent)):
             level = s.get(key)
             if level is None:
                 continue
-            ax.axhline(level, linestyle="--", linewidth=1.0, color="0.3")
+            ax.axhline(level, linestyle=style, linewidth=1.0, color="0.3",
+                       label=f"{s.get('method', 'no collaboration')} (0 bytes, {style} level)")
             side = _free_side(ax, [(p["bytes_per_agent_frame"], p.get(key)) for p in sending], level)
-            ax.text(0.02 if side == "left" else 0.98, level, f"{s.get('method', 'no collaboration')} (0 bytes): "
-                    f"{level:.3f}", transform=ax.get_yaxis_transform(), ha=side, va="bottom", fontsize=8,
-                    color="0.2")
+            ax.text(0.01 if side == "left" else 0.99, level, f"{level:.3f}", transform=ax.get_yaxis_transform(),
+                    ha=side, va="bottom", fontsize=8, color="0.2")
         ax.set_xlabel("bytes sent per agent and frame (measured messages, log scale)")
         ax.set_ylabel(f"{AP_KEYS.get(key, key)} (test split)")
         ax.grid(True, which="both", alpha=0.3)
@@ -98,15 +103,16 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
 
 
 def _free_side(ax: Any, points: list[tuple[float, Any]], level: float) -> str:
-    """"left" or "right": the half of the panel with fewer of ``points`` (bytes, AP) just above
-    ``level`` (within a tenth of the AP axis), where a label written over the level goes."""
+    """"left" or "right": the end of the panel (its outer sixth of the bytes axis) with fewer
+    of ``points`` (bytes, AP) just above ``level`` (within a tenth of the AP axis), where the
+    level's value is written."""
     low, high = ax.get_ylim()
     band = 0.1 * (high - low)
     x_low, x_high = (math.log10(v) for v in ax.get_xlim())
-    middle = (x_low + x_high) / 2
+    edge = (x_high - x_low) / 6
     near = [math.log10(x) for x, y in points if y is not None and level - 0.2 * band <= y <= level + band]
-    left = sum(x < middle for x in near)
-    return "left" if left < len(near) - left else "right"
+    left, right = sum(x < x_low + edge for x in near), sum(x > x_high - edge for x in near)
+    return "left" if left < right else "right"
 
 
 def _shades(count: int) -> list[float]:
