@@ -131,7 +131,7 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     assert {"ReVQom K=64, n_q=3", "ReVQom K=4, n_q=3", "Where2comm threshold 0.1", "raw features"} <= shown
     assert {"AP@0.5", "AP@0.7", "AP@0.5 (test split)"} <= shown
     assert not any(t.startswith("AP@3") or t.startswith("AP@5") for t in shown)
-    assert "No collaboration (0 bytes, -- level)" in shown  # named in the legend, its value in the panel
+    assert "No collaboration (0 bytes)" in shown  # named in the legend, its value in the panel
     level = next(t for t in fig.axes[0].texts if t.get_text() == "0.400")
     x, y = level.get_position()
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes

@@ -50,6 +50,28 @@ def test_fine_tunes_decay_their_lr_and_the_own_ego_family_keeps_the_ego_map(tmp_
     assert known[zoo.FINE_TUNE_BASE].init_from == "cobevt_raw"
 
 
+def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_path: Path) -> None:
+    import dataclasses
+
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    fields = {f.name for f in dataclasses.fields(zoo_report.Recipe)}
+    codec = lambda entry: load_hypes(zoo.zoo_hypes(entry, tmp_path / "data", tmp_path / "runs")[0])[  # noqa: E731
+        "model"]["args"]["revqom"]
+    reference = codec(known[zoo.LONG_REVQOM])
+    expected = {"k4": {"codebook_size": 4}, "k256": {"codebook_size": 256}, "k1024": {"codebook_size": 1024},
+                "alpha_099": {"ema_alpha": 0.99}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4}}
+    assert set(zoo.LONG_SETTINGS) == set(expected) and set(expected) <= fields
+    for role, name in zoo.LONG_SETTINGS.items():
+        entry = known[name]
+        assert (entry.init_from, entry.seed, entry.steps, entry.lr) == (
+            zoo.FINE_TUNE_BASE, 0, zoo.BASELINE_ADAPTATION_STEPS, zoo.FINE_TUNE_LR)
+        assert zoo.long_references()[name] == zoo.LONG_CONTROL
+        changed = {key: value for key, value in codec(entry).items() if reference.get(key) != value}
+        assert changed == expected[role], name
+
+
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", **summary: object) -> None:
     """An evaluation of one detection per frame, a true positive where ``hits`` says so."""
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]

@@ -85,7 +85,7 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
             if level is None:
                 continue
             ax.axhline(level, linestyle=style, linewidth=1.0, color="0.3",
-                       label=f"{s.get('method', 'no collaboration')} (0 bytes, {style} level)")
+                       label=f"{point_label(s)} (0 bytes)")
             side = _free_side(ax, [(p["bytes_per_agent_frame"], p.get(key)) for p in sending], level)
             ax.text(0.01 if side == "left" else 0.99, level, f"{level:.3f}", transform=ax.get_yaxis_transform(),
                     ha=side, va="bottom", fontsize=8, color="0.2")
