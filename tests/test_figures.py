@@ -124,14 +124,16 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
          "ap50": 0.5, "ap70": 0.3},
         {"method": "Where2comm", "codec": "where2comm", "comm_thre": 0.1, "bytes_per_agent_frame": 4.0e4,
          "ap50": 0.55, "ap70": 0.33},
-        {"method": "No collaboration", "codec": "none", "bytes_per_agent_frame": 0.0, "ap50": 0.4, "ap70": 0.2},
+        {"method": "No collaboration", "codec": "raw", "bytes_per_agent_frame": 0.0, "ap50": 0.4, "ap70": 0.2},
+        {"method": "Where2comm", "codec": "where2comm", "comm_thre": 0.6, "bytes_per_agent_frame": 0.0,
+         "ap50": 0.1, "ap70": 0.02},
     ]
     fig = draw_rate_accuracy(summaries)
     shown = texts(fig)
     assert {"ReVQom K=64, n_q=3", "ReVQom K=4, n_q=3", "Where2comm threshold 0.1", "raw features"} <= shown
     assert {"AP@0.5", "AP@0.7", "AP@0.5 (test split)"} <= shown
     assert not any(t.startswith("AP@3") or t.startswith("AP@5") for t in shown)
-    assert "No collaboration (0 bytes)" in shown  # named in the legend, its value in the panel
+    assert {"No collaboration (0 bytes)", "Where2comm threshold 0.6 (0 bytes)"} <= shown  # levels in the legend
     level = next(t for t in fig.axes[0].texts if t.get_text() == "0.400")
     x, y = level.get_position()
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes

@@ -85,7 +85,7 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
             if level is None:
                 continue
             ax.axhline(level, linestyle=style, linewidth=1.0, color="0.3",
-                       label=f"{point_label(s)} (0 bytes)")
+                       label=f"{_level_label(s)} (0 bytes)")
             side = _free_side(ax, [(p["bytes_per_agent_frame"], p.get(key)) for p in sending], level)
             ax.text(0.01 if side == "left" else 0.99, level, f"{level:.3f}", transform=ax.get_yaxis_transform(),
                     ha=side, va="bottom", fontsize=8, color="0.2")
@@ -100,6 +100,14 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _level_label(summary: dict[str, Any]) -> str:
+    """A 0-bytes level's name: its method (no collaboration runs the raw codec), or Where2comm's
+    threshold that selected nothing."""
+    if summary.get("codec") == "where2comm":
+        return point_label(summary)
+    return str(summary.get("method", "no collaboration"))
 
 
 def _free_side(ax: Any, points: list[tuple[float, Any]], level: float) -> str:
