@@ -136,10 +136,15 @@ class Recipe:
         """ReVQom at K = 4, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
         return [n for n in (self.k4, self.seeds[0] if self.seeds else None, self.k256, self.k1024) if n]
 
-    def ablations(self) -> dict[str, str]:
-        """The one-setting changes from ReVQom-S the recipe has: setting in words -> model name."""
-        found = {"EMA alpha 0.99": self.alpha_099, "n_q = 2 (12 bpp)": self.nq2, "n_q = 4 (24 bpp)": self.nq4}
-        return {setting: name for setting, name in found.items() if name}
+    def ablations(self) -> list[str]:
+        """The one-setting changes from ReVQom-S the recipe has: alpha 0.99, n_q = 2, n_q = 4."""
+        return [n for n in (self.alpha_099, self.nq2, self.nq4) if n]
+
+
+#: the claims a recipe's K sweep and ablations decide (:func:`_setting_claims`)
+CLAIM_ALPHA = "(d) EMA alpha 0.8 beats 0.99"
+CLAIM_STAGES = "(e) n_q = 3 and C_rr = 16 are the best settings"
+CLAIM_K1024 = "(f) K = 1024 detects worse than K = 256"
 
 
 #: what a claim's difference is: +1 above 0 beyond both the paired interval over test frames and
@@ -202,11 +207,9 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
                          f"K=4 - {fallback.name}: {_difference(difference)}", verdict))
     setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
     tested = {row[0][:3] for row in setting_rows}
-    for claim in ("(d) EMA alpha 0.8 beats 0.99", "(e) n_q = 3 and C_rr = 16 are the best settings",
-                  "(f) K = 1024 detects worse than K = 256"):
+    for claim in (CLAIM_ALPHA, CLAIM_STAGES, CLAIM_K1024):
         if claim[:3] not in tested:
-            setting_rows.append((claim, "not measured: no zoo model of these settings",
-                                 "not tested"))
+            setting_rows.append((claim, "not measured: no zoo model of these settings", "not tested"))
     rows = sorted(rows + setting_rows, key=lambda row: row[0][:3])  # by claim; recipes in their order
     lines = [f"Reference of (b) and (c): {raw_name}.", "",
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
@@ -226,20 +229,20 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
     rows = []
     if recipe.alpha_099 in plain:
         difference = paired(reference, plain[recipe.alpha_099])
-        rows.append((f"(d) EMA alpha 0.8 beats 0.99{suffix}",
+        rows.append((f"{CLAIM_ALPHA}{suffix}",
                      f"alpha 0.8 - alpha 0.99: {_difference(difference)}; {noise}",
                      verdicts[separation(difference, spread)]))
     if recipe.nq2 in plain and recipe.nq4 in plain:
         over2, over4 = (paired(reference, plain[n]) for n in (recipe.nq2, recipe.nq4))
         beats2, beats4 = separation(over2, spread), separation(over4, spread)
         verdict = "refuted" if -1 in (beats2, beats4) else ("confirmed" if beats2 == 1 else "not separable")
-        rows.append((f"(e) n_q = 3 and C_rr = 16 are the best settings{suffix}",
+        rows.append((f"{CLAIM_STAGES}{suffix}",
                      f"n_q 3 - n_q 2: {_difference(over2)}; n_q 3 - n_q 4: {_difference(over4)}; {noise}; "
                      "C_rr not trained: the verdict is on n_q only",
                      f"{verdict} (n_q only)"))
     if recipe.k256 in plain and recipe.k1024 in plain:
         difference = paired(plain[recipe.k256], plain[recipe.k1024])
-        rows.append((f"(f) K = 1024 detects worse than K = 256{suffix}",
+        rows.append((f"{CLAIM_K1024}{suffix}",
                      f"K=256 - K=1024: {_difference(difference)}; {noise}",
                      verdicts[separation(difference, spread)]))
     return rows
@@ -249,7 +252,7 @@ def settings_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels
     """The K sweep and the ablations of one recipe: bits, bytes, AP with intervals, and each
     model paired with ReVQom-S of the same seed and with the recipe's control of seed 0."""
     plain = plain_evaluations(zoo)
-    names = [n for n in recipe.k_sweep() + list(recipe.ablations().values()) if n in plain]
+    names = [n for n in recipe.k_sweep() + recipe.ablations() if n in plain]
     reference = plain.get(recipe.seeds[0]) if recipe.seeds else None
     control = next((plain[n] for n in recipe.controls if n in plain), None)
     if not names or reference is None:
@@ -474,7 +477,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     in_families = {name for names in (families or {}).values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in (recipes or {}).items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
-    unplotted = {name for recipe in (recipes or {}).values() for name in recipe.ablations().values()}
+    unplotted = {name for recipe in (recipes or {}).values() for name in recipe.ablations()}
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
             if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
