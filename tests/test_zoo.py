@@ -61,7 +61,9 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
         "model"]["args"]["revqom"]
     reference = codec(known[zoo.LONG_REVQOM])
     expected = {"k4": {"codebook_size": 4}, "k256": {"codebook_size": 256}, "k1024": {"codebook_size": 1024},
-                "alpha_099": {"ema_alpha": 0.99}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4}}
+                "alpha_099": {"ema_alpha": 0.99}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4},
+                "k16": {"codebook_size": 16}, "crr4": {"channel_reduction_ratio": 4},
+                "crr16": {"channel_reduction_ratio": 16}}
     assert set(zoo.LONG_SETTINGS) == set(expected) and set(expected) <= fields
     for role, name in zoo.LONG_SETTINGS.items():
         entry = known[name]
@@ -143,20 +145,32 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
     _fake_evaluation(tmp_path / names["k256"], hits(60), codec="revqom")
     _fake_evaluation(tmp_path / names["k1024"], hits(30), codec="revqom")
     _fake_evaluation(tmp_path / names["k4"], hits(10), codec="revqom")
-    recipe = zoo_report.Recipe([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL], **names)
+    _fake_evaluation(tmp_path / names["k16"], hits(79), codec="revqom")  # 1.25 points below the control
+    _fake_evaluation(tmp_path / names["crr16"], hits(30), codec="revqom")  # far below C_rr = 8
+    _fake_evaluation(tmp_path / names["crr4"], hits(52), codec="revqom")  # 2.5 points above: within the spread
+    _fake_evaluation(tmp_path / zoo.LONG_NO_COLLABORATION, hits(40))
+    recipe = zoo_report.Recipe([zoo.long_revqom_name(s) for s in zoo.SEEDS], [zoo.LONG_CONTROL],
+                               zoo.LONG_NO_COLLABORATION, **names)
     found = zoo_report.load_zoo(tmp_path)
     table = zoo_report.claims_table(found, [zoo.CONTROL], {"long": recipe})
+    rows = [(line.split(" | ")[0].lstrip("| "), line.split(" | ")[-1].rstrip(" |")) for line in table.splitlines()
+            if line.startswith("| (")]
     verdicts = _verdicts(table)
+    assert verdicts["(a)"] == "confirmed" and f"{zoo.LONG_CONTROL} - {zoo.LONG_NO_COLLABORATION}: +50.0" in table
     assert verdicts["(d)"] == "not separable"  # 3.75 points < the 5-point seed spread
-    assert verdicts["(e)"] == "refuted (n_q only)"  # n_q = 4 beats n_q = 3 beyond both
+    assert [v for claim, v in rows if claim.startswith("(e)")] == [
+        "refuted (n_q)",  # n_q = 4 beats n_q = 3 beyond both
+        "confirmed (C_rr)"]  # C_rr 8 beats C_rr 16 beyond both; C_rr 4 above it, but within the spread
     assert verdicts["(f)"] == "confirmed"  # K=256 37.5 points over K=1024
-    assert verdicts["(c)"] == "refuted"  # K=4 87.5 points below the control
-    assert "seed spread of ReVQom-S 5.0 points" in table and "C_rr not trained" in table
+    assert [v for claim, v in rows if claim.startswith("(c)")] == [
+        "refuted",  # K=4 87.5 points below the control
+        "confirmed"]  # K=16 1.25 points below: within 8 points over the frames
+    assert "seed spread of ReVQom-S 5.0 points" in table and "C_r = 16, which is C_rr 8" in table
     assert zoo_report.separation((0.04, 0.01, 0.07), 0.05) == 0 and zoo_report.separation((0.06, 0.01, 0.1), 0.05) == 1
     assert zoo_report.separation((-0.06, -0.1, -0.01), 0.05) == -1
 
     rows = zoo_report.settings_table(found, recipe, {names["k4"]: "K=4"}).splitlines()
-    assert len(rows) == 2 + 7  # K = 4, 64 (seed 0), 256, 1024; alpha 0.99, n_q 2, n_q 4
+    assert len(rows) == 2 + 10  # K = 4, 16, 64 (seed 0), 256, 1024; alpha 0.99, n_q 2 and 4, C_rr 4 and 16
     k4_row = next(row for row in rows if row.startswith("| K=4 |")).split(" | ")
     assert k4_row[-2].startswith("-50.0 points") and k4_row[-1].startswith("-87.5 points")  # - seed 0, - control
     assert "| - |" in next(row for row in rows if row.startswith(f"| {zoo.LONG_REVQOM} |"))  # itself: no difference
@@ -216,6 +230,11 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
         assert references[name] == zoo.LONG_CONTROL
         assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
         assert known[name].init_from == zoo.FINE_TUNE_BASE
+    # twice as long: ReVQom-S against the raw control of that length, which is held against the 400-step one
+    assert references[zoo.LONGER_REVQOM] == zoo.LONGER_CONTROL and references[zoo.LONGER_CONTROL] == zoo.LONG_CONTROL
+    assert known[zoo.LONGER_REVQOM].steps == known[zoo.LONGER_CONTROL].steps == zoo.LONGER_STEPS
+    assert references[zoo.LONG_NO_COLLABORATION] == zoo.LONG_CONTROL
+    assert known[zoo.LONG_NO_COLLABORATION].stem == known["no_collaboration"].stem
     frames = 40
     _fake_evaluation(tmp_path / zoo.CONTROL, [i % 2 == 0 for i in range(frames)])
     _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)

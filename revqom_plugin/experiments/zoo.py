@@ -176,6 +176,13 @@ LONG_REVQOM = "cobevt_revqom_k64_long"
 LONG_CONTROL = "cobevt_raw_finetuned_long"
 #: the own-ego variant fine-tuned as long (seed 0)
 LONG_OWN_EGO = "cobevt_revqom_k64_long_own_ego"
+#: no collaboration fine-tuned as long (seed 0)
+LONG_NO_COLLABORATION = "no_collaboration_long"
+#: ReVQom-S and raw CoBEVT (its control) fine-tuned LONGER_STEPS steps (seed 0): does the gap
+#: between them keep shrinking with the fine-tuning length?
+LONGER_STEPS = 2 * BASELINE_ADAPTATION_STEPS
+LONGER_REVQOM = f"cobevt_revqom_k64_{LONGER_STEPS}steps"
+LONGER_CONTROL = f"cobevt_raw_finetuned_{LONGER_STEPS}steps"
 
 
 def long_revqom_name(seed: int) -> str:
@@ -210,6 +217,11 @@ SETTINGS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
             {"revqom": {"num_stages": 4}}),
     "nq2": ("cobevt_revqom_k64_long_nq2", "point_pillar_cobevt_revqom_k64", "n_q=2 (12 bpp)",
             {"revqom": {"num_stages": 2}}),
+    "crr4": ("cobevt_revqom_k64_long_crr4", "point_pillar_cobevt_revqom_k64", "C_rr=4 (C_r=32)",
+             {"revqom": {"channel_reduction_ratio": 4}}),
+    "crr16": ("cobevt_revqom_k64_long_crr16", "point_pillar_cobevt_revqom_k64", "C_rr=16 (C_r=8)",
+              {"revqom": {"channel_reduction_ratio": 16}}),
+    "k16": ("cobevt_revqom_k16_long", "point_pillar_cobevt_revqom_k16", "K=16 (12 bpp)", {}),
 }
 #: role -> zoo name of the SETTINGS models
 LONG_SETTINGS = {role: name for role, (name, *_) in SETTINGS.items()}
@@ -248,14 +260,28 @@ ZOO: tuple[ZooModel, ...] = (
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
+    fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
+              f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
+              evaluations=(ZooEvaluation(), ENTROPY)),
+    fine_tune(LONGER_CONTROL, "point_pillar_cobevt",
+              f"CoBEVT, raw features, {LONGER_STEPS} fine-tuning steps (control), seed 0", steps=LONGER_STEPS),
+    fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",
+              f"No collaboration (ego only, CoBEVT's network), {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
+              steps=BASELINE_ADAPTATION_STEPS),
 )
 
 
 def long_references() -> dict[str, str]:
-    """Each model fine-tuned for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL (LONG_CONTROL -> CONTROL),
-    so that a paired difference compares equal fine-tuning lengths."""
-    long = [e.name for e in ZOO if e.init_from == FINE_TUNE_BASE and e.steps == BASELINE_ADAPTATION_STEPS]
-    return {name: CONTROL if name == LONG_CONTROL else LONG_CONTROL for name in long}
+    """Each model fine-tuned for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL, for LONGER_STEPS ->
+    LONGER_CONTROL, so that a paired difference compares equal fine-tuning lengths; each of
+    those controls -> the control of the next shorter length (CONTROL, LONG_CONTROL)."""
+    controls = {BASELINE_ADAPTATION_STEPS: (LONG_CONTROL, CONTROL), LONGER_STEPS: (LONGER_CONTROL, LONG_CONTROL)}
+    references = {}
+    for entry in ZOO:
+        if entry.init_from == FINE_TUNE_BASE and entry.steps in controls:
+            control, shorter = controls[entry.steps]
+            references[entry.name] = shorter if entry.name == control else control
+    return references
 
 
 def zoo_by_name() -> dict[str, ZooModel]:
@@ -485,8 +511,10 @@ def zoo_main(argv: list[str]) -> int:
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
                     f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO]}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
-                                                                  k4="cobevt_revqom_k4"),
-                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL], **LONG_SETTINGS)}
+                                                                  "no_collaboration", k4="cobevt_revqom_k4"),
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
+                                                                            LONG_NO_COLLABORATION, **LONG_SETTINGS),
+                   f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes)
         print(f"[zoo] wrote {path}")

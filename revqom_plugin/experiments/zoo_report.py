@@ -119,32 +119,41 @@ def plain_evaluations(zoo: dict[str, dict[str, Evaluation]]) -> dict[str, Evalua
 @dataclass(frozen=True)
 class Recipe:
     """One fine-tuning recipe of the zoo, by model name: ReVQom-S per fine-tuning seed, the raw
-    control per seed (seed i pairs with ``controls[i]``, else ``controls[0]``), ReVQom K=4, and
-    the K sweep's and the ablations' models (one seed, None where not trained this way), which
-    are held against ``seeds[0]`` (the same seed, so the same data order)."""
+    control per seed (seed i pairs with ``controls[i]``, else ``controls[0]``), no collaboration
+    fine-tuned the same way (held against ``controls[0]``), and the K sweep's and the ablations'
+    models (one seed, None where not trained this way), which are held against ``seeds[0]`` (the
+    same seed, so the same data order). C_rr is the channel reduction ratio (C_r = C / C_rr)."""
 
     seeds: Sequence[str]
     controls: Sequence[str]
+    no_collaboration: str | None = None
     k4: str | None = None
+    k16: str | None = None
     k256: str | None = None
     k1024: str | None = None
     alpha_099: str | None = None
     nq2: str | None = None
     nq4: str | None = None
+    crr4: str | None = None
+    crr16: str | None = None
 
     def k_sweep(self) -> list[str]:
-        """ReVQom at K = 4, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
-        return [n for n in (self.k4, self.seeds[0] if self.seeds else None, self.k256, self.k1024) if n]
+        """ReVQom at K = 4, 16, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
+        return [n for n in (self.k4, self.k16, self.seeds[0] if self.seeds else None, self.k256, self.k1024) if n]
 
     def ablations(self) -> list[str]:
-        """The one-setting changes from ReVQom-S the recipe has: alpha 0.99, n_q = 2, n_q = 4."""
-        return [n for n in (self.alpha_099, self.nq2, self.nq4) if n]
+        """The one-setting changes from ReVQom-S the recipe has: alpha 0.99, n_q = 2 and 4,
+        C_rr = 4 and 16."""
+        return [n for n in (self.alpha_099, self.nq2, self.nq4, self.crr4, self.crr16) if n]
 
 
 #: the claims a recipe's K sweep and ablations decide (:func:`_setting_claims`)
 CLAIM_ALPHA = "(d) EMA alpha 0.8 beats 0.99"
 CLAIM_STAGES = "(e) n_q = 3 and C_rr = 16 are the best settings"
 CLAIM_K1024 = "(f) K = 1024 detects worse than K = 256"
+#: how claim (e)'s C_rr is read at the zoo's C = 128: by the paper's bottleneck width C_r = 16
+CRR_READING = ("; read as the paper's bottleneck width C_r = 16, which is C_rr 8 at C = 128 "
+               "(C_rr 16 there: C_r 8, C_rr 4: C_r 32)")
 
 
 #: what a claim's difference is: +1 above 0 beyond both the paired interval over test frames and
@@ -184,27 +193,29 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
     raw = references[0] if references else None
     raw_name = "raw CoBEVT with the same fine-tuning" if raw else "raw CoBEVT"
     raw = raw or plain.get("cobevt_raw")
-    alone = plain.get("no_collaboration")
-    if raw and alone:
-        gain, collab = paired(raw, alone), paired(raw, alone, "collab_only")
-        verdict = "confirmed" if gain[1] > 0 else ("refuted" if gain[2] < 0 else "not separable")
-        rows.append(("(a) collaboration improves detection over the ego alone",
-                     f"{raw_name} - no collaboration: {_difference(gain)}; on collaboration-only objects "
-                     f"{_difference(collab)}", verdict))
-    recipes = recipes or {"": Recipe(REVQOM_S_SEEDS, controls, k4="cobevt_revqom_k4")}
+    recipes = recipes or {"": Recipe(REVQOM_S_SEEDS, controls, no_collaboration="no_collaboration",
+                                     k4="cobevt_revqom_k4")}
     for label, recipe in recipes.items():
+        suffix = f", {label}" if label else ""
         seeds = [plain[n] for n in recipe.seeds if n in plain]
         fallback = next((plain[n] for n in recipe.controls if n in plain), raw)
+        if fallback and recipe.no_collaboration in plain:
+            alone = plain[recipe.no_collaboration]
+            gain, collab = paired(fallback, alone), paired(fallback, alone, "collab_only")
+            verdict = "confirmed" if gain[1] > 0 else ("refuted" if gain[2] < 0 else "not separable")
+            rows.append((f"(a) collaboration improves detection over the ego alone{suffix}",
+                         f"{fallback.name} - {alone.name}: {_difference(gain)}; on collaboration-only "
+                         f"objects {_difference(collab)}", verdict))
         if fallback and seeds:
             rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe.controls, i, fallback)
                                                 for i in range(len(seeds))], label))
-        if fallback and recipe.k4 in plain:
-            difference = paired(plain[recipe.k4], fallback)
-            verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
-                "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
-            claim = "(c) graceful at 6-12 bpp: K=4 (6 bpp) within 8 points of raw"
-            rows.append((f"{claim}, {label}" if label else claim,
-                         f"K=4 - {fallback.name}: {_difference(difference)}", verdict))
+        for name, setting in ((recipe.k4, "K=4 (6 bpp)"), (recipe.k16, "K=16 (12 bpp)")):
+            if fallback and name in plain:
+                difference = paired(plain[name], fallback)
+                verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
+                    "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
+                rows.append((f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}",
+                             f"{setting.split()[0]} - {fallback.name}: {_difference(difference)}", verdict))
     setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
     tested = {row[0][:3] for row in setting_rows}
     for claim in (CLAIM_ALPHA, CLAIM_STAGES, CLAIM_K1024):
@@ -232,14 +243,18 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
         rows.append((f"{CLAIM_ALPHA}{suffix}",
                      f"alpha 0.8 - alpha 0.99: {_difference(difference)}; {noise}",
                      verdicts[separation(difference, spread)]))
-    if recipe.nq2 in plain and recipe.nq4 in plain:
-        over2, over4 = (paired(reference, plain[n]) for n in (recipe.nq2, recipe.nq4))
-        beats2, beats4 = separation(over2, spread), separation(over4, spread)
-        verdict = "refuted" if -1 in (beats2, beats4) else ("confirmed" if beats2 == 1 else "not separable")
-        rows.append((f"{CLAIM_STAGES}{suffix}",
-                     f"n_q 3 - n_q 2: {_difference(over2)}; n_q 3 - n_q 4: {_difference(over4)}; {noise}; "
-                     "C_rr not trained: the verdict is on n_q only",
-                     f"{verdict} (n_q only)"))
+    for setting, smaller, larger, words in (
+            ("n_q", recipe.nq2, recipe.nq4, ("n_q 3 - n_q 2", "n_q 3 - n_q 4")),
+            ("C_rr", recipe.crr16, recipe.crr4, ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"))):
+        if smaller in plain and larger in plain:
+            # ReVQom-S must beat the leaner setting and the richer one must not beat it
+            below, above = (paired(reference, plain[n]) for n in (smaller, larger))
+            beats_below, beats_above = separation(below, spread), separation(above, spread)
+            verdict = "refuted" if -1 in (beats_below, beats_above) else (
+                "confirmed" if beats_below == 1 else "not separable")
+            rows.append((f"{CLAIM_STAGES}{suffix}", f"{words[0]}: {_difference(below)}; {words[1]}: "
+                         f"{_difference(above)}; {noise}" + (CRR_READING if setting == "C_rr" else ""),
+                         f"{verdict} ({setting})"))
     if recipe.k256 in plain and recipe.k1024 in plain:
         difference = paired(plain[recipe.k256], plain[recipe.k1024])
         rows.append((f"{CLAIM_K1024}{suffix}",
