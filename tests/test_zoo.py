@@ -177,6 +177,22 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
     assert "No K sweep" in zoo_report.settings_table(found, zoo_report.Recipe([], []), {})
 
 
+def test_plot_joins_a_sweep_but_not_single_revqom_models_of_different_recipes(tmp_path: Path) -> None:
+    for name in ("cobevt_revqom_k4", zoo.LONGER_REVQOM, zoo.LONG_REVQOM, zoo.LONG_SETTINGS["k256"]):
+        _fake_evaluation(tmp_path / name, [True] * 10, codec="revqom")
+    for name in (zoo.LONG_CONTROL, zoo.LONGER_CONTROL):
+        _fake_evaluation(tmp_path / name, [True] * 10, codec="raw")
+    recipe = zoo_report.Recipe([zoo.LONG_REVQOM], [zoo.LONG_CONTROL], k4=zoo.LONG_SETTINGS["k4"],
+                               k256=zoo.LONG_SETTINGS["k256"])
+    found = zoo_report.plot_points(zoo_report.load_zoo(tmp_path), {}, {}, {"long": recipe})
+    points = {p["method"]: p for p in found}
+    lines = lambda point: point.get("family") or point["codec"]  # noqa: E731 - how the plot joins points
+    assert lines(points["cobevt_revqom_k4"]) != lines(points[zoo.LONGER_REVQOM])  # two recipes: not one line
+    sweep = [p for p in found if p["method"] == "ReVQom K sweep, long"]
+    assert len(sweep) == 2 and len({lines(p) for p in sweep}) == 1  # K = 64 (seed 0) and K = 256: one curve
+    assert lines(points[zoo.LONG_CONTROL]) == lines(points[zoo.LONGER_CONTROL]) == "raw"
+
+
 def test_paired_differences_reuse_each_model_s_draws_and_equal_the_paired_bootstrap(tmp_path: Path) -> None:
     from revqom_plugin.opencood.metrics import paired_bootstrap_difference
 

@@ -477,6 +477,31 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
     return points
 
 
+def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
+                recipes: dict[str, Recipe]) -> list[dict[str, Any]]:
+    """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
+    each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
+    and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
+    such models come from different recipes); Where2comm's thresholds, the autoencoder's N and
+    the single raw-feature models are joined by codec."""
+    points = seed_family_points(zoo, families)
+    in_families = {name for names in families.values() for name in names}
+    curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
+              if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
+    unplotted = {name for recipe in recipes.values() for name in recipe.ablations()}
+    for name, evaluations in zoo.items():
+        for tag, evaluation in evaluations.items():
+            if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
+                continue
+            label = labels.get(name, name)
+            if name in curves and not tag:
+                family = {"family": curves[name], "method": curves[name]}
+            else:
+                family = {"family": label} if evaluation.summary.get("codec") == "revqom" else {}
+            points.append({**evaluation.summary, "method": label, **family})
+    return points
+
+
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
                  families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None,
                  recipes: dict[str, Recipe] | None = None) -> Path:
@@ -488,18 +513,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
-    points = seed_family_points(zoo, families or {})
-    in_families = {name for names in (families or {}).values() for name in names}
-    curves = {name: f"ReVQom K sweep, {label}" for label, recipe in (recipes or {}).items()
-              if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
-    unplotted = {name for recipe in (recipes or {}).values() for name in recipe.ablations()}
-    for name, evaluations in zoo.items():
-        for tag, evaluation in evaluations.items():
-            if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
-                continue
-            curve = {"family": curves[name], "method": curves[name]} if name in curves and not tag else {}
-            points.append({**evaluation.summary, "method": labels.get(name, name), **curve})
-    rate_accuracy_plot(points, out / "rate_accuracy.png", title="Synthetic zoo benchmark, 300 test frames")
+    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}), out / "rate_accuracy.png",
+                       title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
             "## Paired differences to the control", "", control_differences(zoo, controls, references),

@@ -51,7 +51,8 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
                        title: str = "") -> Any:
     """A figure with one panel per AP key: every summary with bytes > 0 is a point at its
     measured bytes per agent and frame (log axis), the points of one family (the summary's
-    ``family``, else its codec) joined in order of bytes, with an error bar where the summary
+    ``family``, else its codec; tab10 colours, then their lighter tones) joined in order of
+    bytes, with an error bar where the summary
     has ``<key>_std`` (a mean over seeds); a summary with 0 bytes (no collaboration) is a
     level (dashed, then dotted ...) named in the legend, its value written inside the panel at
     the end where no point sits just above it. Returns the matplotlib figure."""
@@ -63,7 +64,8 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
     families: dict[str, list[dict[str, Any]]] = {}
     for s in sending:
         families.setdefault(str(s.get("family") or s.get("codec")), []).append(s)
-    colours = plt.get_cmap("tab10").colors
+    light = plt.get_cmap("tab20").colors[1::2]  # the lighter tone of each tab10 colour
+    colours = plt.get_cmap("tab10").colors + light
     for ax, key in zip(axes[0], keys):
         for i, members in enumerate(families.values()):
             members = sorted(members, key=lambda s: s["bytes_per_agent_frame"])

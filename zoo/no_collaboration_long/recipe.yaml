@@ -1,0 +1,22 @@
+name: no_collaboration_long
+label: No collaboration (ego only, CoBEVT's network), 400 fine-tuning steps
+hypes: hypes_yaml/synthetic/point_pillar_no_collaboration.yaml
+model_args: {}
+init_from: cobevt_raw_decayed
+epochs: 1
+steps_per_epoch: 400
+seed: 0
+lr: 0.001
+lr_scheduler:
+  core_method: cosineannealwarm
+  epoches: 1
+  warmup_lr: 1.0e-05
+  warmup_epoches: 0
+  lr_min: 1.0e-05
+data: data/synthetic_zoo (revqom-make-data --preset zoo)
+command: revqom-train --hypes_yaml runs/zoo/hypes/no_collaboration_long.yaml --out
+  runs/zoo/no_collaboration_long --epochs 1 --seed 0 --num_workers 1 --max_batches
+  400 --init_from runs/zoo/cobevt_raw_decayed --no_validation
+make: revqom-zoo --only no_collaboration_long
+train_seconds: 643.4250532759979
+machine: AMD EPYC, 2 cores, torch 2.13.0+cpu
