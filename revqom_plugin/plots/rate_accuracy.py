@@ -12,7 +12,7 @@ from .style import headless_pyplot, save_figure
 AP_KEYS = {"ap30": "AP@0.3", "ap50": "AP@0.5", "ap70": "AP@0.7"}
 
 #: line styles of the 0-bytes levels (no collaboration, a method that sends nothing), in turn
-SILENT_STYLES = ("--", ":", "-.")
+SILENT_STYLES: tuple[Any, ...] = ("--", ":", "-.", (0, (6, 2, 1, 2, 1, 2)))  # the last: dash-dot-dot
 
 #: codec of a summary -> (family shown in the legend, marker)
 FAMILIES = {
