@@ -26,7 +26,7 @@ from .compare import format_value
 
 #: tolerances of the paper's claims as the issue states them (AP@0.5 points, as fractions)
 REVQOM_S_TOLERANCE = 0.02
-REVQOM_K4_TOLERANCE = 0.08
+LOW_RATE_TOLERANCE = 0.08  # claim (c): K = 4 and K = 16 (6 and 12 bpp)
 SEED_STD_LIMIT = 0.015
 #: the ReVQom-S fine-tuning seeds of the zoo
 REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
@@ -212,8 +212,8 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         for name, setting in ((recipe.k4, "K=4 (6 bpp)"), (recipe.k16, "K=16 (12 bpp)")):
             if fallback and name in plain:
                 difference = paired(plain[name], fallback)
-                verdict = "confirmed" if difference[1] >= -REVQOM_K4_TOLERANCE else (
-                    "refuted" if difference[2] < -REVQOM_K4_TOLERANCE else "not separable")
+                verdict = "confirmed" if difference[1] >= -LOW_RATE_TOLERANCE else (
+                    "refuted" if difference[2] < -LOW_RATE_TOLERANCE else "not separable")
                 rows.append((f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}",
                              f"{setting.split()[0]} - {fallback.name}: {_difference(difference)}", verdict))
     setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
