@@ -159,6 +159,8 @@ CRR_READING = ("; read as the paper's bottleneck width C_r = 16, which is C_rr 8
 #: what a claim's difference is: +1 above 0 beyond both the paired interval over test frames and
 #: the seed spread, -1 below beyond both, 0 neither
 Separation = int
+#: a claim's verdict from its :data:`Separation`
+VERDICTS = {1: "confirmed", -1: "refuted", 0: "not separable"}
 
 
 def separation(difference: tuple[float, float, float], seed_spread: float) -> Separation:
@@ -202,7 +204,7 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         if fallback and recipe.no_collaboration in plain:
             alone = plain[recipe.no_collaboration]
             gain, collab = paired(fallback, alone), paired(fallback, alone, "collab_only")
-            verdict = "confirmed" if gain[1] > 0 else ("refuted" if gain[2] < 0 else "not separable")
+            verdict = VERDICTS[separation(gain, 0.0)]
             rows.append((f"(a) collaboration improves detection over the ego alone{suffix}",
                          f"{fallback.name} - {alone.name}: {_difference(gain)}; on collaboration-only "
                          f"objects {_difference(collab)}", verdict))
@@ -236,16 +238,15 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
     suffix = f", {label}" if label else ""
     noise = (f"seed spread of ReVQom-S {spread * 100:.1f} points" if spread
              else "seed spread not measured (one seed)")
-    verdicts = {1: "confirmed", -1: "refuted", 0: "not separable"}
     rows = []
     if recipe.alpha_099 in plain:
         difference = paired(reference, plain[recipe.alpha_099])
         rows.append((f"{CLAIM_ALPHA}{suffix}",
                      f"alpha 0.8 - alpha 0.99: {_difference(difference)}; {noise}",
-                     verdicts[separation(difference, spread)]))
-    for setting, smaller, larger, words in (
-            ("n_q", recipe.nq2, recipe.nq4, ("n_q 3 - n_q 2", "n_q 3 - n_q 4")),
-            ("C_rr", recipe.crr16, recipe.crr4, ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"))):
+                     VERDICTS[separation(difference, spread)]))
+    for setting, smaller, larger, words, reading in (
+            ("n_q", recipe.nq2, recipe.nq4, ("n_q 3 - n_q 2", "n_q 3 - n_q 4"), ""),
+            ("C_rr", recipe.crr16, recipe.crr4, ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"), CRR_READING)):
         if smaller in plain and larger in plain:
             # ReVQom-S must beat the leaner setting and the richer one must not beat it
             below, above = (paired(reference, plain[n]) for n in (smaller, larger))
@@ -253,13 +254,13 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
             verdict = "refuted" if -1 in (beats_below, beats_above) else (
                 "confirmed" if beats_below == 1 else "not separable")
             rows.append((f"{CLAIM_STAGES}{suffix}", f"{words[0]}: {_difference(below)}; {words[1]}: "
-                         f"{_difference(above)}; {noise}" + (CRR_READING if setting == "C_rr" else ""),
+                         f"{_difference(above)}; {noise}{reading}",
                          f"{verdict} ({setting})"))
     if recipe.k256 in plain and recipe.k1024 in plain:
         difference = paired(plain[recipe.k256], plain[recipe.k1024])
         rows.append((f"{CLAIM_K1024}{suffix}",
                      f"K=256 - K=1024: {_difference(difference)}; {noise}",
-                     verdicts[separation(difference, spread)]))
+                     VERDICTS[separation(difference, spread)]))
     return rows
 
 
