@@ -210,11 +210,37 @@ def test_wrong_feature_shape_is_a_clear_error() -> None:
 @pytest.mark.parametrize(
     "kwargs, match",
     [(dict(channels=30, reduction=4), "divide"), (dict(codebook_size=48), "power of two"),
-     (dict(groups=3), "groups"), (dict(commit_weight=-1.0), ">= 0")],
+     (dict(groups=3), "groups"), (dict(commit_weight=-1.0), ">= 0"),
+     (dict(decoder_kernel_size=2), "odd"), (dict(decoder_kernel_size=0), "odd")],
 )
 def test_invalid_codec_settings(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ReVQomCodec(**kwargs)
+
+
+@torch.no_grad()
+def test_wider_decoder_kernel_reads_the_neighbours_codes_and_not_the_missing_ones() -> None:
+    torch.manual_seed(0)
+    features = torch.relu(torch.randn(1, 32, 6, 6))
+    for kernel, neighbours_matter in ((1, False), (3, True)):
+        codec = ReVQomCodec(channels=32, reduction=4, codebook_size=16, num_stages=2, decoder_kernel_size=kernel)
+        assert codec.decoder[0].kernel_size == (kernel, kernel)
+        codec.train()(features)  # k-means and the output-layer fit
+        codec.eval()
+        indices = codec.encode(features)
+        changed = indices.clone()
+        changed[0, :, 2, 3] = (changed[0, :, 2, 3] + 1) % 16  # one pixel's codes
+        # before the decoder's GroupNorm, which mixes the whole map
+        hidden = [codec.decoder[:2](codec.quantizer.decode(codes)) for codes in (changed, indices)]
+        difference = (hidden[0] - hidden[1]).abs().sum(dim=1)[0]
+        assert float(difference[2, 3]) > 0
+        assert (float(difference[2, 2]) > 0) == neighbours_matter  # its left neighbour
+        assert float(difference[2, 5]) == 0  # two pixels away: outside a 3x3 kernel too
+        # a pixel that did not arrive: what stands at it does not reach the received ones
+        counts = torch.full((1, 6, 6), 2)
+        counts[0, 2, 3] = 0
+        missing = torch.stack([codec.decode_partial(codes, counts) for codes in (indices, changed)])
+        assert torch.equal(missing[0][..., 2, 2], missing[1][..., 2, 2])
 
 
 def test_codebook_export_import_round_trip(tmp_path) -> None:

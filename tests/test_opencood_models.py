@@ -141,6 +141,14 @@ def test_recon_weight_and_lstsq_init_reach_the_codec(opv2v_root: Path) -> None:
     assert block["recon_weight"] == 0.5 and block["lstsq_init"] is None
 
 
+def test_decoder_kernel_size_reaches_the_codec(opv2v_root: Path) -> None:
+    hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", opv2v_root))
+    hypes["model"]["args"]["revqom"]["decoder_kernel_size"] = 3
+    (slot,) = codec_slots(build_model(hypes))
+    assert slot.codec.decoder[0].kernel_size == (3, 3)
+    assert resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]["decoder_kernel_size"] == 3
+
+
 def two_sample_batch(hypes: dict) -> dict:
     """Both training frames collated into one batch: record_len [2, 2], egos at rows 0 and 2."""
     from opencood.data_utils.datasets import build_dataset
@@ -201,7 +209,8 @@ def test_keep_ego_features_passes_each_ego_through(opv2v_root: Path) -> None:
      ({"channel_reduction_ratio": 24}, "channel_reduction_ratio"), ({"ema_alpha": 1.5}, "ema_alpha"),
      ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init"),
      ({"quantizer_dropout": 1.5}, "quantizer_dropout"), ({"recon_weight": -1.0}, "recon_weight"),
-     ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init"), ({"keep_ego_features": "yes"}, "keep_ego_features")],
+     ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init"), ({"keep_ego_features": "yes"}, "keep_ego_features"),
+     ({"decoder_kernel_size": 2}, "decoder_kernel_size")],
 )
 def test_bad_revqom_blocks_name_the_key(opv2v_root: Path, block: dict, key: str) -> None:
     hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)

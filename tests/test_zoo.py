@@ -64,14 +64,19 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
                 "alpha_099": {"ema_alpha": 0.99}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4},
                 "k16": {"codebook_size": 16}, "crr4": {"channel_reduction_ratio": 4},
                 "crr16": {"channel_reduction_ratio": 16}}
+    tries = {"cobevt_revqom_k64_long_norecon": {"recon_weight": 0.0},
+             "cobevt_revqom_k64_long_alpha001": {"ema_alpha": 0.01},
+             "cobevt_revqom_k64_long_decoder3x3": {"decoder_kernel_size": 3}}
     assert set(zoo.LONG_SETTINGS) == set(expected) and set(expected) <= fields
-    for role, name in zoo.LONG_SETTINGS.items():
+    assert set(zoo.GAP_TRIES) == set(tries)
+    changes = {**{zoo.LONG_SETTINGS[role]: change for role, change in expected.items()}, **tries}
+    for name, change in changes.items():
         entry = known[name]
         assert (entry.init_from, entry.seed, entry.steps, entry.lr) == (
             zoo.FINE_TUNE_BASE, 0, zoo.BASELINE_ADAPTATION_STEPS, zoo.FINE_TUNE_LR)
         assert zoo.long_references()[name] == zoo.LONG_CONTROL
         changed = {key: value for key, value in codec(entry).items() if reference.get(key) != value}
-        assert changed == expected[role], name
+        assert changed == change, name
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", **summary: object) -> None:
@@ -79,7 +84,7 @@ def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: s
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
     folder.mkdir(parents=True, exist_ok=True)
     suffix = f"_{tag}" if tag else ""
-    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({"all": {"0.5": frames},
+    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({"all": {"0.5": frames}, "ego_visible": {"0.5": frames},
                                                                   "collab_only": {"0.5": frames}}))
     (folder / f"eval_summary{suffix}.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
                                                                    "bytes_per_agent_frame": 100.0, **summary}))
@@ -191,6 +196,26 @@ def test_plot_joins_a_sweep_but_not_single_revqom_models_of_different_recipes(tm
     sweep = [p for p in found if p["method"] == "ReVQom K sweep, long"]
     assert len(sweep) == 2 and len({lines(p) for p in sweep}) == 1  # K = 64 (seed 0) and K = 256: one curve
     assert lines(points[zoo.LONG_CONTROL]) == lines(points[zoo.LONGER_CONTROL]) == "raw"
+
+
+def test_tries_are_held_against_revqom_s_beyond_its_seed_spread_and_left_off_the_plot(tmp_path: Path) -> None:
+    frames = 40
+    long_seeds = [zoo.long_revqom_name(seed) for seed in zoo.SEEDS]
+    for name, first in zip(long_seeds, (0, 0, 1)):
+        _fake_evaluation(tmp_path / name, [i % 2 == first for i in range(frames)], codec="revqom")
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)
+    better, same, *untrained = zoo.GAP_TRIES
+    _fake_evaluation(tmp_path / better, [True] * frames, codec="revqom")
+    _fake_evaluation(tmp_path / same, [i % 2 == 0 for i in range(frames)], codec="revqom")
+    found = zoo_report.load_zoo(tmp_path)
+    recipe = zoo_report.Recipe(long_seeds, [zoo.LONG_CONTROL], tries=tuple(zoo.GAP_TRIES))
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in zoo_report.tries_table(found, recipe, {}).splitlines()}
+    assert set(rows) >= {better, same} and not set(untrained) & set(rows)  # untrained tries: no row
+    assert rows[better].endswith("| better | +0.0 points [+0.0, +0.0] |")  # equals the control on every frame
+    assert rows[same].count("+0.0 points [+0.0, +0.0]") == 3 and "| not separable |" in rows[same]
+    assert "No try" in zoo_report.tries_table(found, zoo_report.Recipe(long_seeds, [zoo.LONG_CONTROL]), {})
+    methods = {p["method"] for p in zoo_report.plot_points(found, {}, {}, {"long": recipe})}
+    assert not methods & set(zoo.GAP_TRIES)
 
 
 def test_paired_differences_reuse_each_model_s_draws_and_equal_the_paired_bootstrap(tmp_path: Path) -> None:

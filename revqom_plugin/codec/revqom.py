@@ -67,8 +67,8 @@ class ReVQomCodec(nn.Module):
     """The paper's codec (protocol table), one instance shared by all agents.
 
     Sender: ``F_r = GroupNorm(Conv1x1(F))`` (C -> C_r), then n_q-stage RVQ.
-    Receiver: ``z_q = sum of codewords``; ``z'_q = ReLU(Conv1x1(z_q))`` (post-affine,
-    C_r -> C_r); ``F_hat = ReLU(Conv1x1(GroupNorm(z'_q)))`` (C_r -> C).
+    Receiver: ``z_q = sum of codewords``; ``z'_q = ReLU(Conv(z_q))`` (post-affine,
+    C_r -> C_r, 1x1 in the paper); ``F_hat = ReLU(Conv1x1(GroupNorm(z'_q)))`` (C_r -> C).
 
     Args:
         channels: C, channels of the BEV features (256 in OpenCOOD's PointPillars).
@@ -87,6 +87,9 @@ class ReVQomCodec(nn.Module):
             0.11-0.12 against 0.06 without; with the ridge fit used now, no measurable
             difference).
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
+        decoder_kernel_size: kernel of the receiver's post-affine conv (odd; zero padding):
+            1 is the paper's; 3 lets each pixel's reconstruction use its neighbours' codes.
+            Receiver-side only: the messages and codebooks do not change.
         lstsq_init: on the first training batch (the one the codebooks are k-means
             initialised on), set the decoder's output conv (C_r -> C, weight and bias) to
             the ridge-regularised least-squares fit (:data:`LSTSQ_RIDGE`) of the input
@@ -115,6 +118,7 @@ class ReVQomCodec(nn.Module):
         ortho_weight: float = 1e-4,
         recon_weight: float = 1.0,
         groups: int | None = None,
+        decoder_kernel_size: int = 1,
         lstsq_init: bool | None = None,
         **quantizer_options: object,
     ) -> None:
@@ -126,6 +130,8 @@ class ReVQomCodec(nn.Module):
         groups = default_groups(reduced) if groups is None else groups
         if groups < 1 or reduced % groups:
             raise ValueError(f"groups ({groups}) must divide the reduced channels C_r = {reduced}")
+        if decoder_kernel_size < 1 or decoder_kernel_size % 2 == 0:
+            raise ValueError(f"decoder_kernel_size ({decoder_kernel_size}) must be an odd number >= 1")
         if commit_weight < 0 or ortho_weight < 0 or recon_weight < 0:
             raise ValueError("commit_weight, ortho_weight and recon_weight must be >= 0")
         kmeans_init = bool(quantizer_options.get("kmeans_init", True))
@@ -143,7 +149,7 @@ class ReVQomCodec(nn.Module):
             **quantizer_options,  # type: ignore[arg-type]
         )
         self.decoder = nn.Sequential(
-            nn.Conv2d(reduced, reduced, 1),
+            nn.Conv2d(reduced, reduced, decoder_kernel_size, padding=decoder_kernel_size // 2),
             nn.ReLU(inplace=True),
             nn.GroupNorm(groups, reduced),
             nn.Conv2d(reduced, channels, 1),
@@ -260,8 +266,10 @@ class ReVQomCodec(nn.Module):
         The decoder's GroupNorm normalizes over the whole map, so pixels that did not
         arrive would shift every other pixel's output. Where some pixels of an agent have
         ``stage_counts == 0``, that agent's GroupNorm statistics are computed over the
-        received pixels only, so the output at received pixels does not depend on what
-        stands at the missing ones (it approximates the full-map decode). Each map is
+        received pixels only and the missing pixels enter the post-affine conv as zero
+        vectors (a decoder kernel wider than 1 sees them beside received ones), so the
+        output at received pixels does not depend on what stands at the missing ones (it
+        approximates the full-map decode). Each map is
         decoded on its own (:meth:`decode_maps`); a map whose every pixel arrived is
         decoded exactly as :meth:`decode` decodes it (bit for bit with the same stage
         count everywhere), however its codes arrived.

@@ -225,6 +225,19 @@ SETTINGS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
 }
 #: role -> zoo name of the SETTINGS models
 LONG_SETTINGS = {role: name for role, (name, *_) in SETTINGS.items()}
+#: changes to ReVQom-S that are not in the paper, tried to close its gap to raw features
+#: (BASELINE_ADAPTATION_STEPS, seed 0 each; the report compares each with LONG_REVQOM):
+#: zoo name -> (hypes stem, the change in words, model_args)
+GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "cobevt_revqom_k64_long_norecon": ("point_pillar_cobevt_revqom_k64", "no reconstruction loss (recon_weight 0)",
+                                       {"revqom": {"recon_weight": 0.0}}),
+    "cobevt_revqom_k64_long_alpha001": ("point_pillar_cobevt_revqom_k64",
+                                        "slow codebook EMA (alpha 0.01: VQ-VAE's decay 0.99)",
+                                        {"revqom": {"ema_alpha": 0.01}}),
+    "cobevt_revqom_k64_long_decoder3x3": ("point_pillar_cobevt_revqom_k64",
+                                          "3x3 post-affine conv in the decoder (spatial context)",
+                                          {"revqom": {"decoder_kernel_size": 3}}),
+}
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
@@ -260,6 +273,7 @@ ZOO: tuple[ZooModel, ...] = (
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
+    *(setting_entry(name, stem, change, args) for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
               evaluations=(ZooEvaluation(), ENTROPY)),
@@ -513,7 +527,8 @@ def zoo_main(argv: list[str]) -> int:
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
-                                                                            LONG_NO_COLLABORATION, **LONG_SETTINGS),
+                                                                            LONG_NO_COLLABORATION, **LONG_SETTINGS,
+                                                                            tries=tuple(GAP_TRIES)),
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes)

@@ -122,7 +122,9 @@ class Recipe:
     control per seed (seed i pairs with ``controls[i]``, else ``controls[0]``), no collaboration
     fine-tuned the same way (held against ``controls[0]``), and the K sweep's and the ablations'
     models (one seed, None where not trained this way), which are held against ``seeds[0]`` (the
-    same seed, so the same data order). C_rr is the channel reduction ratio (C_r = C / C_rr)."""
+    same seed, so the same data order). C_rr is the channel reduction ratio (C_r = C / C_rr).
+    ``tries``: changes to ReVQom-S that are not in the paper, tried to close its gap to raw
+    features (one seed each, held against ``seeds[0]`` like the ablations)."""
 
     seeds: Sequence[str]
     controls: Sequence[str]
@@ -136,6 +138,7 @@ class Recipe:
     nq4: str | None = None
     crr4: str | None = None
     crr16: str | None = None
+    tries: Sequence[str] = ()
 
     def k_sweep(self) -> list[str]:
         """ReVQom at K = 4, 16, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
@@ -282,6 +285,31 @@ def settings_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels
                      f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {_interval(s, 'ap50')} | "
                      f"{_interval(s, 'ap70')} | {against} | "
                      f"{_difference(paired(plain[name], control)) if control else '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def tries_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: dict[str, str]) -> str:
+    """The recipe's tries at closing the ReVQom-S gap: AP with intervals, each paired with
+    ReVQom-S of the same seed (all objects and the visibility split) and with the control; a
+    difference to ReVQom-S counts beyond its interval and the recipe's seed spread."""
+    plain = plain_evaluations(zoo)
+    names = [n for n in recipe.tries if n in plain]
+    reference = plain.get(recipe.seeds[0]) if recipe.seeds else None
+    control = next((plain[n] for n in recipe.controls if n in plain), None)
+    if not names or reference is None or control is None:
+        return "No try of this recipe in the zoo.\n"
+    spread = seed_spread(plain, recipe.seeds)
+    outcome = {1: "better", -1: "worse", 0: "not separable"}
+    lines = [f"Seed spread of ReVQom-S (max - min over its seeds): {spread * 100:.1f} points.", "",
+             "| change | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S | ego-visible | collab-only | against ReVQom-S "
+             "| - control |", "|---|---|---|---|---|---|---|---|"]
+    for name in names:
+        s = plain[name].summary
+        against = paired(plain[name], reference)
+        lines.append(f"| {labels.get(name, name)} | {_interval(s, 'ap50')} | {_interval(s, 'ap70')} | "
+                     f"{_difference(against)} | {_difference(paired(plain[name], reference, 'ego_visible'))} | "
+                     f"{_difference(paired(plain[name], reference, 'collab_only'))} | "
+                     f"{outcome[separation(against, spread)]} | {_difference(paired(plain[name], control))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -489,7 +517,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
-    unplotted = {name for recipe in recipes.values() for name in recipe.ablations()}
+    unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)}
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
             if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
@@ -523,6 +551,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             "## The paper's claims", "", claims_table(zoo, controls, recipes),
             *(line for label, recipe in (recipes or {}).items() if len(recipe.k_sweep()) > 2 or recipe.ablations()
               for line in (f"## The K sweep and the ablations, {label}", "", settings_table(zoo, recipe, labels))),
+            *(line for label, recipe in (recipes or {}).items() if recipe.tries
+              for line in (f"## Tries at closing the ReVQom-S gap, {label}", "", tries_table(zoo, recipe, labels))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## ReVQom-S against Where2comm's curve", "",
             where2comm_comparison(zoo, {label: recipe.seeds for label, recipe in recipes.items()} if recipes else None),

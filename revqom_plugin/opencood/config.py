@@ -32,6 +32,8 @@ class ReVQomSettings:
         recon_weight: weight of the relative feature reconstruction loss
             ``||F_hat - sg[F]||^2 / ||F||^2`` (not in the paper; 0 gives the paper's losses).
         groups: GroupNorm groups (None: gcd(C_r, 4)).
+        decoder_kernel_size: kernel of the receiver's post-affine conv, odd (1: the paper's
+            1x1; 3: each pixel's reconstruction sees its neighbours' codes). Not in the paper.
         kmeans_init: k-means initialisation of the codebooks on the first training batch.
         lstsq_init: least-squares fit of the decoder's output conv on that batch, so the
             reconstruction starts at the features' scale (None: same as kmeans_init).
@@ -55,6 +57,7 @@ class ReVQomSettings:
     lambda_ortho: float = 1e-4
     recon_weight: float = 1.0
     groups: int | None = None
+    decoder_kernel_size: int = 1
     kmeans_init: bool = True
     lstsq_init: bool | None = None
     dead_code_threshold: float = 1.0
@@ -100,6 +103,8 @@ class ReVQomSettings:
                 fail(key, "must be a finite number >= 0")
         if self.groups is not None and self.groups < 1:
             fail("groups", "must be >= 1")
+        if self.decoder_kernel_size < 1 or self.decoder_kernel_size % 2 == 0:
+            fail("decoder_kernel_size", "must be an odd number >= 1")
         if self.lstsq_init and not self.kmeans_init:
             fail("lstsq_init", "needs kmeans_init: true (it runs on the k-means batch)")
 
@@ -129,6 +134,7 @@ class ReVQomSettings:
             ortho_weight=self.lambda_ortho,
             recon_weight=self.recon_weight,
             groups=self.groups,
+            decoder_kernel_size=self.decoder_kernel_size,
             kmeans_init=self.kmeans_init,
             lstsq_init=self.lstsq_init,
             dead_code_threshold=self.dead_code_threshold,
