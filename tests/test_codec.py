@@ -211,7 +211,8 @@ def test_wrong_feature_shape_is_a_clear_error() -> None:
     "kwargs, match",
     [(dict(channels=30, reduction=4), "divide"), (dict(codebook_size=48), "power of two"),
      (dict(groups=3), "groups"), (dict(commit_weight=-1.0), ">= 0"),
-     (dict(decoder_kernel_size=2), "odd"), (dict(decoder_kernel_size=0), "odd")],
+     (dict(decoder_kernel_size=2), "odd"), (dict(decoder_kernel_size=0), "odd"),
+     (dict(normalization="layer"), "normalization")],
 )
 def test_invalid_codec_settings(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -241,6 +242,32 @@ def test_wider_decoder_kernel_reads_the_neighbours_codes_and_not_the_missing_one
         counts[0, 2, 3] = 0
         missing = torch.stack([codec.decode_partial(codes, counts) for codes in (indices, changed)])
         assert torch.equal(missing[0][..., 2, 2], missing[1][..., 2, 2])
+
+
+@torch.no_grad()
+def test_batch_normalization_codes_each_pixel_on_a_fixed_scale() -> None:
+    torch.manual_seed(0)
+    features = torch.relu(torch.randn(4, 32, 6, 6))
+    decoded = {}
+    for normalization in ("group", "batch"):
+        codec = ReVQomCodec(channels=32, reduction=4, codebook_size=16, num_stages=2, normalization=normalization)
+        norms = [type(codec.encoder[1]).__name__, type(codec.decoder[2]).__name__]
+        assert norms == ["GroupNorm"] * 2 if normalization == "group" else ["BatchNorm2d"] * 2
+        codec.train()(features)
+        codec.eval()
+        # the same pixels inside a map twice as bright elsewhere: coded alike only with batch norm
+        brighter = features[:1].clone()
+        brighter[..., 3:, :] *= 2
+        indices = codec.encode(torch.cat([features[:1], brighter]))
+        same = torch.equal(indices[0, :, :3], indices[1, :, :3])
+        assert same == (normalization == "batch")
+        decoded[normalization] = codec.decode(indices)
+        counts = torch.full((2, 6, 6), 2)
+        counts[:, 0, 0] = 0
+        partial = codec.decode_partial(indices, counts)
+        exact = torch.equal(partial[..., 1:, :], decoded[normalization][..., 1:, :])
+        assert exact == (normalization == "batch")  # no map statistics: received pixels decode exactly
+    assert bool(torch.isfinite(decoded["batch"]).all())
 
 
 def test_codebook_export_import_round_trip(tmp_path) -> None:

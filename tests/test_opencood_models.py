@@ -141,12 +141,13 @@ def test_recon_weight_and_lstsq_init_reach_the_codec(opv2v_root: Path) -> None:
     assert block["recon_weight"] == 0.5 and block["lstsq_init"] is None
 
 
-def test_decoder_kernel_size_reaches_the_codec(opv2v_root: Path) -> None:
+def test_decoder_kernel_size_and_normalization_reach_the_codec(opv2v_root: Path) -> None:
     hypes = with_revqom(tiny_hypes("point_pillar_v2vnet", opv2v_root))
-    hypes["model"]["args"]["revqom"]["decoder_kernel_size"] = 3
+    hypes["model"]["args"]["revqom"].update(decoder_kernel_size=3, normalization="batch")
     (slot,) = codec_slots(build_model(hypes))
-    assert slot.codec.decoder[0].kernel_size == (3, 3)
-    assert resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]["decoder_kernel_size"] == 3
+    assert slot.codec.decoder[0].kernel_size == (3, 3) and isinstance(slot.codec.encoder[1], torch.nn.BatchNorm2d)
+    block = resolved_hypes(hypes, revqom_settings(hypes))["model"]["args"]["revqom"]
+    assert block["decoder_kernel_size"] == 3 and block["normalization"] == "batch"
 
 
 def two_sample_batch(hypes: dict) -> dict:
@@ -210,7 +211,8 @@ def test_keep_ego_features_passes_each_ego_through(opv2v_root: Path) -> None:
      ({"num_stages": "3"}, "num_stages"), ({"kmeans_init": 1}, "kmeans_init"),
      ({"quantizer_dropout": 1.5}, "quantizer_dropout"), ({"recon_weight": -1.0}, "recon_weight"),
      ({"kmeans_init": False, "lstsq_init": True}, "lstsq_init"), ({"keep_ego_features": "yes"}, "keep_ego_features"),
-     ({"decoder_kernel_size": 2}, "decoder_kernel_size")],
+     ({"decoder_kernel_size": 2}, "decoder_kernel_size"), ({"normalization": "layer"}, "normalization"),
+     ({"normalization": 1}, "normalization")],
 )
 def test_bad_revqom_blocks_name_the_key(opv2v_root: Path, block: dict, key: str) -> None:
     hypes = tiny_hypes("point_pillar_fcooper", opv2v_root)

@@ -12,12 +12,12 @@ from .kmeans import kmeans
 from .link import PLAIN_LINK, Link, Transmission, transmit
 from .nearest import nearest_codeword
 from .resilience import fallback_invalid
-from .revqom import CodecOutput, ReVQomCodec, default_groups
+from .revqom import NORMALIZATIONS, CodecOutput, ReVQomCodec, default_groups
 from .rvq import QuantizerOutput, ResidualVQ
 from .wire import CodecWire
 
 __all__ = [
-    "PLAIN_LINK", "CodecOutput", "CodecWire", "Link", "QuantizerOutput", "ReVQomCodec", "ResidualVQ", "Transmission",
+    "NORMALIZATIONS", "PLAIN_LINK", "CodecOutput", "CodecWire", "Link", "QuantizerOutput", "ReVQomCodec", "ResidualVQ", "Transmission",
     "code_usage", "dead_codes", "default_groups", "fallback_invalid", "kmeans", "nearest_codeword", "perplexity",
     "transmit", "usage_report",
 ]

@@ -58,6 +58,10 @@ def _masked_group_norm(x: torch.Tensor, valid: torch.Tensor, norm: nn.GroupNorm)
 LSTSQ_RIDGE = 0.1
 
 
+#: the codec's two C_r-channel normalizations (``normalization``)
+NORMALIZATIONS = ("group", "batch")
+
+
 def default_groups(reduced_channels: int) -> int:
     """GroupNorm groups used when none are given: gcd(C_r, 4) (4 groups at C_r = 16)."""
     return math.gcd(reduced_channels, 4)
@@ -87,6 +91,12 @@ class ReVQomCodec(nn.Module):
             0.11-0.12 against 0.06 without; with the ridge fit used now, no measurable
             difference).
         groups: GroupNorm groups for the two C_r-channel norms (default :func:`default_groups`).
+        normalization: the two C_r-channel norms (the sender's after its conv, the
+            receiver's before its output conv): ``"group"``, the paper's GroupNorm, takes its
+            statistics over each map, so a map's codes and reconstruction depend on that
+            map's overall scale; ``"batch"``, BatchNorm2d, takes them over the training batch
+            and uses running statistics in eval mode (a fixed per-channel affine), so each
+            pixel is coded and decoded on its own scale. Not in the paper.
         decoder_kernel_size: kernel of the receiver's post-affine conv (odd; zero padding):
             1 is the paper's; 3 lets each pixel's reconstruction use its neighbours' codes.
             Receiver-side only: the messages and codebooks do not change.
@@ -118,6 +128,7 @@ class ReVQomCodec(nn.Module):
         ortho_weight: float = 1e-4,
         recon_weight: float = 1.0,
         groups: int | None = None,
+        normalization: str = "group",
         decoder_kernel_size: int = 1,
         lstsq_init: bool | None = None,
         **quantizer_options: object,
@@ -130,6 +141,8 @@ class ReVQomCodec(nn.Module):
         groups = default_groups(reduced) if groups is None else groups
         if groups < 1 or reduced % groups:
             raise ValueError(f"groups ({groups}) must divide the reduced channels C_r = {reduced}")
+        if normalization not in NORMALIZATIONS:
+            raise ValueError(f"normalization ({normalization!r}) must be one of {', '.join(NORMALIZATIONS)}")
         if decoder_kernel_size < 1 or decoder_kernel_size % 2 == 0:
             raise ValueError(f"decoder_kernel_size ({decoder_kernel_size}) must be an odd number >= 1")
         if commit_weight < 0 or ortho_weight < 0 or recon_weight < 0:
@@ -143,7 +156,10 @@ class ReVQomCodec(nn.Module):
         self.commit_weight = commit_weight
         self.ortho_weight = ortho_weight
         self.recon_weight = recon_weight
-        self.encoder = nn.Sequential(nn.Conv2d(channels, reduced, 1), nn.GroupNorm(groups, reduced))
+        def norm() -> nn.Module:
+            return nn.GroupNorm(groups, reduced) if normalization == "group" else nn.BatchNorm2d(reduced)
+
+        self.encoder = nn.Sequential(nn.Conv2d(channels, reduced, 1), norm())
         self.quantizer = ResidualVQ(
             reduced, codebook_size=codebook_size, num_stages=num_stages, ema_alpha=ema_alpha,
             **quantizer_options,  # type: ignore[arg-type]
@@ -151,7 +167,7 @@ class ReVQomCodec(nn.Module):
         self.decoder = nn.Sequential(
             nn.Conv2d(reduced, reduced, decoder_kernel_size, padding=decoder_kernel_size // 2),
             nn.ReLU(inplace=True),
-            nn.GroupNorm(groups, reduced),
+            norm(),
             nn.Conv2d(reduced, channels, 1),
             nn.ReLU(inplace=True),
         )
@@ -269,10 +285,11 @@ class ReVQomCodec(nn.Module):
         received pixels only and the missing pixels enter the post-affine conv as zero
         vectors (a decoder kernel wider than 1 sees them beside received ones), so the
         output at received pixels does not depend on what stands at the missing ones (it
-        approximates the full-map decode). Each map is
-        decoded on its own (:meth:`decode_maps`); a map whose every pixel arrived is
-        decoded exactly as :meth:`decode` decodes it (bit for bit with the same stage
-        count everywhere), however its codes arrived.
+        approximates the full-map decode); with ``normalization="batch"`` (eval mode) no
+        statistics of the map enter at all. Each map is decoded on its own
+        (:meth:`decode_maps`); a map whose every pixel arrived is decoded exactly as
+        :meth:`decode` decodes it (bit for bit with the same stage count everywhere),
+        however its codes arrived.
 
         Args:
             indices: [N, s, H, W] (entries beyond a pixel's count are ignored, may be -1).
@@ -286,7 +303,7 @@ class ReVQomCodec(nn.Module):
 
     def _decode_received(self, z_q: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """One map [1, C_r, H, W] whose pixels ``valid`` [1, H, W] arrived -> [1, C, H, W]."""
-        if bool(valid.all()):
+        if bool(valid.all()) or not isinstance(self.decoder[2], nn.GroupNorm):
             return self.decoder(z_q)
         conv_in, relu_in, norm, conv_out, relu_out = self.decoder
         hidden = relu_in(conv_in(z_q))

@@ -237,6 +237,9 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
     "cobevt_revqom_k64_long_decoder3x3": ("point_pillar_cobevt_revqom_k64",
                                           "3x3 post-affine conv in the decoder (spatial context)",
                                           {"revqom": {"decoder_kernel_size": 3}}),
+    "cobevt_revqom_k64_long_batchnorm": ("point_pillar_cobevt_revqom_k64",
+                                         "BatchNorm instead of GroupNorm (no per-map statistics)",
+                                         {"revqom": {"normalization": "batch"}}),
 }
 
 

@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from ..codec import ReVQomCodec
+from ..codec import NORMALIZATIONS, ReVQomCodec
 from ..errors import UserError
 
 COMPRESSION_KEY = "compression"
@@ -32,6 +32,9 @@ class ReVQomSettings:
         recon_weight: weight of the relative feature reconstruction loss
             ``||F_hat - sg[F]||^2 / ||F||^2`` (not in the paper; 0 gives the paper's losses).
         groups: GroupNorm groups (None: gcd(C_r, 4)).
+        normalization: the codec's two C_r-channel norms: ``group`` (the paper's GroupNorm,
+            statistics over each map) or ``batch`` (BatchNorm, running statistics in
+            evaluation: each pixel coded on a fixed scale). Not in the paper.
         decoder_kernel_size: kernel of the receiver's post-affine conv, odd (1: the paper's
             1x1; 3: each pixel's reconstruction sees its neighbours' codes). Not in the paper.
         kmeans_init: k-means initialisation of the codebooks on the first training batch.
@@ -57,6 +60,7 @@ class ReVQomSettings:
     lambda_ortho: float = 1e-4
     recon_weight: float = 1.0
     groups: int | None = None
+    normalization: str = "group"
     decoder_kernel_size: int = 1
     kmeans_init: bool = True
     lstsq_init: bool | None = None
@@ -103,6 +107,8 @@ class ReVQomSettings:
                 fail(key, "must be a finite number >= 0")
         if self.groups is not None and self.groups < 1:
             fail("groups", "must be >= 1")
+        if self.normalization not in NORMALIZATIONS:
+            fail("normalization", f"must be one of {', '.join(NORMALIZATIONS)}")
         if self.decoder_kernel_size < 1 or self.decoder_kernel_size % 2 == 0:
             fail("decoder_kernel_size", "must be an odd number >= 1")
         if self.lstsq_init and not self.kmeans_init:
@@ -134,6 +140,7 @@ class ReVQomSettings:
             ortho_weight=self.lambda_ortho,
             recon_weight=self.recon_weight,
             groups=self.groups,
+            normalization=self.normalization,
             decoder_kernel_size=self.decoder_kernel_size,
             kmeans_init=self.kmeans_init,
             lstsq_init=self.lstsq_init,
@@ -150,6 +157,10 @@ def _check_type(key: str, value: Any, annotation: str) -> Any:
     if annotation.startswith("bool"):
         if not isinstance(value, bool):
             raise ReVQomConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if annotation == "str":
+        if not isinstance(value, str):
+            raise ReVQomConfigError(f"{where} must be a string, got {value!r}")
         return value
     if annotation.startswith("int"):
         if isinstance(value, bool) or not isinstance(value, int):
