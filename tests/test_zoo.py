@@ -61,11 +61,10 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
         "model"]["args"]["revqom"]
     reference = codec(known[zoo.LONG_REVQOM])
     expected = {"k4": {"codebook_size": 4}, "k256": {"codebook_size": 256}, "k1024": {"codebook_size": 1024},
-                "alpha_099": {"ema_alpha": 0.99}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4},
+                "alpha_099": {"ema_alpha": 0.99}, "alpha_001": {"ema_alpha": 0.01}, "nq2": {"num_stages": 2}, "nq4": {"num_stages": 4},
                 "k16": {"codebook_size": 16}, "crr4": {"channel_reduction_ratio": 4},
                 "crr16": {"channel_reduction_ratio": 16}}
     tries = {"cobevt_revqom_k64_long_norecon": {"recon_weight": 0.0},
-             "cobevt_revqom_k64_long_alpha001": {"ema_alpha": 0.01},
              "cobevt_revqom_k64_long_decoder3x3": {"decoder_kernel_size": 3},
              "cobevt_revqom_k64_long_batchnorm": {"normalization": "batch"}}
     assert set(zoo.LONG_SETTINGS) == set(expected) and set(expected) <= fields
@@ -80,13 +79,15 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
         assert changed == change, name
 
 
-def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", **summary: object) -> None:
-    """An evaluation of one detection per frame, a true positive where ``hits`` says so."""
+def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
+                     **summary: object) -> None:
+    """An evaluation of one detection per frame, a true positive where ``hits`` says so; the
+    collaboration-only subset (and with ``ego_visible`` the ego-visible one) the same frames."""
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
     folder.mkdir(parents=True, exist_ok=True)
     suffix = f"_{tag}" if tag else ""
-    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({"all": {"0.5": frames}, "ego_visible": {"0.5": frames},
-                                                                  "collab_only": {"0.5": frames}}))
+    subsets = ("all", "collab_only", "ego_visible") if ego_visible else ("all", "collab_only")
+    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({subset: {"0.5": frames} for subset in subsets}))
     (folder / f"eval_summary{suffix}.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
                                                                    "bytes_per_agent_frame": 100.0, **summary}))
 
@@ -146,6 +147,7 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
     for seed, share in zip(zoo.SEEDS, (50, 48, 46)):  # seed spread: 4 of 80 frames, 5 points
         _fake_evaluation(tmp_path / zoo.long_revqom_name(seed), hits(share), codec="revqom")
     _fake_evaluation(tmp_path / names["alpha_099"], hits(47), codec="revqom")  # 3.75 points below: within the spread
+    _fake_evaluation(tmp_path / names["alpha_001"], hits(30), codec="revqom")  # 25 points below: beyond both
     _fake_evaluation(tmp_path / names["nq2"], hits(20), codec="revqom")  # far below n_q = 3
     _fake_evaluation(tmp_path / names["nq4"], hits(70), codec="revqom")  # far above: n_q = 3 is not the best
     _fake_evaluation(tmp_path / names["k256"], hits(60), codec="revqom")
@@ -163,7 +165,9 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
             if line.startswith("| (")]
     verdicts = _verdicts(table)
     assert verdicts["(a)"] == "confirmed" and f"{zoo.LONG_CONTROL} - {zoo.LONG_NO_COLLABORATION}: +50.0" in table
-    assert verdicts["(d)"] == "not separable"  # 3.75 points < the 5-point seed spread
+    assert [v for claim, v in rows if claim.startswith("(d)")] == [
+        "not separable (as in the formula)",  # alpha 0.99: 3.75 points < the 5-point seed spread
+        "confirmed (as the decay of standard VQ)"]  # alpha 0.01
     assert [v for claim, v in rows if claim.startswith("(e)")] == [
         "refuted (n_q)",  # n_q = 4 beats n_q = 3 beyond both
         "confirmed (C_rr)"]  # C_rr 8 beats C_rr 16 beyond both; C_rr 4 above it, but within the spread
@@ -176,7 +180,7 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
     assert zoo_report.separation((-0.06, -0.1, -0.01), 0.05) == -1
 
     rows = zoo_report.settings_table(found, recipe, {names["k4"]: "K=4"}).splitlines()
-    assert len(rows) == 2 + 10  # K = 4, 16, 64 (seed 0), 256, 1024; alpha 0.99, n_q 2 and 4, C_rr 4 and 16
+    assert len(rows) == 2 + 11  # K = 4, 16, 64 (seed 0), 256, 1024; alpha 0.99 and 0.01, n_q 2 and 4, C_rr 4 and 16
     k4_row = next(row for row in rows if row.startswith("| K=4 |")).split(" | ")
     assert k4_row[-2].startswith("-50.0 points") and k4_row[-1].startswith("-87.5 points")  # - seed 0, - control
     assert "| - |" in next(row for row in rows if row.startswith(f"| {zoo.LONG_REVQOM} |"))  # itself: no difference
@@ -203,11 +207,11 @@ def test_tries_are_held_against_revqom_s_beyond_its_seed_spread_and_left_off_the
     frames = 40
     long_seeds = [zoo.long_revqom_name(seed) for seed in zoo.SEEDS]
     for name, first in zip(long_seeds, (0, 0, 1)):
-        _fake_evaluation(tmp_path / name, [i % 2 == first for i in range(frames)], codec="revqom")
-    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)
+        _fake_evaluation(tmp_path / name, [i % 2 == first for i in range(frames)], codec="revqom", ego_visible=True)
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames, ego_visible=True)
     better, same, *untrained = zoo.GAP_TRIES
-    _fake_evaluation(tmp_path / better, [True] * frames, codec="revqom")
-    _fake_evaluation(tmp_path / same, [i % 2 == 0 for i in range(frames)], codec="revqom")
+    _fake_evaluation(tmp_path / better, [True] * frames, codec="revqom", ego_visible=True)
+    _fake_evaluation(tmp_path / same, [i % 2 == 0 for i in range(frames)], codec="revqom", ego_visible=True)
     found = zoo_report.load_zoo(tmp_path)
     recipe = zoo_report.Recipe(long_seeds, [zoo.LONG_CONTROL], tries=tuple(zoo.GAP_TRIES))
     rows = {line.split(" | ")[0].lstrip("| "): line for line in zoo_report.tries_table(found, recipe, {}).splitlines()}

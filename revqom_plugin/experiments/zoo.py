@@ -211,6 +211,9 @@ SETTINGS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
     "k4": ("cobevt_revqom_k4_long", "point_pillar_cobevt_revqom_k4", "K=4 (6 bpp)", {}),
     "alpha_099": ("cobevt_revqom_k64_long_alpha099", "point_pillar_cobevt_revqom_k64", "EMA alpha 0.99",
                   {"revqom": {"ema_alpha": 0.99}}),
+    # claim (d)'s other reading: the paper's "standard VQ (EMA = 0.99)" is VQ-VAE's decay 0.99
+    "alpha_001": ("cobevt_revqom_k64_long_alpha001", "point_pillar_cobevt_revqom_k64",
+                  "EMA alpha 0.01 (decay 0.99)", {"revqom": {"ema_alpha": 0.01}}),
     "k256": ("cobevt_revqom_k256_long", "point_pillar_cobevt_revqom_k256", "K=256 (24 bpp)", {}),
     "k1024": ("cobevt_revqom_k1024_long", "point_pillar_cobevt_revqom_k1024", "K=1024 (30 bpp)", {}),
     "nq4": ("cobevt_revqom_k64_long_nq4", "point_pillar_cobevt_revqom_k64", "n_q=4 (24 bpp)",
@@ -231,9 +234,6 @@ LONG_SETTINGS = {role: name for role, (name, *_) in SETTINGS.items()}
 GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
     "cobevt_revqom_k64_long_norecon": ("point_pillar_cobevt_revqom_k64", "no reconstruction loss (recon_weight 0)",
                                        {"revqom": {"recon_weight": 0.0}}),
-    "cobevt_revqom_k64_long_alpha001": ("point_pillar_cobevt_revqom_k64",
-                                        "slow codebook EMA (alpha 0.01: VQ-VAE's decay 0.99)",
-                                        {"revqom": {"ema_alpha": 0.01}}),
     "cobevt_revqom_k64_long_decoder3x3": ("point_pillar_cobevt_revqom_k64",
                                           "3x3 post-affine conv in the decoder (spatial context)",
                                           {"revqom": {"decoder_kernel_size": 3}}),
