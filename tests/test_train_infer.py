@@ -104,6 +104,28 @@ def test_train_init_from_resume_infer_compare(files: dict[str, Path], capsys: py
     assert (out / "rate_accuracy.png").stat().st_size > 1000
 
 
+def test_codec_warmup_holds_the_inherited_network_for_its_steps(files: dict[str, Path]) -> None:
+    base = files["base"]
+    raw_dir = base / "warmup_raw"
+    assert train.main(["--hypes_yaml", str(files["raw"]), "--out", str(raw_dir), *FAST]) == 0
+    raw = torch.load(raw_dir / "net_epoch1.pth", map_location="cpu")
+    hypes = yaml.safe_load(files["revqom"].read_text())
+    changed = {}
+    for steps in (2, 1):  # FAST runs 2 steps: held for both, or for the first only
+        hypes["model"]["args"]["revqom"]["codec_warmup_steps"] = steps
+        save_hypes(hypes, base / f"warmup{steps}.yaml")
+        out = base / f"warmup{steps}_model"
+        assert train.main(["--hypes_yaml", str(base / f"warmup{steps}.yaml"), "--out", str(out),
+                           "--init_from", str(raw_dir), *FAST]) == 0
+        state = torch.load(out / "net_epoch1.pth", map_location="cpu")
+        weights = [key for key in raw if key.endswith("weight") and "running" not in key]
+        changed[steps] = [key for key in weights if not torch.equal(state[key], raw[key])]
+        codec = [key for key in state if key not in raw]
+        assert codec and all(".codec." in key for key in codec)
+    assert changed[2] == []  # nothing inherited moved in two held steps
+    assert len(changed[1]) > 10  # the second step trains the inherited network
+
+
 def test_where2comm_with_revqom_is_counted_both_ways(files: dict[str, Path]) -> None:
     model_dir = files["base"] / "where2comm_revqom"
     assert train.main(["--hypes_yaml", str(files["where2comm"]), "--out", str(model_dir), *FAST,

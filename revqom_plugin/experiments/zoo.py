@@ -240,6 +240,9 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
     "cobevt_revqom_k64_long_batchnorm": ("point_pillar_cobevt_revqom_k64",
                                          "BatchNorm instead of GroupNorm (no per-map statistics)",
                                          {"revqom": {"normalization": "batch"}}),
+    "cobevt_revqom_k64_long_warmup50": ("point_pillar_cobevt_revqom_k64",
+                                        "codec warm-up: the first 50 steps train the codec alone",
+                                        {"revqom": {"codec_warmup_steps": 50}}),
 }
 
 

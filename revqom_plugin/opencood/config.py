@@ -46,6 +46,12 @@ class ReVQomSettings:
         quantizer_dropout: probability that a training batch uses only a random stage
             prefix (1..n_q), so that every prefix decodes to a usable feature and a sender
             may send fewer stages (adaptive bitrate). 0 disables it (the paper).
+        codec_warmup_steps: the first N training steps of a run (``revqom-train``'s global
+            step, counted from the run's start) update only the codecs' parameters; the
+            inherited network's gradients are dropped (its BatchNorm statistics still
+            follow the batches), so that the fusion and heads are not trained on what an
+            untrained codec reconstructs. 0 (default) trains everything from the first
+            step, as the paper does. Not in the paper.
         keep_ego_features: each sample's ego fuses its own raw features; only the
             collaborators' maps are replaced by their reconstruction, in training and in
             evaluation (a receiver has its own features; nothing on the wire changes).
@@ -68,6 +74,7 @@ class ReVQomSettings:
     wire_in_eval: bool = True
     quantizer_dropout: float = 0.0
     keep_ego_features: bool = False
+    codec_warmup_steps: int = 0
 
     @classmethod
     def from_block(cls, block: Any) -> ReVQomSettings:
@@ -107,6 +114,8 @@ class ReVQomSettings:
                 fail(key, "must be a finite number >= 0")
         if self.groups is not None and self.groups < 1:
             fail("groups", "must be >= 1")
+        if self.codec_warmup_steps < 0:
+            fail("codec_warmup_steps", "must be >= 0")
         if self.normalization not in NORMALIZATIONS:
             fail("normalization", f"must be one of {', '.join(NORMALIZATIONS)}")
         if self.decoder_kernel_size < 1 or self.decoder_kernel_size % 2 == 0:

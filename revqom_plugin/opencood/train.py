@@ -23,7 +23,7 @@ import os
 import random
 import statistics
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -104,6 +104,10 @@ class Run:
     half: bool = False
     scaler: torch.amp.GradScaler | None = None
     best_validation: float = float("inf")
+    #: the codec warm-up (``codec_warmup_steps``): steps before this global step do not update
+    #: ``held`` (every parameter outside the codecs)
+    held_steps: int = 0
+    held: list[torch.nn.Parameter] = field(default_factory=list)
 
     @property
     def is_main(self) -> bool:
@@ -207,9 +211,12 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
         )
     if rank == 0 and not args.model_dir:
         atomic_write(out_dir / "config.yaml", lambda path: save_hypes(resolved_hypes(hypes, settings), path))
+    codec_parameters = {id(p) for slot in codec_slots(model) for p in slot.codec.parameters()}
     return Run(out_dir, rank, world_size, device, model, criterion, optimizer, scheduler, train_loader, val_loader,
                sampler, start_epoch, hypes["train_params"], half=args.half,
-               scaler=gradient_scaler(device, args.half), best_validation=best_validation)
+               scaler=gradient_scaler(device, args.half), best_validation=best_validation,
+               held_steps=settings.codec_warmup_steps if settings else 0,
+               held=[p for p in model.parameters() if id(p) not in codec_parameters])
 
 
 def steps_per_epoch(loader_batches: int, max_batches: int | None) -> int:
@@ -232,17 +239,19 @@ def train_epoch(run: Run, epoch: int, max_batches: int | None, writer: Any, log_
         if i >= batches:
             break
         batch = to_device(batch, run.device)
+        step = epoch * batches + i
         run.optimizer.zero_grad()
         with autocast():
             loss = run.criterion(run.model(batch["ego"]), batch["ego"]["label_dict"])
+        (loss if run.scaler is None else run.scaler.scale(loss)).backward()
+        if step < run.held_steps:
+            for parameter in run.held:
+                parameter.grad = None  # the optimizer skips a parameter without a gradient
         if run.scaler is None:
-            loss.backward()
             run.optimizer.step()
         else:
-            run.scaler.scale(loss).backward()
             run.scaler.step(run.optimizer)
             run.scaler.update()
-        step = epoch * batches + i
         if hasattr(run.scheduler, "step_update"):  # per-iteration schedules (cosineannealwarm)
             run.scheduler.step_update(step + 1)
         if run.is_main:
