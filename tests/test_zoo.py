@@ -67,7 +67,8 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
     tries = {"cobevt_revqom_k64_long_norecon": {"recon_weight": 0.0},
              "cobevt_revqom_k64_long_decoder3x3": {"decoder_kernel_size": 3},
              "cobevt_revqom_k64_long_batchnorm": {"normalization": "batch"},
-             "cobevt_revqom_k64_long_warmup50": {"codec_warmup_steps": 50}}
+             "cobevt_revqom_k64_long_warmup50": {"codec_warmup_steps": 50},
+             "cobevt_revqom_k64_long_batchnorm_decoder3x3": {"normalization": "batch", "decoder_kernel_size": 3}}
     assert set(zoo.LONG_SETTINGS) == set(expected) and set(expected) <= fields
     assert set(zoo.GAP_TRIES) == set(tries)
     changes = {**{zoo.LONG_SETTINGS[role]: change for role, change in expected.items()}, **tries}

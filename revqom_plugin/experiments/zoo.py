@@ -243,6 +243,9 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
     "cobevt_revqom_k64_long_warmup50": ("point_pillar_cobevt_revqom_k64",
                                         "codec warm-up: the first 50 steps train the codec alone",
                                         {"revqom": {"codec_warmup_steps": 50}}),
+    "cobevt_revqom_k64_long_batchnorm_decoder3x3": ("point_pillar_cobevt_revqom_k64",
+                                                    "BatchNorm and a 3x3 post-affine conv (the two best tries together)",
+                                                    {"revqom": {"normalization": "batch", "decoder_kernel_size": 3}}),
 }
 
 
