@@ -309,8 +309,8 @@ def tries_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: d
     spread = seed_spread(plain, recipe.seeds)
     outcome = {1: "better", -1: "worse", 0: "not separable"}
     lines = [f"Seed spread of ReVQom-S (max - min over its seeds): {spread * 100:.1f} points.", "",
-             "| change | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S | ego-visible | collab-only | against ReVQom-S "
-             "| - control |", "|---|---|---|---|---|---|---|---|"]
+             "| change | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S | - ReVQom-S, ego-visible cars | "
+             "- ReVQom-S, collab-only cars | against ReVQom-S | - control |", "|---|---|---|---|---|---|---|---|"]
     for name in names:
         s = plain[name].summary
         against = paired(plain[name], reference)
