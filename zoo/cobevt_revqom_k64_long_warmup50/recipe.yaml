@@ -1,0 +1,25 @@
+name: cobevt_revqom_k64_long_warmup50
+label: 'CoBEVT + ReVQom, codec warm-up: the first 50 steps train the codec alone,
+  400 fine-tuning steps'
+hypes: hypes_yaml/synthetic/point_pillar_cobevt_revqom_k64.yaml
+model_args:
+  revqom:
+    codec_warmup_steps: 50
+init_from: cobevt_raw_decayed
+epochs: 1
+steps_per_epoch: 400
+seed: 0
+lr: 0.001
+lr_scheduler:
+  core_method: cosineannealwarm
+  epoches: 1
+  warmup_lr: 1.0e-05
+  warmup_epoches: 0
+  lr_min: 1.0e-05
+data: data/synthetic_zoo (revqom-make-data --preset zoo)
+command: revqom-train --hypes_yaml runs/zoo/hypes/cobevt_revqom_k64_long_warmup50.yaml
+  --out runs/zoo/cobevt_revqom_k64_long_warmup50 --epochs 1 --seed 0 --num_workers
+  1 --max_batches 400 --init_from runs/zoo/cobevt_raw_decayed --no_validation
+make: revqom-zoo --only cobevt_revqom_k64_long_warmup50
+train_seconds: 1378.2769067199988
+machine: AMD EPYC, 2 cores, torch 2.13.0+cpu
