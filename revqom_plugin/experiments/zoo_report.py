@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -151,15 +151,22 @@ class Recipe:
         return [n for n in (self.alpha_099, self.alpha_001, self.nq2, self.nq4, self.crr4, self.crr16) if n]
 
 
+class AlphaReading(NamedTuple):
+    """One reading of claim (d): the difference in words, the reading in the row, its short name."""
+
+    difference: str
+    reading: str
+    short: str
+
+
 #: the claims a recipe's K sweep and ablations decide (:func:`_setting_claims`)
 CLAIM_ALPHA = "(d) EMA alpha 0.8 beats 0.99"
-#: claim (d)'s two readings: (the difference in words, the reading, its short name). The paper's
-#: update weights the new value by alpha; its "standard VQ (EMA = 0.99)" is VQ-VAE's decay 0.99,
-#: a weight of 0.01 on the new value
-ALPHA_AS_NEW_WEIGHT = ("alpha 0.8 - alpha 0.99", "; alpha read as the weight of the new value, as in the "
-                       "paper's update formula", "as in the formula")
-ALPHA_AS_DECAY = ("alpha 0.8 - alpha 0.01", "; 0.99 read as VQ-VAE's decay (the paper's \"standard VQ\"), "
-                  "a weight of 0.01 on the new value", "as the decay of standard VQ")
+#: claim (d)'s two readings. The paper's update weights the new value by alpha; its "standard VQ
+#: (EMA = 0.99)" is VQ-VAE's decay 0.99, a weight of 0.01 on the new value
+ALPHA_AS_NEW_WEIGHT = AlphaReading("alpha 0.8 - alpha 0.99", "; alpha read as the weight of the new value, as in "
+                                   "the paper's update formula", "as in the formula")
+ALPHA_AS_DECAY = AlphaReading("alpha 0.8 - alpha 0.01", "; 0.99 read as VQ-VAE's decay (the paper's \"standard "
+                              "VQ\"), a weight of 0.01 on the new value", "as the decay of standard VQ")
 CLAIM_STAGES = "(e) n_q = 3 and C_rr = 16 are the best settings"
 CLAIM_K1024 = "(f) K = 1024 detects worse than K = 256"
 #: how claim (e)'s C_rr is read at the zoo's C = 128: by the paper's bottleneck width C_r = 16
@@ -253,8 +260,9 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
     for name, reading in ((recipe.alpha_099, ALPHA_AS_NEW_WEIGHT), (recipe.alpha_001, ALPHA_AS_DECAY)):
         if name in plain:
             difference = paired(reference, plain[name])
-            rows.append((f"{CLAIM_ALPHA}{suffix}", f"{reading[0]}: {_difference(difference)}; {noise}{reading[1]}",
-                         f"{VERDICTS[separation(difference, spread)]} ({reading[2]})"))
+            rows.append((f"{CLAIM_ALPHA}{suffix}",
+                         f"{reading.difference}: {_difference(difference)}; {noise}{reading.reading}",
+                         f"{VERDICTS[separation(difference, spread)]} ({reading.short})"))
     for setting, smaller, larger, words, reading in (
             ("n_q", recipe.nq2, recipe.nq4, ("n_q 3 - n_q 2", "n_q 3 - n_q 4"), ""),
             ("C_rr", recipe.crr16, recipe.crr4, ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"), CRR_READING)):
