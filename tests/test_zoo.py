@@ -297,6 +297,31 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     assert all(f"| {zoo.CONTROL} |" in line for line in without)  # no references: the first control
 
 
+def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    references = zoo.long_references()
+    codec = lambda name: load_hypes(zoo.zoo_hypes(known[name], tmp_path / "data", tmp_path / "runs")[0])[  # noqa: E731
+        "model"]["args"]["revqom"]
+    assert zoo.best_try_name(0) == zoo.BEST_TRY in zoo.GAP_TRIES
+    for seed in zoo.SEEDS[1:]:
+        entry = known[zoo.best_try_name(seed)]
+        assert (entry.init_from, entry.seed, entry.steps) == (zoo.FINE_TUNE_BASE, seed, zoo.BASELINE_ADAPTATION_STEPS)
+        assert codec(entry.name) == codec(zoo.BEST_TRY)
+        assert references[entry.name] == zoo.LONG_CONTROL
+    longer = known[zoo.LONGER_BEST_TRY]
+    assert (longer.seed, longer.steps) == (0, zoo.LONGER_STEPS) and codec(longer.name) == codec(zoo.BEST_TRY)
+    assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
+    assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
+    assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}
+    for role, (name, _, _) in zoo.BEST_TRY_K_SWEEP.items():  # the same codec with a smaller codebook
+        changed = {key: value for key, value in codec(name).items() if codec(zoo.BEST_TRY).get(key) != value}
+        assert changed == {"codebook_size": int(role[1:])}
+        assert (known[name].seed, known[name].steps, references[name]) == (0, zoo.BASELINE_ADAPTATION_STEPS,
+                                                                           zoo.LONG_CONTROL)
+
+
 def test_where2comm_comparison_needs_a_tenth_of_the_bytes_and_a_paired_gain(tmp_path: Path) -> None:
     frames = 60
     for seed in range(3):  # 100 bytes each (the fake's default)

@@ -197,11 +197,12 @@ def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STE
                      steps=steps, model_args={"revqom": {"keep_ego_features": True}})
 
 
-def setting_entry(name: str, stem: str, setting: str, model_args: dict[str, Any] | None = None) -> ZooModel:
+def setting_entry(name: str, stem: str, setting: str, model_args: dict[str, Any] | None = None,
+                  evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),)) -> ZooModel:
     """ReVQom with one setting changed from ReVQom-S (seed 0, BASELINE_ADAPTATION_STEPS steps):
     the K sweep and the ablations, each paired with LONG_REVQOM and LONG_CONTROL."""
     return fine_tune(name, stem, f"CoBEVT + ReVQom, {setting}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
-                     steps=BASELINE_ADAPTATION_STEPS, model_args=model_args or {})
+                     steps=BASELINE_ADAPTATION_STEPS, model_args=model_args or {}, evaluations=evaluations)
 
 
 #: the K sweep and the ablations at BASELINE_ADAPTATION_STEPS, one seed each, in the order the
@@ -247,6 +248,31 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
                                                     "BatchNorm and a 3x3 post-affine conv (the two best tries together)",
                                                     {"revqom": {"normalization": "batch", "decoder_kernel_size": 3}}),
 }
+#: the best of GAP_TRIES (release 8), trained with SEEDS[1:] too (``_seed<i>``) and LONGER_STEPS
+#: long: does its gain hold over fine-tuning seeds and with the fine-tuning length?
+BEST_TRY = "cobevt_revqom_k64_long_batchnorm_decoder3x3"
+LONGER_BEST_TRY = f"cobevt_revqom_k64_{LONGER_STEPS}steps_batchnorm_decoder3x3"
+
+
+def best_try_name(seed: int) -> str:
+    return BEST_TRY if seed == 0 else f"{BEST_TRY}_seed{seed}"
+
+
+def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
+    """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (LONGER_BEST_TRY when ``steps`` is LONGER_STEPS)."""
+    stem, change, args = GAP_TRIES[BEST_TRY]
+    name = LONGER_BEST_TRY if steps == LONGER_STEPS else best_try_name(seed)
+    return fine_tune(name, stem, f"CoBEVT + ReVQom, {change}, {steps} fine-tuning steps, seed {seed}", seed,
+                     steps=steps, model_args=args,
+                     evaluations=(ZooEvaluation(), ENTROPY) if steps == LONGER_STEPS else (ZooEvaluation(),))
+
+
+#: the best try at smaller codebooks (400 steps, seed 0): does fixing the scale help where K is
+#: small? Recipe role -> (zoo name, hypes stem, K in words)
+BEST_TRY_K_SWEEP: dict[str, tuple[str, str, str]] = {
+    "k4": ("cobevt_revqom_k4_long_batchnorm_decoder3x3", "point_pillar_cobevt_revqom_k4", "K=4 (6 bpp)"),
+    "k16": ("cobevt_revqom_k16_long_batchnorm_decoder3x3", "point_pillar_cobevt_revqom_k16", "K=16 (12 bpp)"),
+}
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
@@ -282,7 +308,8 @@ ZOO: tuple[ZooModel, ...] = (
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
-    *(setting_entry(name, stem, change, args) for name, (stem, change, args) in GAP_TRIES.items()),
+    *(setting_entry(name, stem, change, args, (ZooEvaluation(), ENTROPY) if name == BEST_TRY else (ZooEvaluation(),))
+      for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
               evaluations=(ZooEvaluation(), ENTROPY)),
@@ -291,6 +318,10 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",
               f"No collaboration (ego only, CoBEVT's network), {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
               steps=BASELINE_ADAPTATION_STEPS),
+    *(best_try_entry(seed) for seed in SEEDS[1:]),
+    best_try_entry(0, LONGER_STEPS),
+    *(setting_entry(name, stem, f"{k}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2])
+      for name, stem, k in BEST_TRY_K_SWEEP.values()),
 )
 
 
@@ -528,17 +559,22 @@ def zoo_main(argv: list[str]) -> int:
 
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
+        best_tries = [best_try_name(seed) for seed in SEEDS]
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
-                    f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO]}
+                    f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO],
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
                                                                             LONG_NO_COLLABORATION, **LONG_SETTINGS,
                                                                             tries=tuple(GAP_TRIES)),
-                   f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL])}
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
+                       Recipe(best_tries, [LONG_CONTROL], **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
+                   f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
+                                                               tries=(LONGER_BEST_TRY,))}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes)
         print(f"[zoo] wrote {path}")
