@@ -473,3 +473,27 @@ def test_every_published_checkpoint_loads_strictly_and_evaluates(folder: Path, o
     assert summary["codec"] == published["codec"]
     if summary["codec"] == "revqom":  # the same message size as on the zoo's test split
         assert summary["bytes_per_agent_frame"] == published["bytes_per_agent_frame"]
+
+
+def test_a_change_over_seeds_is_held_against_revqom_s_of_the_same_seed(tmp_path: Path) -> None:
+    frames = 40
+    reference = [zoo.long_revqom_name(seed) for seed in zoo.SEEDS]
+    changed = [zoo.best_try_name(seed) for seed in zoo.SEEDS]
+    for name in reference:
+        _fake_evaluation(tmp_path / name, [i % 2 == 0 for i in range(frames)], codec="revqom", ego_visible=True)
+    for name in changed[:2]:  # seed 2 not trained: no row
+        _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", ego_visible=True)
+    found = zoo_report.load_zoo(tmp_path)
+    plain = zoo_report.plain_evaluations(found)
+    gain = zoo_report.paired(plain[changed[0]], plain[reference[0]])
+    assert gain[1] > 0
+    table = zoo_report.matched_seeds_table(found, changed, reference)
+    rows = [line.split(" | ") for line in table.splitlines() if re.match(r"\| \d ", line)]
+    assert [row[0] for row in rows] == ["| 0", "| 1"] and all(row[2] == "0.500" for row in rows)
+    assert all(row[3] == row[4] == row[5].rstrip(" |") == zoo_report._difference(gain) for row in rows)
+    assert f"Mean difference over 2 seeds: {gain[0] * 100:+.1f} points; better on every seed." in table
+    _fake_evaluation(tmp_path / changed[1], [i % 2 == 0 for i in range(frames)], codec="revqom", ego_visible=True)
+    table = zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed, reference)
+    assert "| 1 | " in table and "+0.0 points [+0.0, +0.0]" in table  # seed 1 now equals its reference
+    assert f"{gain[0] * 50:+.1f} points; not separable on every seed." in table
+    assert "No seed" in zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed[2:], reference[2:])

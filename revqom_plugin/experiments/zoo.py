@@ -572,11 +572,14 @@ def zoo_main(argv: list[str]) -> int:
                                                                             LONG_NO_COLLABORATION, **LONG_SETTINGS,
                                                                             tries=tuple(GAP_TRIES)),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
-                       Recipe(best_tries, [LONG_CONTROL], **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
+                       Recipe(best_tries, [LONG_CONTROL],
+                              **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
                                                                tries=(LONGER_BEST_TRY,))}
+        matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
+                   (best_tries, long_revqom)}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            controls, families, long_references(), recipes)
+                            controls, families, long_references(), recipes, matched)
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -329,6 +329,30 @@ def tries_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: d
     return "\n".join(lines) + "\n"
 
 
+def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence[str],
+                        reference: Sequence[str]) -> str:
+    """A change of ReVQom-S trained with each fine-tuning seed, seed i held against
+    ``reference[i]`` (the same seed: the same data order) on all objects and on the visibility
+    split; it is better (worse) when every seed's paired interval lies above (below) 0."""
+    plain = plain_evaluations(zoo)
+    pairs = [(i, plain[a], plain[b]) for i, (a, b) in enumerate(zip(changed, reference)) if a in plain and b in plain]
+    if not pairs:
+        return "No seed of this change in the zoo.\n"
+    lines = ["| seed | AP@0.5 [95 %] | reference AP@0.5 | - reference | - reference, ego-visible cars | "
+             "- reference, collab-only cars |", "|---|---|---|---|---|---|"]
+    differences = []
+    for seed, a, b in pairs:
+        differences.append(paired(a, b))
+        lines.append(f"| {seed} | {_interval(a.summary, 'ap50')} | {b.summary['ap50']:.3f} | "
+                     f"{_difference(differences[-1])} | {_difference(paired(a, b, 'ego_visible'))} | "
+                     f"{_difference(paired(a, b, 'collab_only'))} |")
+    outcome = ("better on every seed" if all(d[1] > 0 for d in differences) else
+               "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
+    mean = statistics.mean(d[0] for d in differences)
+    return "\n".join(lines) + (f"\n\nMean difference over {len(pairs)} seeds: {mean * 100:+.1f} points; "
+                               f"{outcome}.\n")
+
+
 def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], label: str) -> tuple[str, str, str]:
     """Claim (b)'s row for one recipe: each seed paired with its control; confirmed when no
     seed's interval reaches below -2 points and the seed std is at most 1.5 points."""
@@ -549,11 +573,13 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
 
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
                  families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None,
-                 recipes: dict[str, Recipe] | None = None) -> Path:
+                 recipes: dict[str, Recipe] | None = None,
+                 matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
-    :func:`seed_table`, ``references`` as in :func:`control_differences`. A recipe's K sweep
+    :func:`seed_table`, ``references`` as in :func:`control_differences`, ``matched`` (label ->
+    the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
@@ -569,6 +595,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
               for line in (f"## The K sweep and the ablations, {label}", "", settings_table(zoo, recipe, labels))),
             *(line for label, recipe in (recipes or {}).items() if recipe.tries
               for line in (f"## Tries at closing the ReVQom-S gap, {label}", "", tries_table(zoo, recipe, labels))),
+            *(line for label, (changed, reference) in (matched or {}).items()
+              for line in (f"## {label}, seed by seed", "", matched_seeds_table(zoo, changed, reference))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## ReVQom-S against Where2comm's curve", "",
             where2comm_comparison(zoo, {label: recipe.seeds for label, recipe in recipes.items()} if recipes else None),
