@@ -310,8 +310,11 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
         assert (entry.init_from, entry.seed, entry.steps) == (zoo.FINE_TUNE_BASE, seed, zoo.BASELINE_ADAPTATION_STEPS)
         assert codec(entry.name) == codec(zoo.BEST_TRY)
         assert references[entry.name] == zoo.LONG_CONTROL
-    longer = known[zoo.LONGER_BEST_TRY]
-    assert (longer.seed, longer.steps) == (0, zoo.LONGER_STEPS) and codec(longer.name) == codec(zoo.BEST_TRY)
+    for seed, name in enumerate((zoo.LONGER_BEST_TRY, f"{zoo.LONGER_BEST_TRY}_seed1")):
+        longer = known[name]
+        assert (longer.seed, longer.steps) == (seed, zoo.LONGER_STEPS) and codec(name) == codec(zoo.BEST_TRY)
+        assert references[name] == zoo.LONGER_CONTROL
+    assert [e.coding for e in known[f"{zoo.LONGER_BEST_TRY}_seed1"].evaluations] == ["fixed"]
     assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
     assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
     assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}

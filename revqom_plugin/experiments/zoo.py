@@ -249,7 +249,7 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
                                                     {"revqom": {"normalization": "batch", "decoder_kernel_size": 3}}),
 }
 #: the best of GAP_TRIES (release 8), trained with SEEDS[1:] too (``_seed<i>``) and LONGER_STEPS
-#: long: does its gain hold over fine-tuning seeds and with the fine-tuning length?
+#: long (seeds 0 and 1): does its gain hold over fine-tuning seeds and with the fine-tuning length?
 BEST_TRY = "cobevt_revqom_k64_long_batchnorm_decoder3x3"
 LONGER_BEST_TRY = f"cobevt_revqom_k64_{LONGER_STEPS}steps_batchnorm_decoder3x3"
 
@@ -259,19 +259,22 @@ def best_try_name(seed: int) -> str:
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
-    """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (LONGER_BEST_TRY when ``steps`` is LONGER_STEPS)."""
+    """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (LONGER_BEST_TRY, with ``_seed<i>`` for seeds
+    other than 0, when ``steps`` is LONGER_STEPS; seed 0 of that length is also measured entropy-coded)."""
     stem, change, args = GAP_TRIES[BEST_TRY]
-    name = LONGER_BEST_TRY if steps == LONGER_STEPS else best_try_name(seed)
+    if steps == LONGER_STEPS:
+        name = f"{LONGER_BEST_TRY}_seed{seed}" if seed else LONGER_BEST_TRY
+    else:
+        name = best_try_name(seed)
     return fine_tune(name, stem, f"CoBEVT + ReVQom, {change}, {steps} fine-tuning steps, seed {seed}", seed,
                      steps=steps, model_args=args,
-                     evaluations=(ZooEvaluation(), ENTROPY) if steps == LONGER_STEPS else (ZooEvaluation(),))
+                     evaluations=(ZooEvaluation(), ENTROPY) if (steps, seed) == (LONGER_STEPS, 0) else (ZooEvaluation(),))
 
 
 #: the best try at smaller codebooks (400 steps, seed 0): does fixing the scale help where K is
 #: small? Recipe role -> (zoo name, hypes stem, K in words)
 BEST_TRY_K_SWEEP: dict[str, tuple[str, str, str]] = {
     "k4": ("cobevt_revqom_k4_long_batchnorm_decoder3x3", "point_pillar_cobevt_revqom_k4", "K=4 (6 bpp)"),
-    "k16": ("cobevt_revqom_k16_long_batchnorm_decoder3x3", "point_pillar_cobevt_revqom_k16", "K=16 (12 bpp)"),
 }
 
 
@@ -319,7 +322,7 @@ ZOO: tuple[ZooModel, ...] = (
               f"No collaboration (ego only, CoBEVT's network), {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
               steps=BASELINE_ADAPTATION_STEPS),
     *(best_try_entry(seed) for seed in SEEDS[1:]),
-    best_try_entry(0, LONGER_STEPS),
+    *(best_try_entry(seed, LONGER_STEPS) for seed in SEEDS[:2]),
     *(setting_entry(name, stem, f"{k}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2])
       for name, stem, k in BEST_TRY_K_SWEEP.values()),
 )
@@ -560,12 +563,14 @@ def zoo_main(argv: list[str]) -> int:
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
         best_tries = [best_try_name(seed) for seed in SEEDS]
+        longer_best_tries = [entry.name for entry in ZOO if entry.name.startswith(LONGER_BEST_TRY)]
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
                     f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO],
-                    f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries}
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries,
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {LONGER_STEPS} steps": longer_best_tries}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
@@ -575,7 +580,9 @@ def zoo_main(argv: list[str]) -> int:
                        Recipe(best_tries, [LONG_CONTROL],
                               **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
-                                                               tries=(LONGER_BEST_TRY,))}
+                                                               tries=(LONGER_BEST_TRY,)),
+                   f"{LONGER_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
+                       Recipe(longer_best_tries, [LONGER_CONTROL])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom)}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
