@@ -221,6 +221,9 @@ def test_tries_are_held_against_revqom_s_beyond_its_seed_spread_and_left_off_the
     assert rows[better].endswith("| better | +0.0 points [+0.0, +0.0] |")  # equals the control on every frame
     assert rows[same].count("+0.0 points [+0.0, +0.0]") == 3 and "| not separable |" in rows[same]
     assert "No try" in zoo_report.tries_table(found, zoo_report.Recipe(long_seeds, [zoo.LONG_CONTROL]), {})
+    assert "Seed spread of ReVQom-S (max - min over its seeds):" in zoo_report.tries_table(found, recipe, {})
+    one_seed = zoo_report.Recipe(long_seeds[:1], [zoo.LONG_CONTROL], tries=tuple(zoo.GAP_TRIES))
+    assert "not measured (one seed)" in zoo_report.tries_table(found, one_seed, {})
     methods = {p["method"] for p in zoo_report.plot_points(found, {}, {}, {"long": recipe})}
     assert not methods & set(zoo.GAP_TRIES)
 

@@ -316,7 +316,10 @@ def tries_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: d
         return "No try of this recipe in the zoo.\n"
     spread = seed_spread(plain, recipe.seeds)
     outcome = {1: "better", -1: "worse", 0: "not separable"}
-    lines = [f"Seed spread of ReVQom-S (max - min over its seeds): {spread * 100:.1f} points.", "",
+    measured = sum(name in plain for name in recipe.seeds) > 1
+    noise = (f"Seed spread of ReVQom-S (max - min over its seeds): {spread * 100:.1f} points." if measured else
+             "Seed spread of ReVQom-S not measured (one seed): a difference counts beyond its interval alone.")
+    lines = [noise, "",
              "| change | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S | - ReVQom-S, ego-visible cars | "
              "- ReVQom-S, collab-only cars | against ReVQom-S | - control |", "|---|---|---|---|---|---|---|---|"]
     for name in names:
