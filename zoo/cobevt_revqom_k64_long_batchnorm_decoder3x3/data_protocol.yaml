@@ -1368,4 +1368,4 @@ splits:
         share_ego_below_5: 0.4821, share_fused_below_5: 0.1101, share_recovered_by_fusion: 0.372}
       square_51m: {gt_vehicles: 5598, gt_per_frame_mean: 18.66, gt_per_frame_max: 58,
         share_ego_below_5: 0.3089, share_fused_below_5: 0.0148, share_recovered_by_fusion: 0.294}
-run: {seconds: 505.8, workers: 2}
+run: {seconds: 286.3, workers: 2}
