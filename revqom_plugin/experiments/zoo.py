@@ -252,21 +252,21 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
 #: long (seeds 0 and 1): does its gain hold over fine-tuning seeds and with the fine-tuning length?
 BEST_TRY = "cobevt_revqom_k64_long_batchnorm_decoder3x3"
 LONGER_BEST_TRY = f"cobevt_revqom_k64_{LONGER_STEPS}steps_batchnorm_decoder3x3"
+#: the fine-tuning seeds of LONGER_BEST_TRY
+LONGER_BEST_TRY_SEEDS = SEEDS[:2]
 
 
-def best_try_name(seed: int) -> str:
-    return BEST_TRY if seed == 0 else f"{BEST_TRY}_seed{seed}"
+def best_try_name(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> str:
+    """BEST_TRY's name (LONGER_BEST_TRY's for LONGER_STEPS), with ``_seed<i>`` for seeds other than 0."""
+    stem = LONGER_BEST_TRY if steps == LONGER_STEPS else BEST_TRY
+    return stem if seed == 0 else f"{stem}_seed{seed}"
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
-    """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (LONGER_BEST_TRY, with ``_seed<i>`` for seeds
-    other than 0, when ``steps`` is LONGER_STEPS; seed 0 of that length is also measured entropy-coded)."""
+    """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (named by :func:`best_try_name`; seed 0 of
+    LONGER_STEPS is also measured entropy-coded)."""
     stem, change, args = GAP_TRIES[BEST_TRY]
-    if steps == LONGER_STEPS:
-        name = f"{LONGER_BEST_TRY}_seed{seed}" if seed else LONGER_BEST_TRY
-    else:
-        name = best_try_name(seed)
-    return fine_tune(name, stem, f"CoBEVT + ReVQom, {change}, {steps} fine-tuning steps, seed {seed}", seed,
+    return fine_tune(best_try_name(seed, steps), stem, f"CoBEVT + ReVQom, {change}, {steps} fine-tuning steps, seed {seed}", seed,
                      steps=steps, model_args=args,
                      evaluations=(ZooEvaluation(), ENTROPY) if (steps, seed) == (LONGER_STEPS, 0) else (ZooEvaluation(),))
 
@@ -322,7 +322,7 @@ ZOO: tuple[ZooModel, ...] = (
               f"No collaboration (ego only, CoBEVT's network), {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
               steps=BASELINE_ADAPTATION_STEPS),
     *(best_try_entry(seed) for seed in SEEDS[1:]),
-    *(best_try_entry(seed, LONGER_STEPS) for seed in SEEDS[:2]),
+    *(best_try_entry(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS),
     *(setting_entry(name, stem, f"{k}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2])
       for name, stem, k in BEST_TRY_K_SWEEP.values()),
 )
@@ -563,7 +563,7 @@ def zoo_main(argv: list[str]) -> int:
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
         best_tries = [best_try_name(seed) for seed in SEEDS]
-        longer_best_tries = [entry.name for entry in ZOO if entry.name.startswith(LONGER_BEST_TRY)]
+        longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],

@@ -343,12 +343,10 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
         return "No seed of this change in the zoo.\n"
     lines = ["| seed | AP@0.5 [95 %] | reference AP@0.5 | - reference | - reference, ego-visible cars | "
              "- reference, collab-only cars |", "|---|---|---|---|---|---|"]
-    differences = []
+    differences = [paired(a, b) for _, a, b in pairs]
     for seed, a, b in pairs:
-        differences.append(paired(a, b))
         lines.append(f"| {seed} | {_interval(a.summary, 'ap50')} | {b.summary['ap50']:.3f} | "
-                     f"{_difference(differences[-1])} | {_difference(paired(a, b, 'ego_visible'))} | "
-                     f"{_difference(paired(a, b, 'collab_only'))} |")
+                     + " | ".join(_subset_differences(a, b)) + " |")
     outcome = ("better on every seed" if all(d[1] > 0 for d in differences) else
                "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
     mean = statistics.mean(d[0] for d in differences)
@@ -401,6 +399,13 @@ def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
     return f"{statistics.mean(values):.3f}" if values else "-"
 
 
+def _subset_differences(a: Evaluation, b: Evaluation) -> list[str]:
+    """a - b paired on all objects, the ego-visible and the collaboration-only ones ("-" where
+    either evaluation lacks the subset)."""
+    return [_difference(paired(a, b, subset)) if subset in a.matches and subset in b.matches else "-"
+            for subset in ("all", "ego_visible", "collab_only")]
+
+
 def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str],
                         references: dict[str, str] | None = None) -> str:
     """Every other model's plain evaluation minus its control, paired, on all objects and on
@@ -422,10 +427,7 @@ def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequenc
             reference = seed_reference(plain, controls, int(seed), plain[controls[0]])
         else:
             reference = plain[controls[0]]
-        cells = [_difference(paired(evaluation, reference, subset))
-                 if subset in evaluation.matches and subset in reference.matches else "-"
-                 for subset in ("all", "ego_visible", "collab_only")]
-        lines.append(f"| {name} | {reference.name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} | {reference.name} | " + " | ".join(_subset_differences(evaluation, reference)) + " |")
     return "\n".join(lines) + "\n"
 
 
