@@ -503,3 +503,64 @@ def test_a_change_over_seeds_is_held_against_revqom_s_of_the_same_seed(tmp_path:
     assert "| 1 | " in table and "+0.0 points [+0.0, +0.0]" in table  # seed 1 now equals its reference
     assert f"{gain[0] * 50:+.1f} points; not separable on every seed." in table
     assert "No seed" in zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed[2:], reference[2:])
+
+
+def test_the_autoencoder_and_k4_of_the_best_codec_start_from_the_base_like_revqom_s(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    references = zoo.long_references()
+    hypes = lambda name: load_hypes(zoo.zoo_hypes(known[name], tmp_path / "data", tmp_path / "runs")[0])  # noqa: E731
+    revqom_s = known[zoo.LONG_REVQOM]
+    for n, name in zoo.AUTOENCODER_FROM_BASE.items():
+        entry = known[name]
+        assert (entry.init_from, entry.steps, entry.seed, entry.lr, entry.schedule) == (
+            revqom_s.init_from, revqom_s.steps, revqom_s.seed, revqom_s.lr, revqom_s.schedule)
+        assert hypes(name)["model"]["args"]["compression"] == n and "revqom" not in hypes(name)["model"]["args"]
+        assert references[name] == zoo.LONG_CONTROL
+    for seed in zoo.AUTOENCODER_SEEDS:  # the same recipe with another seed
+        entry = known[zoo.autoencoder_name(4, seed)]
+        assert (entry.seed, hypes(entry.name)["model"]["args"]["compression"]) == (seed, 4)
+        assert entry.name == zoo.AUTOENCODER_FROM_BASE[4] or entry.name.endswith(f"_seed{seed}")
+    k4 = zoo.BEST_TRY_K_SWEEP["k4"][0]
+    for seed in zoo.BEST_TRY_K4_SEEDS:
+        name = zoo.best_try_k4_name(seed)
+        assert (known[name].seed, known[name].steps, references[name]) == (seed, zoo.BASELINE_ADAPTATION_STEPS,
+                                                                           zoo.LONG_CONTROL)
+        assert hypes(name)["model"]["args"]["revqom"] == hypes(k4)["model"]["args"]["revqom"]
+    assert zoo.best_try_k4_name(0) == k4
+
+
+def test_claim_c_over_seeds_needs_every_seed_within_8_points(tmp_path: Path) -> None:
+    frames = 60
+    _fake_evaluation(tmp_path / zoo.LONG_CONTROL, [True] * frames)
+    names = [zoo.best_try_k4_name(seed) for seed in zoo.SEEDS]
+    for name in names:  # as good as the control on every frame
+        _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom")
+    recipe = zoo_report.Recipe([], [zoo.LONG_CONTROL], k4=names[0], k4_seeds=names)
+    row = lambda: next(line for line in zoo_report.claims_table(  # noqa: E731
+        zoo_report.load_zoo(tmp_path), [zoo.LONG_CONTROL], {"best": recipe}).splitlines() if line.startswith("| (c)"))
+    assert row().endswith("| confirmed |") and f"K=4 seed 2 - {zoo.LONG_CONTROL}: +0.0 points" in row()
+    assert "mean +0.0 points, seed std 0.0 points" in row()
+    _fake_evaluation(tmp_path / names[1], [i % 2 == 0 for i in range(frames)], codec="revqom")  # 50 points below
+    plain = zoo_report.plain_evaluations(zoo_report.load_zoo(tmp_path))
+    loss = zoo_report.paired(plain[names[1]], plain[zoo.LONG_CONTROL])[0]
+    assert loss < -zoo_report.LOW_RATE_TOLERANCE
+    assert row().endswith("| not separable |") and f"mean {loss * 100 / 3:+.1f} points" in row()
+    for name in names:
+        _fake_evaluation(tmp_path / name, [i % 2 == 0 for i in range(frames)], codec="revqom")
+    assert row().endswith("| refuted |")
+    one_seed = zoo_report.Recipe([], [zoo.LONG_CONTROL], k4=names[0])
+    table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.LONG_CONTROL], {"best": one_seed})
+    assert f"K=4 - {zoo.LONG_CONTROL}: {loss * 100:+.1f} points" in table and "seed std" not in table.split("| (c)")[1]
+
+
+def test_plot_joins_the_autoencoder_from_the_base_apart_from_release_3_s(tmp_path: Path) -> None:
+    old = ["cobevt_autoencoder_c4", "cobevt_autoencoder_c32"]
+    new = list(zoo.AUTOENCODER_FROM_BASE.values())
+    for name in old + new:
+        _fake_evaluation(tmp_path / name, [True] * 10, codec="autoencoder", model=name)
+    found = zoo_report.plot_points(zoo_report.load_zoo(tmp_path), {}, {}, {}, {"from the base": new})
+    lines = {p["model"]: p.get("family") or p["codec"] for p in found}  # how the plot joins points
+    assert {lines[name] for name in new} == {"from the base"}
+    assert {lines[name] for name in old} == {"autoencoder"}

@@ -249,11 +249,11 @@ GAP_TRIES: dict[str, tuple[str, str, dict[str, Any]]] = {
                                                     {"revqom": {"normalization": "batch", "decoder_kernel_size": 3}}),
 }
 #: the best of GAP_TRIES (release 8), trained with SEEDS[1:] too (``_seed<i>``) and LONGER_STEPS
-#: long (seeds 0 and 1): does its gain hold over fine-tuning seeds and with the fine-tuning length?
+#: long (every seed): does its gain hold over fine-tuning seeds and with the fine-tuning length?
 BEST_TRY = "cobevt_revqom_k64_long_batchnorm_decoder3x3"
 LONGER_BEST_TRY = f"cobevt_revqom_k64_{LONGER_STEPS}steps_batchnorm_decoder3x3"
 #: the fine-tuning seeds of LONGER_BEST_TRY
-LONGER_BEST_TRY_SEEDS = SEEDS[:2]
+LONGER_BEST_TRY_SEEDS = SEEDS
 
 
 def best_try_name(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> str:
@@ -278,6 +278,27 @@ BEST_TRY_K_SWEEP: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: OpenCOOD's ``compression: N`` autoencoder fine-tuned from FINE_TUNE_BASE exactly as
+#: LONG_REVQOM (BASELINE_ADAPTATION_STEPS decaying steps, seed 0): the same start as the codec
+#: it is compared with, unlike release 3's ``cobevt_autoencoder_c<N>``. N -> zoo name
+AUTOENCODER_FROM_BASE = {n: f"cobevt_autoencoder_c{n}_long" for n in (4, 16, 32)}
+#: C/4 of AUTOENCODER_FROM_BASE fine-tuned with these seeds too (``_seed<i>``): C/16 reached
+#: AP@0.5 0.58 where C/4 and C/32 stayed below 0.1, so is the seed or N what decides?
+AUTOENCODER_SEEDS = SEEDS[:2]
+
+
+def autoencoder_name(n: int, seed: int = 0) -> str:
+    name = AUTOENCODER_FROM_BASE[n]
+    return name if seed == 0 else f"{name}_seed{seed}"
+#: the fine-tuning seeds of BEST_TRY_K_SWEEP's K=4 (``_seed<i>`` for seeds other than 0)
+BEST_TRY_K4_SEEDS = SEEDS
+
+
+def best_try_k4_name(seed: int) -> str:
+    name = BEST_TRY_K_SWEEP["k4"][0]
+    return name if seed == 0 else f"{name}_seed{seed}"
+
+
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
 #: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
 #: raw CoBEVT (not retrained, so their comparisons cross bases). Where2comm fine-tuned from
@@ -299,7 +320,8 @@ ZOO: tuple[ZooModel, ...] = (
     ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
              steps=BASELINE_ADAPTATION_STEPS,
              evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
-    *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n})",
+    *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt",
+               f"CoBEVT + OpenCOOD autoencoder (C/{n}), from the one-epoch model (release 3)",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
       for n in (4, 32)),
@@ -325,6 +347,15 @@ ZOO: tuple[ZooModel, ...] = (
     *(best_try_entry(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS),
     *(setting_entry(name, stem, f"{k}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2])
       for name, stem, k in BEST_TRY_K_SWEEP.values()),
+    *(fine_tune(autoencoder_name(n, seed), "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n}), "
+                f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps" + (f", seed {seed}" if seed else ""), seed,
+                steps=BASELINE_ADAPTATION_STEPS, model_args={"compression": n})
+      for n in AUTOENCODER_FROM_BASE for seed in (AUTOENCODER_SEEDS if n == 4 else SEEDS[:1])),
+    *(fine_tune(best_try_k4_name(seed), BEST_TRY_K_SWEEP["k4"][1],
+                f"CoBEVT + ReVQom, {BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}, "
+                f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed {seed}", seed,
+                steps=BASELINE_ADAPTATION_STEPS, model_args=GAP_TRIES[BEST_TRY][2])
+      for seed in BEST_TRY_K4_SEEDS[1:]),
 )
 
 
@@ -564,29 +595,37 @@ def zoo_main(argv: list[str]) -> int:
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
         best_tries = [best_try_name(seed) for seed in SEEDS]
         longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
+        best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
                     f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO],
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries,
-                    f"ReVQom-S + BatchNorm + 3x3 decoder, {LONGER_STEPS} steps": longer_best_tries}
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {LONGER_STEPS} steps": longer_best_tries,
+                    f"ReVQom K=4 + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_try_k4,
+                    f"OpenCOOD autoencoder C/4, {BASELINE_ADAPTATION_STEPS} steps":
+                        [autoencoder_name(4, seed) for seed in AUTOENCODER_SEEDS]}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
                                                                             LONG_NO_COLLABORATION, **LONG_SETTINGS,
                                                                             tries=tuple(GAP_TRIES)),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
-                       Recipe(best_tries, [LONG_CONTROL],
+                       Recipe(best_tries, [LONG_CONTROL], k4_seeds=best_try_k4,
                               **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
                                                                tries=(LONGER_BEST_TRY,)),
                    f"{LONGER_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
                        Recipe(longer_best_tries, [LONGER_CONTROL])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
-                   (best_tries, long_revqom)}
+                   (best_tries, long_revqom),
+                   f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (best_try_k4, long_revqom)}
+        curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
+                  list(AUTOENCODER_FROM_BASE.values())}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            controls, families, long_references(), recipes, matched)
+                            controls, families, long_references(), recipes, matched, curves)
         print(f"[zoo] wrote {path}")
     return 0
 

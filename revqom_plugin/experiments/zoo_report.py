@@ -124,7 +124,8 @@ class Recipe:
     models (one seed, None where not trained this way), which are held against ``seeds[0]`` (the
     same seed, so the same data order). C_rr is the channel reduction ratio (C_r = C / C_rr).
     ``tries``: changes to ReVQom-S that are not in the paper, tried to close its gap to raw
-    features (one seed each, held against ``seeds[0]`` like the ablations)."""
+    features (one seed each, held against ``seeds[0]`` like the ablations). ``k4_seeds``: K=4
+    trained with every fine-tuning seed (by seed; claim (c) then pairs each with the control)."""
 
     seeds: Sequence[str]
     controls: Sequence[str]
@@ -140,6 +141,7 @@ class Recipe:
     crr4: str | None = None
     crr16: str | None = None
     tries: Sequence[str] = ()
+    k4_seeds: Sequence[str] = ()
 
     def k_sweep(self) -> list[str]:
         """ReVQom at K = 4, 16, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
@@ -229,13 +231,10 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         if fallback and seeds:
             rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe.controls, i, fallback)
                                                 for i in range(len(seeds))], label))
-        for name, setting in ((recipe.k4, "K=4 (6 bpp)"), (recipe.k16, "K=16 (12 bpp)")):
-            if fallback and name in plain:
-                difference = paired(plain[name], fallback)
-                verdict = "confirmed" if difference[1] >= -LOW_RATE_TOLERANCE else (
-                    "refuted" if difference[2] < -LOW_RATE_TOLERANCE else "not separable")
-                rows.append((f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}",
-                             f"{setting.split()[0]} - {fallback.name}: {_difference(difference)}", verdict))
+        for names, setting in ((recipe.k4_seeds or (recipe.k4,), "K=4 (6 bpp)"), ((recipe.k16,), "K=16 (12 bpp)")):
+            found = [plain[name] for name in names if name in plain]
+            if fallback and found:
+                rows.append(_low_rate_claim(found, fallback, setting, suffix))
     setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
     tested = {row[0][:3] for row in setting_rows}
     for claim in (CLAIM_ALPHA, CLAIM_STAGES, CLAIM_K1024):
@@ -246,6 +245,24 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
              "| claim | measured (AP@0.5, paired 95 % interval over test frames) | verdict |", "|---|---|---|"]
     lines += [f"| {claim} | {numbers} | {verdict} |" for claim, numbers, verdict in rows]
     return "\n".join(lines) + "\n"
+
+
+def _low_rate_claim(models: list[Evaluation], control: Evaluation, setting: str,
+                    suffix: str) -> tuple[str, str, str]:
+    """Claim (c)'s row for one low-rate setting, its models by fine-tuning seed paired with
+    ``control``: confirmed when no seed's interval reaches more than 8 points below, refuted
+    when every seed's lies beyond."""
+    differences = [paired(model, control) for model in models]
+    verdict = "confirmed" if all(d[1] >= -LOW_RATE_TOLERANCE for d in differences) else (
+        "refuted" if all(d[2] < -LOW_RATE_TOLERANCE for d in differences) else "not separable")
+    short = setting.split()[0]
+    if len(differences) == 1:
+        numbers = f"{short} - {control.name}: {_difference(differences[0])}"
+    else:
+        numbers = "; ".join(f"{short} seed {i} - {control.name}: {_difference(d)}" for i, d in enumerate(differences)) \
+            + f"; mean {statistics.mean(d[0] for d in differences) * 100:+.1f} points, seed std " \
+            + f"{statistics.stdev(d[0] for d in differences) * 100:.1f} points"
+    return f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}", numbers, verdict
 
 
 def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) -> list[tuple[str, str, str]]:
@@ -552,16 +569,19 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
 
 
 def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
-                recipes: dict[str, Recipe]) -> list[dict[str, Any]]:
+                recipes: dict[str, Recipe],
+                curves_of_models: dict[str, Sequence[str]] | None = None) -> list[dict[str, Any]]:
     """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
     and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
-    such models come from different recipes); Where2comm's thresholds, the autoencoder's N and
-    the single raw-feature models are joined by codec."""
+    such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
+    models of one recipe into a curve of their own; Where2comm's thresholds, the other
+    autoencoders' N and the single raw-feature models are joined by codec."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
+    curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
     unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)}
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
@@ -579,17 +599,20 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
                  families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None,
                  recipes: dict[str, Recipe] | None = None,
-                 matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None) -> Path:
+                 matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None,
+                 curves_of_models: dict[str, Sequence[str]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
     :func:`seed_table`, ``references`` as in :func:`control_differences`, ``matched`` (label ->
-    the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`. A recipe's K sweep
+    the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`,
+    ``curves_of_models`` as in :func:`plot_points`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
-    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}), out / "rate_accuracy.png",
+    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models),
+                       out / "rate_accuracy.png",
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
