@@ -141,9 +141,14 @@ def fine_tune(name: str, stem: str, label: str, seed: int = 0, steps: int = FINE
                     lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE, **changes)
 
 
+def seeded_name(name: str, seed: int) -> str:
+    """A zoo model's name for fine-tuning seed ``seed``: ``name`` for seed 0, else ``name_seed<i>``."""
+    return name if seed == 0 else f"{name}_seed{seed}"
+
+
 def control_name(seed: int) -> str:
     """The control of fine-tuning seed ``seed`` (seed 0's is CONTROL)."""
-    return CONTROL if seed == 0 else f"{CONTROL}_seed{seed}"
+    return seeded_name(CONTROL, seed)
 
 
 def revqom_name(seed: int) -> str:
@@ -186,7 +191,7 @@ LONGER_CONTROL = f"cobevt_raw_finetuned_{LONGER_STEPS}steps"
 
 
 def long_revqom_name(seed: int) -> str:
-    return LONG_REVQOM if seed == 0 else f"{LONG_REVQOM}_seed{seed}"
+    return seeded_name(LONG_REVQOM, seed)
 
 
 def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STEPS) -> ZooModel:
@@ -259,7 +264,7 @@ LONGER_BEST_TRY_SEEDS = SEEDS
 def best_try_name(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> str:
     """BEST_TRY's name (LONGER_BEST_TRY's for LONGER_STEPS), with ``_seed<i>`` for seeds other than 0."""
     stem = LONGER_BEST_TRY if steps == LONGER_STEPS else BEST_TRY
-    return stem if seed == 0 else f"{stem}_seed{seed}"
+    return seeded_name(stem, seed)
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
@@ -288,20 +293,22 @@ AUTOENCODER_SEEDS = SEEDS[:2]
 
 
 def autoencoder_name(n: int, seed: int = 0) -> str:
-    name = AUTOENCODER_FROM_BASE[n]
-    return name if seed == 0 else f"{name}_seed{seed}"
+    """AUTOENCODER_FROM_BASE's C/``n``, with ``_seed<i>`` for seeds other than 0."""
+    return seeded_name(AUTOENCODER_FROM_BASE[n], seed)
+
+
 #: the fine-tuning seeds of BEST_TRY_K_SWEEP's K=4 (``_seed<i>`` for seeds other than 0)
 BEST_TRY_K4_SEEDS = SEEDS
 
 
 def best_try_k4_name(seed: int) -> str:
-    name = BEST_TRY_K_SWEEP["k4"][0]
-    return name if seed == 0 else f"{name}_seed{seed}"
+    """BEST_TRY_K_SWEEP's K=4, with ``_seed<i>`` for seeds other than 0."""
+    return seeded_name(BEST_TRY_K_SWEEP["k4"][0], seed)
 
 
 #: the zoo, in training order (every init_from comes first; the models the claims need first).
-#: Where2comm and the autoencoders are release 3's: 400 constant-rate steps from the one-epoch
-#: raw CoBEVT (not retrained, so their comparisons cross bases). Where2comm fine-tuned from
+#: Where2comm and the autoencoders without ``_long`` are release 3's: 400 constant-rate steps from
+#: the one-epoch raw CoBEVT (not retrained, so their comparisons cross bases). Where2comm fine-tuned from
 #: FINE_TUNE_BASE with FINE_TUNE_SCHEDULE (release 5's try) ended at task loss 1.8 and AP@0.5
 #: 0.005 (AP@0.3 0.06) at 2 MB: the decay comes too early for a fusion whose first losses are 2000
 ZOO: tuple[ZooModel, ...] = (
