@@ -50,9 +50,9 @@ demo: $(STAMP)
 # The model zoo from nothing (resumable): the zoo data (about 9 minutes on 2 cores), every
 # model of revqom_plugin/experiments/zoo.py trained (raw CoBEVT one epoch, about 1.5 hours; its
 # base for the fine-tunes, 300 decaying steps, 17 minutes; 11 fine-tunes of 100 decaying steps,
-# about 5 minutes each; Where2comm and 2 autoencoders of 400 constant-rate steps and 30
+# about 5 minutes each; Where2comm and 2 autoencoders of 400 constant-rate steps and 31
 # fine-tunes of 400 decaying steps, 12-20 minutes each; 5 of 800 steps, about 30-40 minutes
-# each; zoo/*/recipe.yaml has the measured times), evaluated on the test split (62
+# each; zoo/*/recipe.yaml has the measured times), evaluated on the test split (63
 # evaluations, about 3-5 minutes each) and copied into zoo/: about 18 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo

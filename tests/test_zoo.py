@@ -518,10 +518,11 @@ def test_the_autoencoder_and_k4_of_the_best_codec_start_from_the_base_like_revqo
             revqom_s.init_from, revqom_s.steps, revqom_s.seed, revqom_s.lr, revqom_s.schedule)
         assert hypes(name)["model"]["args"]["compression"] == n and "revqom" not in hypes(name)["model"]["args"]
         assert references[name] == zoo.LONG_CONTROL
-    for seed in zoo.AUTOENCODER_SEEDS:  # the same recipe with another seed
-        entry = known[zoo.autoencoder_name(4, seed)]
-        assert (entry.seed, hypes(entry.name)["model"]["args"]["compression"]) == (seed, 4)
-        assert entry.name == zoo.AUTOENCODER_FROM_BASE[4] or entry.name.endswith(f"_seed{seed}")
+    for n in zoo.AUTOENCODER_SEEDED:
+        for seed in zoo.AUTOENCODER_SEEDS:  # the same recipe with another seed
+            entry = known[zoo.autoencoder_name(n, seed)]
+            assert (entry.seed, hypes(entry.name)["model"]["args"]["compression"]) == (seed, n)
+            assert entry.name == zoo.AUTOENCODER_FROM_BASE[n] or entry.name.endswith(f"_seed{seed}")
     k4 = zoo.BEST_TRY_K_SWEEP["k4"][0]
     for seed in zoo.BEST_TRY_K4_SEEDS:
         name = zoo.best_try_k4_name(seed)

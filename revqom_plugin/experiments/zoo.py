@@ -287,8 +287,9 @@ BEST_TRY_K_SWEEP: dict[str, tuple[str, str, str]] = {
 #: LONG_REVQOM (BASELINE_ADAPTATION_STEPS decaying steps, seed 0): the same start as the codec
 #: it is compared with, unlike release 3's ``cobevt_autoencoder_c<N>``. N -> zoo name
 AUTOENCODER_FROM_BASE = {n: f"cobevt_autoencoder_c{n}_long" for n in (4, 16, 32)}
-#: C/4 of AUTOENCODER_FROM_BASE fine-tuned with these seeds too (``_seed<i>``): C/16 reached
-#: AP@0.5 0.58 where C/4 and C/32 stayed below 0.1, so is the seed or N what decides?
+#: the N of AUTOENCODER_FROM_BASE fine-tuned with AUTOENCODER_SEEDS too (``_seed<i>``): C/16
+#: reached AP@0.5 0.58 where C/4 and C/32 stayed below 0.1, so is the seed or N what decides?
+AUTOENCODER_SEEDED = (4, 16)
 AUTOENCODER_SEEDS = SEEDS[:2]
 
 
@@ -357,7 +358,7 @@ ZOO: tuple[ZooModel, ...] = (
     *(fine_tune(autoencoder_name(n, seed), "point_pillar_cobevt", f"CoBEVT + OpenCOOD autoencoder (C/{n}), "
                 f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps" + (f", seed {seed}" if seed else ""), seed,
                 steps=BASELINE_ADAPTATION_STEPS, model_args={"compression": n})
-      for n in AUTOENCODER_FROM_BASE for seed in (AUTOENCODER_SEEDS if n == 4 else SEEDS[:1])),
+      for n in AUTOENCODER_FROM_BASE for seed in (AUTOENCODER_SEEDS if n in AUTOENCODER_SEEDED else SEEDS[:1])),
     *(fine_tune(best_try_k4_name(seed), BEST_TRY_K_SWEEP["k4"][1],
                 f"CoBEVT + ReVQom, {BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}, "
                 f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed {seed}", seed,
@@ -611,8 +612,8 @@ def zoo_main(argv: list[str]) -> int:
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries,
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {LONGER_STEPS} steps": longer_best_tries,
                     f"ReVQom K=4 + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_try_k4,
-                    f"OpenCOOD autoencoder C/4, {BASELINE_ADAPTATION_STEPS} steps":
-                        [autoencoder_name(4, seed) for seed in AUTOENCODER_SEEDS]}
+                    **{f"OpenCOOD autoencoder C/{n}, {BASELINE_ADAPTATION_STEPS} steps":
+                       [autoencoder_name(n, seed) for seed in AUTOENCODER_SEEDS] for n in AUTOENCODER_SEEDED}}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
