@@ -203,11 +203,12 @@ def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STE
 
 
 def setting_entry(name: str, stem: str, setting: str, model_args: dict[str, Any] | None = None,
-                  evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),)) -> ZooModel:
+                  evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(),), seed: int = 0) -> ZooModel:
     """ReVQom with one setting changed from ReVQom-S (seed 0, BASELINE_ADAPTATION_STEPS steps):
     the K sweep and the ablations, each paired with LONG_REVQOM and LONG_CONTROL."""
-    return fine_tune(name, stem, f"CoBEVT + ReVQom, {setting}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps",
-                     steps=BASELINE_ADAPTATION_STEPS, model_args=model_args or {}, evaluations=evaluations)
+    label = f"CoBEVT + ReVQom, {setting}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps" + (f", seed {seed}" if seed else "")
+    return fine_tune(name, stem, label, seed, steps=BASELINE_ADAPTATION_STEPS, model_args=model_args or {},
+                     evaluations=evaluations)
 
 
 #: the K sweep and the ablations at BASELINE_ADAPTATION_STEPS, one seed each, in the order the
@@ -359,10 +360,8 @@ ZOO: tuple[ZooModel, ...] = (
                 f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps" + (f", seed {seed}" if seed else ""), seed,
                 steps=BASELINE_ADAPTATION_STEPS, model_args={"compression": n})
       for n in AUTOENCODER_FROM_BASE for seed in (AUTOENCODER_SEEDS if n in AUTOENCODER_SEEDED else SEEDS[:1])),
-    *(fine_tune(best_try_k4_name(seed), BEST_TRY_K_SWEEP["k4"][1],
-                f"CoBEVT + ReVQom, {BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}, "
-                f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed {seed}", seed,
-                steps=BASELINE_ADAPTATION_STEPS, model_args=GAP_TRIES[BEST_TRY][2])
+    *(setting_entry(best_try_k4_name(seed), BEST_TRY_K_SWEEP["k4"][1],
+                    f"{BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2], seed=seed)
       for seed in BEST_TRY_K4_SEEDS[1:]),
 )
 

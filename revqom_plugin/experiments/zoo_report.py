@@ -260,8 +260,7 @@ def _low_rate_claim(models: list[Evaluation], control: Evaluation, setting: str,
         numbers = f"{short} - {control.name}: {_difference(differences[0])}"
     else:
         numbers = "; ".join(f"{short} seed {i} - {control.name}: {_difference(d)}" for i, d in enumerate(differences)) \
-            + f"; mean {statistics.mean(d[0] for d in differences) * 100:+.1f} points, seed std " \
-            + f"{statistics.stdev(d[0] for d in differences) * 100:.1f} points"
+            + f"; {_mean_and_seed_std(differences)}"
     return f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}", numbers, verdict
 
 
@@ -375,7 +374,6 @@ def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], la
     """Claim (b)'s row for one recipe: each seed paired with its control; confirmed when no
     seed's interval reaches below -2 points and the seed std is at most 1.5 points."""
     differences = [paired(seed, control) for seed, control in zip(seeds, seed_controls)]
-    mean = statistics.mean(d[0] for d in differences)
     spread = statistics.stdev(d[0] for d in differences) if len(differences) > 1 else float("nan")
     within = all(d[1] >= -REVQOM_S_TOLERANCE for d in differences)  # no seed can be more than 2 points below
     worse = all(d[2] < -REVQOM_S_TOLERANCE for d in differences)
@@ -384,8 +382,15 @@ def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], la
     return (f"{claim}, {label}" if label else claim,
             "; ".join(f"seed {i} - {control.name}: {_difference(d)}"
                       for i, (control, d) in enumerate(zip(seed_controls, differences)))
-            + f"; mean {mean * 100:+.1f} points, seed std "
-            + (f"{spread * 100:.1f} points" if len(differences) > 1 else "not measured (one seed)"), verdict)
+            + f"; {_mean_and_seed_std(differences)}", verdict)
+
+
+def _mean_and_seed_std(differences: list[tuple[float, float, float]]) -> str:
+    """The mean of paired differences (one per fine-tuning seed) and their standard deviation, in points."""
+    mean = statistics.mean(d[0] for d in differences)
+    std = (f"{statistics.stdev(d[0] for d in differences) * 100:.1f} points" if len(differences) > 1
+           else "not measured (one seed)")
+    return f"mean {mean * 100:+.1f} points, seed std {std}"
 
 
 def seed_reference(plain: dict[str, Evaluation], controls: Sequence[str], seed: int,
