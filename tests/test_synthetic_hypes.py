@@ -13,6 +13,7 @@ from revqom_plugin.opencood.builder import build_model  # noqa: E402
 from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.opencood.config import revqom_settings, uses_revqom  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
+from revqom_plugin.formats.yaml_files import load_yaml_file  # noqa: E402
 
 SYNTHETIC = Path(__file__).resolve().parents[1] / "hypes_yaml" / "synthetic"
 FILES = sorted(SYNTHETIC.glob("*.yaml"))
@@ -20,6 +21,7 @@ EXPECTED = {
     "point_pillar_cobevt", "point_pillar_fcooper", "point_pillar_intermediate", "point_pillar_where2comm",
     "point_pillar_no_collaboration", "point_pillar_late_fusion",
     *(f"point_pillar_cobevt_revqom_k{k}" for k in (4, 16, 64, 256, 1024)),
+    "point_pillar_transformer", "point_pillar_transformer_revqom_k64",
 }
 
 
@@ -64,3 +66,28 @@ def test_loads_and_builds(path: Path) -> None:
         assert codec.channels == 128
     else:
         assert not uses_revqom(hypes)
+
+
+def _parameter_shapes_outside_fusion(stem: str) -> dict[str, tuple[int, ...]]:
+    model = build_model(load_hypes(SYNTHETIC / f"{stem}.yaml"))
+    return {k: tuple(v.shape) for k, v in model.state_dict().items() if not k.startswith("fusion_net.")}
+
+
+@pytest.mark.parametrize("v2xvit, cobevt", [("point_pillar_transformer", "point_pillar_cobevt"),
+                                            ("point_pillar_transformer_revqom_k64", "point_pillar_cobevt_revqom_k64")])
+def test_v2xvit_files_differ_from_cobevt_only_in_the_fusion(v2xvit: str, cobevt: str) -> None:
+    """V2X-ViT's rows compare with CoBEVT's: same data, grid, backbone, codec, heads, loss and optimizer."""
+    apply_compat_shims()
+    assert _parameter_shapes_outside_fusion(v2xvit) == _parameter_shapes_outside_fusion(cobevt)
+    a, b = load_yaml_file(SYNTHETIC / f"{v2xvit}.yaml"), load_yaml_file(SYNTHETIC / f"{cobevt}.yaml")
+    for key in ("train_params", "fusion", "preprocess", "data_augment", "postprocess", "loss", "optimizer",
+                "lr_scheduler"):
+        assert a[key] == b[key], key
+    assert a["model"]["core_method"] == "point_pillar_transformer"
+    assert b["model"]["core_method"] == "point_pillar_cobevt"
+    a_args = {k: v for k, v in a["model"]["args"].items() if k != "transformer"}
+    b_args = {k: v for k, v in b["model"]["args"].items() if k != "fax_fusion"}
+    assert a_args == b_args
+    encoder = a["model"]["args"]["transformer"]["encoder"]
+    assert encoder["cav_att_config"]["dim"] == encoder["pwindow_att_config"]["dim"] == 128
+    assert encoder["sttf"]["downsample_rate"] == a["postprocess"]["anchor_args"]["feature_stride"]

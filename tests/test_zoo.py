@@ -565,3 +565,23 @@ def test_plot_joins_the_autoencoder_from_the_base_apart_from_release_3_s(tmp_pat
     lines = {p["model"]: p.get("family") or p["codec"] for p in found}  # how the plot joins points
     assert {lines[name] for name in new} == {"from the base"}
     assert {lines[name] for name in old} == {"autoencoder"}
+
+
+def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_control(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    hypes = lambda name: load_hypes(zoo.zoo_hypes(known[name], tmp_path / "data", tmp_path / "runs")[0])  # noqa: E731
+    steps = lambda entry: (entry.init_from is None, entry.epochs, entry.steps, entry.lr, entry.schedule)  # noqa: E731
+    assert steps(known[zoo.V2XVIT_RAW]) == steps(known["cobevt_raw"])
+    assert steps(known[zoo.V2XVIT_BASE]) == steps(known[zoo.FINE_TUNE_BASE])
+    assert known[zoo.V2XVIT_BASE].init_from == zoo.V2XVIT_RAW
+    for name, cobevt in ((zoo.V2XVIT_CONTROL, zoo.LONG_CONTROL), (zoo.V2XVIT_REVQOM, zoo.LONG_REVQOM)):
+        entry, reference = known[name], known[cobevt]
+        assert (entry.init_from, entry.seed) == (zoo.V2XVIT_BASE, 0)
+        assert (entry.steps, entry.lr, entry.schedule) == (reference.steps, reference.lr, reference.schedule)
+        assert hypes(name)["model"]["core_method"] == "point_pillar_transformer"
+        assert hypes(name)["model"]["args"].get("revqom") == hypes(cobevt)["model"]["args"].get("revqom")
+    references = zoo.long_references()
+    assert references[zoo.V2XVIT_REVQOM] == zoo.V2XVIT_CONTROL and zoo.V2XVIT_CONTROL not in references
+    assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy"}

@@ -135,9 +135,9 @@ SEEDS = (0, 1, 2)
 
 
 def fine_tune(name: str, stem: str, label: str, seed: int = 0, steps: int = FINE_TUNE_STEPS,
-              **changes: Any) -> ZooModel:
-    """A model fine-tuned from FINE_TUNE_BASE: ``steps`` steps, lr decaying from FINE_TUNE_LR."""
-    return ZooModel(name, stem, label, init_from=FINE_TUNE_BASE, epochs=1, steps=steps, seed=seed,
+              base: str = FINE_TUNE_BASE, **changes: Any) -> ZooModel:
+    """A model fine-tuned from ``base``: ``steps`` steps, lr decaying from FINE_TUNE_LR."""
+    return ZooModel(name, stem, label, init_from=base, epochs=1, steps=steps, seed=seed,
                     lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE, **changes)
 
 
@@ -294,6 +294,18 @@ AUTOENCODER_SEEDED = (4, 16)
 AUTOENCODER_SEEDS = SEEDS[:2]
 
 
+#: V2X-ViT made as CoBEVT is: RAW_EPOCHS from scratch (V2XVIT_RAW), BASE_DECAY_STEPS decaying
+#: steps (V2XVIT_BASE), then ReVQom-S (V2XVIT_REVQOM) and its control (V2XVIT_CONTROL) each
+#: fine-tuned BASELINE_ADAPTATION_STEPS from that base (seed 0). Its fusion cannot start from
+#: CoBEVT's: CoBEVT's heads read the LayerNorm-ed output of CoBEVT's fusion, and fed the raw
+#: shrink features through a V2X-ViT fusion whose residual branches start at zero, the first loss
+#: was 2200, as high as with V2X-ViT's random initialisation
+V2XVIT_RAW = "v2xvit_raw"
+V2XVIT_BASE = "v2xvit_raw_decayed"
+V2XVIT_CONTROL = "v2xvit_raw_finetuned_long"
+V2XVIT_REVQOM = "v2xvit_revqom_k64_long"
+
+
 def autoencoder_name(n: int, seed: int = 0) -> str:
     """AUTOENCODER_FROM_BASE's C/``n``, with ``_seed<i>`` for seeds other than 0."""
     return seeded_name(AUTOENCODER_FROM_BASE[n], seed)
@@ -363,19 +375,33 @@ ZOO: tuple[ZooModel, ...] = (
     *(setting_entry(best_try_k4_name(seed), BEST_TRY_K_SWEEP["k4"][1],
                     f"{BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2], seed=seed)
       for seed in BEST_TRY_K4_SEEDS[1:]),
+    ZooModel(V2XVIT_RAW, "point_pillar_transformer", "V2X-ViT, raw features, one epoch", epochs=RAW_EPOCHS),
+    ZooModel(V2XVIT_BASE, "point_pillar_transformer",
+             f"V2X-ViT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (its fine-tunes' base)",
+             init_from=V2XVIT_RAW, epochs=1, steps=BASE_DECAY_STEPS, lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE),
+    fine_tune(V2XVIT_CONTROL, "point_pillar_transformer",
+              f"V2X-ViT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
+              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE),
+    fine_tune(V2XVIT_REVQOM, "point_pillar_transformer_revqom_k64",
+              f"V2X-ViT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
+              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), ENTROPY)),
 )
 
 
 def long_references() -> dict[str, str]:
-    """Each model fine-tuned for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL, for LONGER_STEPS ->
-    LONGER_CONTROL, so that a paired difference compares equal fine-tuning lengths; each of
-    those controls -> the control of the next shorter length (CONTROL, LONG_CONTROL)."""
-    controls = {BASELINE_ADAPTATION_STEPS: (LONG_CONTROL, CONTROL), LONGER_STEPS: (LONGER_CONTROL, LONG_CONTROL)}
+    """Each model fine-tuned from FINE_TUNE_BASE for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL, for
+    LONGER_STEPS -> LONGER_CONTROL, and from V2XVIT_BASE -> V2XVIT_CONTROL, so that a paired
+    difference compares one network at equal fine-tuning lengths; CoBEVT's two controls -> the
+    control of the next shorter length (CONTROL, LONG_CONTROL)."""
+    controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
+                (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
+                (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
     references = {}
     for entry in ZOO:
-        if entry.init_from == FINE_TUNE_BASE and entry.steps in controls:
-            control, shorter = controls[entry.steps]
-            references[entry.name] = shorter if entry.name == control else control
+        control, shorter = controls.get((entry.init_from, entry.steps), (None, None))
+        reference = shorter if entry.name == control else control
+        if reference:
+            references[entry.name] = reference
     return references
 
 
@@ -624,13 +650,17 @@ def zoo_main(argv: list[str]) -> int:
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
                                                                tries=(LONGER_BEST_TRY,)),
                    f"{LONGER_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
-                       Recipe(longer_best_tries, [LONGER_CONTROL])}
+                       Recipe(longer_best_tries, [LONGER_CONTROL]),
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, V2X-ViT": Recipe([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom),
                    f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "
-                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (best_try_k4, long_revqom)}
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (best_try_k4, long_revqom),
+                   f"V2X-ViT + ReVQom-S against raw V2X-ViT, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
+                   ([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
-                  list(AUTOENCODER_FROM_BASE.values())}
+                  list(AUTOENCODER_FROM_BASE.values()),
+                  "V2X-ViT (its base, its control, + ReVQom-S)": [V2XVIT_BASE, V2XVIT_CONTROL, V2XVIT_REVQOM]}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves)
         print(f"[zoo] wrote {path}")

@@ -342,15 +342,14 @@ def tries_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: d
         s = plain[name].summary
         against = paired(plain[name], reference)
         lines.append(f"| {labels.get(name, name)} | {_interval(s, 'ap50')} | {_interval(s, 'ap70')} | "
-                     f"{_difference(against)} | {_difference(paired(plain[name], reference, 'ego_visible'))} | "
-                     f"{_difference(paired(plain[name], reference, 'collab_only'))} | "
+                     + " | ".join(_subset_differences(plain[name], reference)) + " | "
                      f"{outcome[separation(against, spread)]} | {_difference(paired(plain[name], control))} |")
     return "\n".join(lines) + "\n"
 
 
 def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence[str],
                         reference: Sequence[str]) -> str:
-    """A change of ReVQom-S trained with each fine-tuning seed, seed i held against
+    """A change (of ReVQom-S, of the network ...) trained with each fine-tuning seed, seed i held against
     ``reference[i]`` (the same seed: the same data order) on all objects and on the visibility
     split; it is better (worse) when every seed's paired interval lies above (below) 0."""
     plain = plain_evaluations(zoo)
