@@ -1,0 +1,16 @@
+name: v2xvit_raw
+label: V2X-ViT, raw features, one epoch
+hypes: hypes_yaml/synthetic/point_pillar_transformer.yaml
+model_args: {}
+init_from: null
+epochs: 1
+steps_per_epoch: null
+seed: 0
+lr: null
+lr_scheduler: null
+data: data/synthetic_zoo (revqom-make-data --preset zoo)
+command: revqom-train --hypes_yaml runs/zoo/hypes/v2xvit_raw.yaml --out runs/zoo/v2xvit_raw
+  --epochs 1 --seed 0 --num_workers 1
+make: revqom-zoo --only v2xvit_raw
+train_seconds: 2953.4862521390005
+machine: AMD EPYC, 2 cores, torch 2.13.0+cpu
