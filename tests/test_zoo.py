@@ -583,5 +583,7 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
         assert hypes(name)["model"]["core_method"] == "point_pillar_transformer"
         assert hypes(name)["model"]["args"].get("revqom") == hypes(cobevt)["model"]["args"].get("revqom")
     references = zoo.long_references()
-    assert references[zoo.V2XVIT_REVQOM] == zoo.V2XVIT_CONTROL and zoo.V2XVIT_CONTROL not in references
+    assert references[zoo.V2XVIT_REVQOM] == zoo.V2XVIT_CONTROL
+    for name, cobevt in zoo.V2XVIT_COUNTERPARTS.items():  # raw V2X-ViT against CoBEVT trained the same way
+        assert references[name] == cobevt and steps(known[name]) == steps(known[cobevt])
     assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy"}

@@ -304,6 +304,8 @@ V2XVIT_RAW = "v2xvit_raw"
 V2XVIT_BASE = "v2xvit_raw_decayed"
 V2XVIT_CONTROL = "v2xvit_raw_finetuned_long"
 V2XVIT_REVQOM = "v2xvit_revqom_k64_long"
+#: each raw V2X-ViT -> the raw CoBEVT trained the same way
+V2XVIT_COUNTERPARTS = {V2XVIT_RAW: "cobevt_raw", V2XVIT_BASE: FINE_TUNE_BASE, V2XVIT_CONTROL: LONG_CONTROL}
 
 
 def autoencoder_name(n: int, seed: int = 0) -> str:
@@ -392,7 +394,8 @@ def long_references() -> dict[str, str]:
     """Each model fine-tuned from FINE_TUNE_BASE for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL, for
     LONGER_STEPS -> LONGER_CONTROL, and from V2XVIT_BASE -> V2XVIT_CONTROL, so that a paired
     difference compares one network at equal fine-tuning lengths; CoBEVT's two controls -> the
-    control of the next shorter length (CONTROL, LONG_CONTROL)."""
+    control of the next shorter length (CONTROL, LONG_CONTROL); each raw V2X-ViT -> the CoBEVT
+    made the same way (V2XVIT_COUNTERPARTS: the fusion's difference at equal training)."""
     controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
                 (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
@@ -402,7 +405,7 @@ def long_references() -> dict[str, str]:
         reference = shorter if entry.name == control else control
         if reference:
             references[entry.name] = reference
-    return references
+    return {**references, **V2XVIT_COUNTERPARTS}
 
 
 def zoo_by_name() -> dict[str, ZooModel]:
@@ -660,7 +663,7 @@ def zoo_main(argv: list[str]) -> int:
                    ([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
                   list(AUTOENCODER_FROM_BASE.values()),
-                  "V2X-ViT (its base, its control, + ReVQom-S)": [V2XVIT_BASE, V2XVIT_CONTROL, V2XVIT_REVQOM]}
+                  f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM]}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves)
         print(f"[zoo] wrote {path}")
