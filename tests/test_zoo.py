@@ -587,3 +587,7 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
     for name, cobevt in zoo.V2XVIT_COUNTERPARTS.items():  # raw V2X-ViT against CoBEVT trained the same way
         assert references[name] == cobevt and steps(known[name]) == steps(known[cobevt])
     assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy"}
+    best = known[zoo.V2XVIT_BEST_TRY]  # the best codec's change, on V2X-ViT's ReVQom-S
+    assert steps(best) == steps(known[zoo.V2XVIT_REVQOM]) and best.init_from == zoo.V2XVIT_BASE
+    assert references[best.name] == zoo.V2XVIT_CONTROL
+    assert hypes(best.name)["model"]["args"]["revqom"] == hypes(zoo.BEST_TRY)["model"]["args"]["revqom"]

@@ -304,6 +304,8 @@ V2XVIT_RAW = "v2xvit_raw"
 V2XVIT_BASE = "v2xvit_raw_decayed"
 V2XVIT_CONTROL = "v2xvit_raw_finetuned_long"
 V2XVIT_REVQOM = "v2xvit_revqom_k64_long"
+#: the best codec (BEST_TRY's change of ReVQom-S) on V2X-ViT, fine-tuned as V2XVIT_REVQOM
+V2XVIT_BEST_TRY = "v2xvit_revqom_k64_long_batchnorm_decoder3x3"
 #: each raw V2X-ViT -> the raw CoBEVT trained the same way
 V2XVIT_COUNTERPARTS = {V2XVIT_RAW: "cobevt_raw", V2XVIT_BASE: FINE_TUNE_BASE, V2XVIT_CONTROL: LONG_CONTROL}
 
@@ -387,6 +389,9 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(V2XVIT_REVQOM, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), ENTROPY)),
+    fine_tune(V2XVIT_BEST_TRY, "point_pillar_transformer_revqom_k64",
+              f"V2X-ViT + ReVQom-S, {GAP_TRIES[BEST_TRY][1]}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
+              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, model_args=GAP_TRIES[BEST_TRY][2]),
 )
 
 
@@ -654,7 +659,8 @@ def zoo_main(argv: list[str]) -> int:
                                                                tries=(LONGER_BEST_TRY,)),
                    f"{LONGER_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
                        Recipe(longer_best_tries, [LONGER_CONTROL]),
-                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, V2X-ViT": Recipe([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, V2X-ViT":
+                       Recipe([V2XVIT_REVQOM], [V2XVIT_CONTROL], tries=(V2XVIT_BEST_TRY,))}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom),
                    f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "

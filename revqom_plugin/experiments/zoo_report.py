@@ -365,7 +365,8 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
     outcome = ("better on every seed" if all(d[1] > 0 for d in differences) else
                "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
     mean = statistics.mean(d[0] for d in differences)
-    return "\n".join(lines) + (f"\n\nMean difference over {len(pairs)} seeds: {mean * 100:+.1f} points; "
+    return "\n".join(lines) + (f"\n\nMean difference over {len(pairs)} seed{'s' if len(pairs) > 1 else ''}: "
+                               f"{mean * 100:+.1f} points; "
                                f"{outcome}.\n")
 
 
