@@ -52,8 +52,8 @@ demo: $(STAMP)
 # base for the fine-tunes, 300 decaying steps, 17 minutes; 11 fine-tunes of 100 decaying steps,
 # about 5 minutes each; Where2comm and 2 autoencoders of 400 constant-rate steps and 31
 # fine-tunes of 400 decaying steps, 12-20 minutes each; 5 of 800 steps, about 30-40 minutes
-# each; V2X-ViT made the same way, one epoch about 50 minutes, its base and two fine-tunes;
-# zoo/*/recipe.yaml has the measured times), evaluated on the test split (68 evaluations,
+# each; V2X-ViT made the same way, one epoch about 50 minutes, its base and three fine-tunes;
+# zoo/*/recipe.yaml has the measured times), evaluated on the test split (69 evaluations,
 # about 3-5 minutes each) and copied into zoo/: about 20 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo

@@ -366,8 +366,7 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
                "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
     mean = statistics.mean(d[0] for d in differences)
     return "\n".join(lines) + (f"\n\nMean difference over {len(pairs)} seed{'s' if len(pairs) > 1 else ''}: "
-                               f"{mean * 100:+.1f} points; "
-                               f"{outcome}.\n")
+                               f"{mean * 100:+.1f} points; {outcome}.\n")
 
 
 def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], label: str) -> tuple[str, str, str]:
