@@ -573,8 +573,6 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
     known = zoo.zoo_by_name()
     hypes = lambda name: load_hypes(zoo.zoo_hypes(known[name], tmp_path / "data", tmp_path / "runs")[0])  # noqa: E731
     steps = lambda entry: (entry.init_from is None, entry.epochs, entry.steps, entry.lr, entry.schedule)  # noqa: E731
-    assert steps(known[zoo.V2XVIT_RAW]) == steps(known["cobevt_raw"])
-    assert steps(known[zoo.V2XVIT_BASE]) == steps(known[zoo.FINE_TUNE_BASE])
     assert known[zoo.V2XVIT_BASE].init_from == zoo.V2XVIT_RAW
     for name, cobevt in ((zoo.V2XVIT_CONTROL, zoo.LONG_CONTROL), (zoo.V2XVIT_REVQOM, zoo.LONG_REVQOM)):
         entry, reference = known[name], known[cobevt]

@@ -331,9 +331,9 @@ def best_try_k4_name(seed: int) -> str:
 #: 0.005 (AP@0.3 0.06) at 2 MB: the decay comes too early for a fusion whose first losses are 2000
 ZOO: tuple[ZooModel, ...] = (
     ZooModel("cobevt_raw", "point_pillar_cobevt", "CoBEVT, raw features, one epoch", epochs=RAW_EPOCHS),
-    ZooModel(FINE_TUNE_BASE, "point_pillar_cobevt",
-             f"CoBEVT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (the fine-tunes' base)",
-             init_from="cobevt_raw", epochs=1, steps=BASE_DECAY_STEPS, lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE),
+    fine_tune(FINE_TUNE_BASE, "point_pillar_cobevt",
+              f"CoBEVT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (the fine-tunes' base)",
+              steps=BASE_DECAY_STEPS, base="cobevt_raw"),
     revqom_entry(0),
     control_entry(0),
     own_ego_entry(0),
@@ -380,9 +380,9 @@ ZOO: tuple[ZooModel, ...] = (
                     f"{BEST_TRY_K_SWEEP['k4'][2]}, {GAP_TRIES[BEST_TRY][1]}", GAP_TRIES[BEST_TRY][2], seed=seed)
       for seed in BEST_TRY_K4_SEEDS[1:]),
     ZooModel(V2XVIT_RAW, "point_pillar_transformer", "V2X-ViT, raw features, one epoch", epochs=RAW_EPOCHS),
-    ZooModel(V2XVIT_BASE, "point_pillar_transformer",
-             f"V2X-ViT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (its fine-tunes' base)",
-             init_from=V2XVIT_RAW, epochs=1, steps=BASE_DECAY_STEPS, lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE),
+    fine_tune(V2XVIT_BASE, "point_pillar_transformer",
+              f"V2X-ViT, raw features, one epoch + {BASE_DECAY_STEPS} decaying steps (its fine-tunes' base)",
+              steps=BASE_DECAY_STEPS, base=V2XVIT_RAW),
     fine_tune(V2XVIT_CONTROL, "point_pillar_transformer",
               f"V2X-ViT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE),
