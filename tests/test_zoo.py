@@ -589,3 +589,48 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
     assert steps(best) == steps(known[zoo.V2XVIT_REVQOM]) and best.init_from == zoo.V2XVIT_BASE
     assert references[best.name] == zoo.V2XVIT_CONTROL
     assert hypes(best.name)["model"]["args"]["revqom"] == hypes(zoo.BEST_TRY)["model"]["args"]["revqom"]
+
+
+def test_where2comm_is_made_as_cobevt_is_and_its_curve_is_paired_with_the_control_trained_as_long(
+        tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    hypes = lambda name: load_hypes(zoo.zoo_hypes(known[name], tmp_path / "data", tmp_path / "runs")[0])  # noqa: E731
+    training = lambda name: {key: hypes(name)[key] for key in ("optimizer", "lr_scheduler")}  # noqa: E731
+    references = zoo.long_references()
+    for name, cobevt in zoo.WHERE2COMM_COUNTERPARTS.items():  # the same steps, optimizer and schedule
+        entry, reference = known[name], known[cobevt]
+        assert (entry.epochs, entry.steps, entry.seed) == (reference.epochs, reference.steps, reference.seed)
+        assert training(name) == training(cobevt), name
+        assert entry.init_from == (None if reference.init_from is None else {
+            v: k for k, v in zoo.WHERE2COMM_COUNTERPARTS.items()}.get(reference.init_from, "?"))
+        assert hypes(name)["model"]["core_method"] == "point_pillar_where2comm"
+        assert references[name] == cobevt
+    assert known[zoo.WHERE2COMM_LONG].evaluations == zoo.WHERE2COMM_EVALUATIONS
+
+
+def test_a_where2comm_curve_is_paired_with_its_reference_and_held_against_revqom_s_at_equal_bytes(
+        tmp_path: Path) -> None:
+    frames = 60
+    for seed in range(2):  # 100 bytes each (the fake's default)
+        _fake_evaluation(tmp_path / f"cobevt_revqom_k64_seed{seed}", [i % 4 != 0 for i in range(frames)],
+                         codec="revqom")
+    _fake_evaluation(tmp_path / "control", [True] * frames)
+    w2c = tmp_path / "w2c"
+    for threshold, bytes_, every in ((0.01, 5000.0, 1), (0.1, 90.0, 3), (0.3, 0.0, 2)):
+        _fake_evaluation(w2c, [i % every == 0 for i in range(frames)], "where2comm", f"thre{threshold:g}",
+                         comm_thre=threshold, bytes_per_agent_frame=bytes_)
+    zoo_dir = zoo_report.load_zoo(tmp_path)
+    recipes = {"s": ["cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1"]}
+    text = zoo_report.where2comm_comparison(zoo_dir, recipes, "w2c", "control")
+    rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| 0.")}
+    assert rows["| 0.01"].endswith("| +0.0 points [+0.0, +0.0] |")  # every frame found, as the control
+    assert re.search(r"\| -\d+\.\d points \[-\d+\.\d, -\d+\.\d\] \|$", rows["| 0.3"])  # half the frames: below
+    # at most 100 bytes: 0.3 (0 bytes, every 2nd frame) beats 0.1 (90 bytes, every 3rd)
+    assert "At equal bytes (at most ReVQom-S's 100) Where2comm's best is 0.500 at threshold 0.3 (0 bytes)" in text
+    assert text.rstrip().endswith(": met: every seed above it, beyond the interval.")
+    assert "best AP@0.5 is 1.000 at threshold 0.01 (5000 bytes)" in text
+    assert rows["| 0.01"].split(" | ")[3] == "0.0200"  # ReVQom-S's 100 bytes / its 5000
+    assert "control |" not in zoo_report.where2comm_comparison(zoo_dir, recipes, "w2c").splitlines()[0]
+    assert "No Where2comm curve (elsewhere)" in zoo_report.where2comm_comparison(zoo_dir, recipes, "elsewhere")

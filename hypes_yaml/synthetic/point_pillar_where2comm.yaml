@@ -1,8 +1,10 @@
 # Where2comm (single scale: fusion of the 128-channel shrink_header map, where a ReVQom
 # codec would sit), on the synthetic grid of point_pillar_cobevt.yaml. Bandwidth: the
 # selected pixels x 128 channels x 32 bits (docs/opencood.md). Same backbone and head as
-# CoBEVT here: it is trained --init_from the raw CoBEVT model (every tensor but the
-# fixed Gaussian filter), then fine-tuned with Where2comm's selection; its threshold
+# CoBEVT here. The zoo trains it in two ways: release 3's `where2comm` is fine-tuned
+# --init_from the raw CoBEVT model (every tensor but the fixed Gaussian filter) at this
+# file's lr; `where2comm_one_epoch` is trained from nothing as CoBEVT is (lr 0.002, then
+# the decaying fine-tunes; revqom_plugin/experiments/zoo.py). Its threshold
 # (communication.threshold, revqom-infer --comm_thre) sets its rate at test time.
 name: synthetic_point_pillar_where2comm
 root_dir: 'data/synthetic_opv2v/train'

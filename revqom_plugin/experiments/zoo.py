@@ -111,6 +111,7 @@ class ZooModel:
 
 
 WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.05, 0.1, 0.3, 0.6)
+WHERE2COMM_EVALUATIONS = tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)
 #: fine-tuning steps of the baselines whose new layers change the features' scale, 4x the
 #: others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on the LayerNorm-ed
 #: output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up to 1875), and the
@@ -310,6 +311,21 @@ V2XVIT_BEST_TRY = "v2xvit_revqom_k64_long_batchnorm_decoder3x3"
 V2XVIT_COUNTERPARTS = {V2XVIT_RAW: "cobevt_raw", V2XVIT_BASE: FINE_TUNE_BASE, V2XVIT_CONTROL: LONG_CONTROL}
 
 
+#: Where2comm made as CoBEVT and V2X-ViT are: RAW_EPOCHS from scratch with raw CoBEVT's
+#: optimizer (WHERE2COMM_RAW; its hypes file keeps release 3's lr 0.001 for the fine-tune from
+#: CoBEVT), BASE_DECAY_STEPS decaying steps (WHERE2COMM_BASE), then BASELINE_ADAPTATION_STEPS
+#: decaying steps (WHERE2COMM_LONG, seed 0), evaluated at every WHERE2COMM_THRESHOLDS. Each is
+#: paired with the raw CoBEVT trained the same way (WHERE2COMM_COUNTERPARTS)
+WHERE2COMM_RAW = "where2comm_one_epoch"
+WHERE2COMM_BASE = "where2comm_one_epoch_decayed"
+WHERE2COMM_LONG = "where2comm_long"
+#: point_pillar_cobevt.yaml's learning rate, which WHERE2COMM_RAW trains with
+COBEVT_LR = 0.002
+#: the report's name of WHERE2COMM_LONG's curve (plot and comparison with ReVQom-S)
+WHERE2COMM_CURVE = f"Where2comm trained as CoBEVT (one epoch + {BASE_DECAY_STEPS} + {BASELINE_ADAPTATION_STEPS} steps)"
+WHERE2COMM_COUNTERPARTS = {WHERE2COMM_RAW: "cobevt_raw", WHERE2COMM_BASE: FINE_TUNE_BASE, WHERE2COMM_LONG: LONG_CONTROL}
+
+
 def autoencoder_name(n: int, seed: int = 0) -> str:
     """AUTOENCODER_FROM_BASE's C/``n``, with ``_seed<i>`` for seeds other than 0."""
     return seeded_name(AUTOENCODER_FROM_BASE[n], seed)
@@ -343,8 +359,7 @@ ZOO: tuple[ZooModel, ...] = (
     *(control_entry(seed) for seed in SEEDS[1:]),
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
     ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
-             steps=BASELINE_ADAPTATION_STEPS,
-             evaluations=tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)),
+             steps=BASELINE_ADAPTATION_STEPS, evaluations=WHERE2COMM_EVALUATIONS),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt",
                f"CoBEVT + OpenCOOD autoencoder (C/{n}), from the one-epoch model (release 3)",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
@@ -392,6 +407,12 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(V2XVIT_BEST_TRY, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {GAP_TRIES[BEST_TRY][1]}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, model_args=GAP_TRIES[BEST_TRY][2]),
+    ZooModel(WHERE2COMM_RAW, "point_pillar_where2comm", "Where2comm, one epoch", epochs=RAW_EPOCHS, lr=COBEVT_LR),
+    fine_tune(WHERE2COMM_BASE, "point_pillar_where2comm",
+              f"Where2comm, one epoch + {BASE_DECAY_STEPS} decaying steps", steps=BASE_DECAY_STEPS, base=WHERE2COMM_RAW),
+    fine_tune(WHERE2COMM_LONG, "point_pillar_where2comm",
+              f"Where2comm, one epoch + {BASE_DECAY_STEPS} + {BASELINE_ADAPTATION_STEPS} decaying steps",
+              steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE, evaluations=WHERE2COMM_EVALUATIONS),
 )
 
 
@@ -400,7 +421,8 @@ def long_references() -> dict[str, str]:
     LONGER_STEPS -> LONGER_CONTROL, and from V2XVIT_BASE -> V2XVIT_CONTROL, so that a paired
     difference compares one network at equal fine-tuning lengths; CoBEVT's two controls -> the
     control of the next shorter length (CONTROL, LONG_CONTROL); each raw V2X-ViT -> the CoBEVT
-    made the same way (V2XVIT_COUNTERPARTS: the fusion's difference at equal training)."""
+    made the same way (V2XVIT_COUNTERPARTS: the fusion's difference at equal training), and so
+    each Where2comm (WHERE2COMM_COUNTERPARTS; WHERE2COMM_LONG's curve is paired in its own table)."""
     controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
                 (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
@@ -410,7 +432,7 @@ def long_references() -> dict[str, str]:
         reference = shorter if entry.name == control else control
         if reference:
             references[entry.name] = reference
-    return {**references, **V2XVIT_COUNTERPARTS}
+    return {**references, **V2XVIT_COUNTERPARTS, **WHERE2COMM_COUNTERPARTS}
 
 
 def zoo_by_name() -> dict[str, ZooModel]:
@@ -669,9 +691,12 @@ def zoo_main(argv: list[str]) -> int:
                    ([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
                   list(AUTOENCODER_FROM_BASE.values()),
-                  f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM]}
+                  f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM],
+                  WHERE2COMM_CURVE: [WHERE2COMM_LONG]}
+        where2comm_curves = {"release 3 (from the one-epoch CoBEVT)": ("where2comm", None),
+                             WHERE2COMM_CURVE: (WHERE2COMM_LONG, WHERE2COMM_COUNTERPARTS[WHERE2COMM_LONG])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            controls, families, long_references(), recipes, matched, curves)
+                            controls, families, long_references(), recipes, matched, curves, where2comm_curves)
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -83,10 +83,11 @@ def main_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str]) ->
     for name, evaluations in zoo.items():
         for tag, evaluation in sorted(evaluations.items()):
             s = evaluation.summary
-            if tag and s.get("codec") != "where2comm":
+            where2comm = s.get("codec") == "where2comm"
+            if tag and not where2comm:
                 continue
             ratio = s.get("compression_ratio")
-            label = labels.get(name, name) + (f", threshold {s.get('comm_thre'):g}" if tag else "")
+            label = labels.get(name, name) + (f", threshold {s.get('comm_thre'):g}" if where2comm else "")
             lines.append(f"| {label} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
                          f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
                          f"{'-' if ratio is None else f'{ratio:.0f}x'} | {format_value(s.get('ap30'), '.3f')} | "
@@ -471,37 +472,59 @@ def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence
 
 
 def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]],
-                          recipes: dict[str, Sequence[str]] | None = None) -> str:
-    """Where2comm's curve (each threshold's bytes and AP@0.5) and, per ReVQom-S recipe (label ->
-    model names by seed; default REVQOM_S_SEEDS), each seed against its best point: bytes ratio,
-    paired AP@0.5 difference, and the verdict on "at or above Where2comm's best AP with <= 1/10
-    of its bytes"."""
-    curve = sorted((e for e in zoo.get("where2comm", {}).values() if e.summary.get("codec") == "where2comm"),
+                          recipes: dict[str, Sequence[str]] | None = None, curve_model: str = "where2comm",
+                          reference: str | None = None) -> str:
+    """The Where2comm model ``curve_model``'s curve (each threshold's bytes and AP@0.5; with
+    ``reference``, a raw-feature model trained as long, each point minus it, paired) and, per
+    ReVQom-S recipe (label -> model names by seed; default REVQOM_S_SEEDS), each seed against
+    its best point (bytes ratio, paired AP@0.5 difference, the verdict on "at or above
+    Where2comm's best AP with <= 1/10 of its bytes") and against its best point that sends at
+    most ReVQom-S's bytes (the verdict on "above it at equal bytes")."""
+    curve = sorted((e for e in zoo.get(curve_model, {}).values() if e.summary.get("codec") == "where2comm"),
                    key=lambda e: e.summary.get("bytes_per_agent_frame") or 0.0)
     found = {label: [zoo[n][""] for n in names if "" in zoo.get(n, {})]
              for label, names in (recipes or {"": REVQOM_S_SEEDS}).items()}
     found = {label: seeds for label, seeds in found.items() if seeds}
     if not curve or not found:
-        return "No Where2comm curve or no ReVQom-S model in the zoo.\n"
+        return f"No Where2comm curve ({curve_model}) or no ReVQom-S model in the zoo.\n"
+    baseline = zoo.get(reference or "", {}).get("")
     revqom_bytes = next(iter(found.values()))[0].summary["bytes_per_agent_frame"]
-    lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 [95 %] | ReVQom-S bytes / its bytes |",
-             "|---|---|---|---|"]
+    lines = ["| Where2comm threshold | its bytes/agent/frame | its AP@0.5 [95 %] | ReVQom-S bytes / its bytes |"
+             + (f" its AP@0.5 - {reference} |" if baseline else ""), "|---|---|---|---|" + ("---|" if baseline else "")]
     for point in curve:
         s = point.summary
         ratio = f"{revqom_bytes / s['bytes_per_agent_frame']:.4f}" if s.get("bytes_per_agent_frame") else "-"
         lines.append(f"| {s.get('comm_thre'):g} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
-                     f"{_interval(s, 'ap50')} | {ratio} |")
+                     f"{_interval(s, 'ap50')} | {ratio} |" + (f" {_difference(paired(point, baseline))} |"
+                                                             if baseline else ""))
     best = max(curve, key=lambda e: e.summary.get("ap50") or 0.0)
     best_bytes = best.summary.get("bytes_per_agent_frame") or 0.0
-    lines += ["", f"Where2comm's best AP@0.5 is {format_value(best.summary.get('ap50'), '.3f')} at threshold "
-                  f"{best.summary.get('comm_thre'):g} ({format_value(best_bytes, '.0f')} bytes)."]
+    lines += ["", f"Where2comm's best AP@0.5 is {_point(best)}."]
     for label, seeds in found.items():
         share = seeds[0].summary["bytes_per_agent_frame"] / best_bytes if best_bytes else float("inf")
         differences = [paired(seed, best) for seed in seeds]  # against the best point only (each costs seconds)
-        lines += ["", f"ReVQom-S{f', {label},' if label else ''} minus that point: "
-                  + "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
+        lines += ["", f"ReVQom-S{f', {label},' if label else ''} minus that point: {_by_seed(differences)}"
                   + f". With {share:.4f} of its bytes: {_where2comm_verdict(differences, share, best_bytes)}."]
+        within = [e for e in curve if (e.summary.get("bytes_per_agent_frame") or 0.0)
+                  <= seeds[0].summary["bytes_per_agent_frame"]]
+        if within:
+            cheap = max(within, key=lambda e: e.summary.get("ap50") or 0.0)
+            differences = [paired(seed, cheap) for seed in seeds]
+            lines += ["", f"At equal bytes (at most ReVQom-S's {seeds[0].summary['bytes_per_agent_frame']:.0f}) "
+                          f"Where2comm's best is {_point(cheap)}; ReVQom-S minus it: {_by_seed(differences)}: "
+                          f"{_side_verdict(differences)}."]
     return "\n".join(lines) + "\n"
+
+
+def _point(evaluation: Evaluation) -> str:
+    """A Where2comm point: its AP@0.5, threshold and bytes per agent and frame."""
+    s = evaluation.summary
+    return (f"{format_value(s.get('ap50'), '.3f')} at threshold {s.get('comm_thre'):g} "
+            f"({format_value(s.get('bytes_per_agent_frame') or 0.0, '.0f')} bytes)")
+
+
+def _by_seed(differences: list[tuple[float, float, float]]) -> str:
+    return "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
 
 
 def _where2comm_verdict(differences: list[tuple[float, float, float]], share: float, best_bytes: float) -> str:
@@ -509,6 +532,12 @@ def _where2comm_verdict(differences: list[tuple[float, float, float]], share: fl
         return "missed: Where2comm's best point sends nothing"
     if share > WHERE2COMM_BYTES_SHARE:
         return f"missed: ReVQom-S sends {share:.2f} of the bytes of Where2comm's best point"
+    return _side_verdict(differences)
+
+
+def _side_verdict(differences: list[tuple[float, float, float]]) -> str:
+    """Whether every seed's paired difference is above 0 (its whole interval), within the
+    2-point tolerance, below 0, or none of these."""
     if all(d[1] > 0 for d in differences):
         return "met: every seed above it, beyond the interval"
     if all(d[1] >= -REVQOM_S_TOLERANCE for d in differences):
@@ -579,8 +608,9 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
     and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
     such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
-    models of one recipe into a curve of their own; Where2comm's thresholds, the other
-    autoencoders' N and the single raw-feature models are joined by codec."""
+    models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
+    the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
+    are joined by codec."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
@@ -592,7 +622,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
             if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
                 continue
             label = labels.get(name, name)
-            if name in curves and not tag:
+            if name in curves and (not tag or evaluation.summary.get("codec") == "where2comm"):
                 family = {"family": curves[name], "method": curves[name]}
             else:
                 family = {"family": label} if evaluation.summary.get("codec") == "revqom" else {}
@@ -604,13 +634,16 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  families: dict[str, Sequence[str]] | None = None, references: dict[str, str] | None = None,
                  recipes: dict[str, Recipe] | None = None,
                  matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None,
-                 curves_of_models: dict[str, Sequence[str]] | None = None) -> Path:
+                 curves_of_models: dict[str, Sequence[str]] | None = None,
+                 where2comm_curves: dict[str, tuple[str, str | None]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
     :func:`seed_table`, ``references`` as in :func:`control_differences`, ``matched`` (label ->
     the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`,
-    ``curves_of_models`` as in :func:`plot_points`. A recipe's K sweep
+    ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
+    model and its raw-feature reference or None; default release 3's ``where2comm``) as in
+    :func:`where2comm_comparison`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
@@ -630,8 +663,10 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             *(line for label, (changed, reference) in (matched or {}).items()
               for line in (f"## {label}, seed by seed", "", matched_seeds_table(zoo, changed, reference))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
-            "## ReVQom-S against Where2comm's curve", "",
-            where2comm_comparison(zoo, {label: recipe.seeds for label, recipe in recipes.items()} if recipes else None),
+            *(line for label, (model, reference) in (where2comm_curves or {"": ("where2comm", None)}).items()
+              for line in (f"## ReVQom-S against Where2comm's curve{f', {label}' if label else ''}", "",
+                           where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}
+                                                 if recipes else None, model, reference))),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
