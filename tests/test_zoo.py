@@ -277,10 +277,15 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     for name in ("where2comm", "cobevt_autoencoder_c4"):  # release 3's, from the one-epoch model
         assert name not in references and known[name].init_from == "cobevt_raw"
     assert known[zoo.LONG_OWN_EGO].model_args == {"revqom": {"keep_ego_features": True}}
-    for name in [zoo.long_revqom_name(seed) for seed in zoo.SEEDS] + [zoo.LONG_OWN_EGO]:
-        assert references[name] == zoo.LONG_CONTROL
-        assert known[name].steps == known[zoo.LONG_CONTROL].steps == zoo.BASELINE_ADAPTATION_STEPS
-        assert known[name].init_from == zoo.FINE_TUNE_BASE
+    for name, control in [(zoo.long_revqom_name(seed), zoo.long_control_name(seed)) for seed in zoo.SEEDS] + \
+            [(zoo.LONG_OWN_EGO, zoo.LONG_CONTROL)]:  # each seed against the control of its own seed
+        assert references[name] == control and known[name].seed == known[control].seed
+        assert known[name].steps == known[control].steps == zoo.BASELINE_ADAPTATION_STEPS
+        assert known[name].init_from == known[control].init_from == zoo.FINE_TUNE_BASE
+    for seed in zoo.SEEDS[1:]:  # the controls' seeds against the shorter control of the same seed
+        assert references[zoo.long_control_name(seed)] == zoo.control_name(seed)
+    # the 800-step models have one control (seed 0), which every seed of that length is held against
+    assert references[zoo.best_try_name(1, zoo.LONGER_STEPS)] == zoo.LONGER_CONTROL
     # twice as long: ReVQom-S against the raw control of that length, which is held against the 400-step one
     assert references[zoo.LONGER_REVQOM] == zoo.LONGER_CONTROL and references[zoo.LONGER_CONTROL] == zoo.LONG_CONTROL
     assert known[zoo.LONGER_REVQOM].steps == known[zoo.LONGER_CONTROL].steps == zoo.LONGER_STEPS
@@ -312,7 +317,7 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
         entry = known[zoo.best_try_name(seed)]
         assert (entry.init_from, entry.seed, entry.steps) == (zoo.FINE_TUNE_BASE, seed, zoo.BASELINE_ADAPTATION_STEPS)
         assert codec(entry.name) == codec(zoo.BEST_TRY)
-        assert references[entry.name] == zoo.LONG_CONTROL
+        assert references[entry.name] == zoo.long_control_name(seed)
     for seed, name in enumerate((zoo.LONGER_BEST_TRY, f"{zoo.LONGER_BEST_TRY}_seed1")):
         longer = known[name]
         assert (longer.seed, longer.steps) == (seed, zoo.LONGER_STEPS) and codec(name) == codec(zoo.BEST_TRY)
@@ -523,11 +528,12 @@ def test_the_autoencoder_and_k4_of_the_best_codec_start_from_the_base_like_revqo
             entry = known[zoo.autoencoder_name(n, seed)]
             assert (entry.seed, hypes(entry.name)["model"]["args"]["compression"]) == (seed, n)
             assert entry.name == zoo.AUTOENCODER_FROM_BASE[n] or entry.name.endswith(f"_seed{seed}")
+            assert references[entry.name] == zoo.long_control_name(seed)
     k4 = zoo.BEST_TRY_K_SWEEP["k4"][0]
     for seed in zoo.BEST_TRY_K4_SEEDS:
         name = zoo.best_try_k4_name(seed)
         assert (known[name].seed, known[name].steps, references[name]) == (seed, zoo.BASELINE_ADAPTATION_STEPS,
-                                                                           zoo.LONG_CONTROL)
+                                                                           zoo.long_control_name(seed))
         assert hypes(name)["model"]["args"]["revqom"] == hypes(k4)["model"]["args"]["revqom"]
     assert zoo.best_try_k4_name(0) == k4
 
@@ -554,6 +560,14 @@ def test_claim_c_over_seeds_needs_every_seed_within_8_points(tmp_path: Path) -> 
     one_seed = zoo_report.Recipe([], [zoo.LONG_CONTROL], k4=names[0])
     table = zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.LONG_CONTROL], {"best": one_seed})
     assert f"K=4 - {zoo.LONG_CONTROL}: {loss * 100:+.1f} points" in table and "seed std" not in table.split("| (c)")[1]
+    # with a control per seed, seed i is held against its own (seed 2's missing: seed 0's stands in)
+    seed_controls = [zoo.long_control_name(seed) for seed in zoo.SEEDS]
+    _fake_evaluation(tmp_path / seed_controls[1], [i % 2 == 0 for i in range(frames)])
+    per_seed = zoo_report.Recipe([], seed_controls, k4=names[0], k4_seeds=names)
+    row = next(line for line in zoo_report.claims_table(zoo_report.load_zoo(tmp_path), [zoo.LONG_CONTROL],
+                                                        {"best": per_seed}).splitlines() if line.startswith("| (c)"))
+    assert f"K=4 seed 1 - {seed_controls[1]}: +0.0 points" in row  # as bad as its own control on every frame
+    assert f"K=4 seed 2 - {zoo.LONG_CONTROL}: {loss * 100:+.1f} points" in row
 
 
 def test_plot_joins_the_autoencoder_from_the_base_apart_from_release_3_s(tmp_path: Path) -> None:
@@ -607,7 +621,9 @@ def test_where2comm_is_made_as_cobevt_is_and_its_curve_is_paired_with_the_contro
             v: k for k, v in zoo.WHERE2COMM_COUNTERPARTS.items()}.get(reference.init_from, "?"))
         assert hypes(name)["model"]["core_method"] == "point_pillar_where2comm"
         assert references[name] == cobevt
-    assert known[zoo.WHERE2COMM_LONG].evaluations == zoo.WHERE2COMM_EVALUATIONS
+    thresholds = [e.comm_thre for e in known[zoo.WHERE2COMM_LONG].evaluations]  # release 3's and more
+    assert set(zoo.WHERE2COMM_THRESHOLDS) < set(thresholds) and thresholds == sorted(thresholds)
+    assert {e.tag for e in known[zoo.WHERE2COMM_LONG].evaluations} == {f"thre{t:g}" for t in thresholds}
 
 
 def test_a_where2comm_curve_is_paired_with_its_reference_and_held_against_revqom_s_at_equal_bytes(

@@ -111,7 +111,14 @@ class ZooModel:
 
 
 WHERE2COMM_THRESHOLDS = (0.001, 0.01, 0.03, 0.05, 0.1, 0.3, 0.6)
-WHERE2COMM_EVALUATIONS = tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in WHERE2COMM_THRESHOLDS)
+#: WHERE2COMM_LONG's thresholds: WHERE2COMM_THRESHOLDS and three more where the trained-as-CoBEVT
+#: model's rate falls from 4e4 to 0 bytes (its base on 10 test frames: 0.1 -> 39 654, 0.2 -> 742, 0.3 -> 0)
+WHERE2COMM_CURVE_THRESHOLDS = tuple(sorted((*WHERE2COMM_THRESHOLDS, 0.15, 0.2, 0.25)))
+
+
+def where2comm_evaluations(thresholds: tuple[float, ...]) -> tuple[ZooEvaluation, ...]:
+    """One evaluation per communication threshold, tagged ``thre<t>``."""
+    return tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in thresholds)
 #: fine-tuning steps of the baselines whose new layers change the features' scale, 4x the
 #: others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on the LayerNorm-ed
 #: output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up to 1875), and the
@@ -193,6 +200,17 @@ LONGER_CONTROL = f"cobevt_raw_finetuned_{LONGER_STEPS}steps"
 
 def long_revqom_name(seed: int) -> str:
     return seeded_name(LONG_REVQOM, seed)
+
+
+def long_control_name(seed: int) -> str:
+    """LONG_CONTROL fine-tuned with ``seed`` (``_seed<i>`` for seeds other than 0)."""
+    return seeded_name(LONG_CONTROL, seed)
+
+
+def long_control_entry(seed: int) -> ZooModel:
+    return fine_tune(long_control_name(seed), "point_pillar_cobevt",
+                     f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed {seed}",
+                     seed, steps=BASELINE_ADAPTATION_STEPS)
 
 
 def own_ego_entry(seed: int, name: str | None = None, steps: int = FINE_TUNE_STEPS) -> ZooModel:
@@ -359,16 +377,14 @@ ZOO: tuple[ZooModel, ...] = (
     *(control_entry(seed) for seed in SEEDS[1:]),
     *(own_ego_entry(seed) for seed in SEEDS[1:]),
     ZooModel("where2comm", "point_pillar_where2comm", "Where2comm", init_from="cobevt_raw", epochs=1,
-             steps=BASELINE_ADAPTATION_STEPS, evaluations=WHERE2COMM_EVALUATIONS),
+             steps=BASELINE_ADAPTATION_STEPS, evaluations=where2comm_evaluations(WHERE2COMM_THRESHOLDS)),
     *(ZooModel(f"cobevt_autoencoder_c{n}", "point_pillar_cobevt",
                f"CoBEVT + OpenCOOD autoencoder (C/{n}), from the one-epoch model (release 3)",
                init_from="cobevt_raw", epochs=1, steps=BASELINE_ADAPTATION_STEPS, lr=FINE_TUNE_LR,
                model_args={"compression": n})
       for n in (4, 32)),
     revqom_entry(0, BASELINE_ADAPTATION_STEPS),
-    fine_tune(LONG_CONTROL, "point_pillar_cobevt",
-              f"CoBEVT, raw features, {BASELINE_ADAPTATION_STEPS} fine-tuning steps (control), seed 0",
-              steps=BASELINE_ADAPTATION_STEPS),
+    long_control_entry(0),
     revqom_entry(1, BASELINE_ADAPTATION_STEPS),
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
@@ -412,24 +428,32 @@ ZOO: tuple[ZooModel, ...] = (
               f"Where2comm, one epoch + {BASE_DECAY_STEPS} decaying steps", steps=BASE_DECAY_STEPS, base=WHERE2COMM_RAW),
     fine_tune(WHERE2COMM_LONG, "point_pillar_where2comm",
               f"Where2comm, one epoch + {BASE_DECAY_STEPS} + {BASELINE_ADAPTATION_STEPS} decaying steps",
-              steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE, evaluations=WHERE2COMM_EVALUATIONS),
+              steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE,
+              evaluations=where2comm_evaluations(WHERE2COMM_CURVE_THRESHOLDS)),
+    *(long_control_entry(seed) for seed in SEEDS[1:]),
 )
 
 
 def long_references() -> dict[str, str]:
     """Each model fine-tuned from FINE_TUNE_BASE for BASELINE_ADAPTATION_STEPS -> LONG_CONTROL, for
     LONGER_STEPS -> LONGER_CONTROL, and from V2XVIT_BASE -> V2XVIT_CONTROL, so that a paired
-    difference compares one network at equal fine-tuning lengths; CoBEVT's two controls -> the
-    control of the next shorter length (CONTROL, LONG_CONTROL); each raw V2X-ViT -> the CoBEVT
+    difference compares one network at equal fine-tuning lengths (with the same seed's control,
+    ``_seed<i>``, where the zoo has one); CoBEVT's controls -> the control of the next shorter
+    length (CONTROL, LONG_CONTROL; the same seed's); each raw V2X-ViT -> the CoBEVT
     made the same way (V2XVIT_COUNTERPARTS: the fusion's difference at equal training), and so
     each Where2comm (WHERE2COMM_COUNTERPARTS; WHERE2COMM_LONG's curve is paired in its own table)."""
     controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
                 (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
+    known = zoo_by_name()
+    seeded = lambda name, seed: seeded_name(name, seed) if seeded_name(name, seed) in known else name  # noqa: E731
     references = {}
     for entry in ZOO:
         control, shorter = controls.get((entry.init_from, entry.steps), (None, None))
-        reference = shorter if entry.name == control else control
+        if control is None:
+            continue
+        own_control = seeded(control, entry.seed)
+        reference = (shorter and seeded(shorter, entry.seed)) if entry.name == own_control else own_control
         if reference:
             references[entry.name] = reference
     return {**references, **V2XVIT_COUNTERPARTS, **WHERE2COMM_COUNTERPARTS}
@@ -656,12 +680,14 @@ def zoo_main(argv: list[str]) -> int:
 
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
+        long_controls = [long_control_name(seed) for seed in SEEDS]
         best_tries = [best_try_name(seed) for seed in SEEDS]
         longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
+                    f"control (raw), {BASELINE_ADAPTATION_STEPS} steps": long_controls,
                     f"ReVQom-S, {BASELINE_ADAPTATION_STEPS} steps": long_revqom,
                     f"ReVQom-S, the ego keeps its own features, {BASELINE_ADAPTATION_STEPS} steps": [LONG_OWN_EGO],
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries,
@@ -671,11 +697,11 @@ def zoo_main(argv: list[str]) -> int:
                        [autoencoder_name(n, seed) for seed in AUTOENCODER_SEEDS] for n in AUTOENCODER_SEEDED}}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
-                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, [LONG_CONTROL],
+                   f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, long_controls,
                                                                             LONG_NO_COLLABORATION, **LONG_SETTINGS,
                                                                             tries=tuple(GAP_TRIES)),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
-                       Recipe(best_tries, [LONG_CONTROL], k4_seeds=best_try_k4,
+                       Recipe(best_tries, long_controls, k4_seeds=best_try_k4,
                               **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),
                    f"{LONGER_STEPS} fine-tuning steps": Recipe([LONGER_REVQOM], [LONGER_CONTROL],
                                                                tries=(LONGER_BEST_TRY,)),

@@ -235,7 +235,8 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         for names, setting in ((recipe.k4_seeds or (recipe.k4,), "K=4 (6 bpp)"), ((recipe.k16,), "K=16 (12 bpp)")):
             found = [plain[name] for name in names if name in plain]
             if fallback and found:
-                rows.append(_low_rate_claim(found, fallback, setting, suffix))
+                rows.append(_low_rate_claim(found, [seed_reference(plain, recipe.controls, i, fallback)
+                                                    for i in range(len(found))], setting, suffix))
     setting_rows = [row for label, recipe in recipes.items() for row in _setting_claims(plain, recipe, label)]
     tested = {row[0][:3] for row in setting_rows}
     for claim in (CLAIM_ALPHA, CLAIM_STAGES, CLAIM_K1024):
@@ -248,19 +249,20 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
     return "\n".join(lines) + "\n"
 
 
-def _low_rate_claim(models: list[Evaluation], control: Evaluation, setting: str,
+def _low_rate_claim(models: list[Evaluation], controls: list[Evaluation], setting: str,
                     suffix: str) -> tuple[str, str, str]:
-    """Claim (c)'s row for one low-rate setting, its models by fine-tuning seed paired with
-    ``control``: confirmed when no seed's interval reaches more than 8 points below, refuted
-    when every seed's lies beyond."""
-    differences = [paired(model, control) for model in models]
+    """Claim (c)'s row for one low-rate setting, its models by fine-tuning seed, seed i paired
+    with ``controls[i]``: confirmed when no seed's interval reaches more than 8 points below,
+    refuted when every seed's lies beyond."""
+    differences = [paired(model, control) for model, control in zip(models, controls)]
     verdict = "confirmed" if all(d[1] >= -LOW_RATE_TOLERANCE for d in differences) else (
         "refuted" if all(d[2] < -LOW_RATE_TOLERANCE for d in differences) else "not separable")
     short = setting.split()[0]
     if len(differences) == 1:
-        numbers = f"{short} - {control.name}: {_difference(differences[0])}"
+        numbers = f"{short} - {controls[0].name}: {_difference(differences[0])}"
     else:
-        numbers = "; ".join(f"{short} seed {i} - {control.name}: {_difference(d)}" for i, d in enumerate(differences)) \
+        numbers = "; ".join(f"{short} seed {i} - {control.name}: {_difference(d)}"
+                            for i, (control, d) in enumerate(zip(controls, differences))) \
             + f"; {_mean_and_seed_std(differences)}"
     return f"(c) graceful at 6-12 bpp: {setting} within 8 points of raw{suffix}", numbers, verdict
 
