@@ -134,6 +134,8 @@ def test_rate_accuracy_plot_names_methods_and_labels_the_level_inside(tmp_path: 
     assert {"AP@0.5", "AP@0.7", "AP@0.5 (test split)"} <= shown
     assert not any(t.startswith("AP@3") or t.startswith("AP@5") for t in shown)
     assert {"No collaboration (0 bytes)", "Where2comm threshold 0.6 (0 bytes)"} <= shown  # levels in the legend
+    named = {**summaries[-1], "family": "trained as CoBEVT"}  # a level of a named curve says which
+    assert "Where2comm threshold 0.6 [trained as CoBEVT] (0 bytes)" in texts(draw_rate_accuracy([named]))
     level = next(t for t in fig.axes[0].texts if t.get_text() == "0.400")
     x, y = level.get_position()
     assert 0.0 <= x <= 1.0 and fig.axes[0].get_ylim()[0] <= y <= fig.axes[0].get_ylim()[1]  # inside the axes

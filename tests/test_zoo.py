@@ -650,3 +650,7 @@ def test_a_where2comm_curve_is_paired_with_its_reference_and_held_against_revqom
     assert rows["| 0.01"].split(" | ")[3] == "0.0200"  # ReVQom-S's 100 bytes / its 5000
     assert "control |" not in zoo_report.where2comm_comparison(zoo_dir, recipes, "w2c").splitlines()[0]
     assert "No Where2comm curve (elsewhere)" in zoo_report.where2comm_comparison(zoo_dir, recipes, "elsewhere")
+    points = zoo_report.plot_points(zoo_dir, {}, {}, {}, {"W": ["w2c"]})  # its thresholds: one curve of their own
+    assert sorted(p["comm_thre"] for p in points if p.get("family") == "W") == [0.01, 0.1, 0.3]
+    assert not [p for p in zoo_report.plot_points(zoo_dir, {}, {}, {}, left_off=["w2c"]) if p.get("comm_thre")]
+    assert set(zoo.WHERE2COMM_OFF_PLOT) == {"where2comm", zoo.WHERE2COMM_RAW, zoo.WHERE2COMM_BASE}

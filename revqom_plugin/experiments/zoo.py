@@ -341,6 +341,9 @@ WHERE2COMM_LONG = "where2comm_long"
 COBEVT_LR = 0.002
 #: the report's name of WHERE2COMM_LONG's curve (plot and comparison with ReVQom-S)
 WHERE2COMM_CURVE = f"Where2comm trained as CoBEVT (one epoch + {BASE_DECAY_STEPS} + {BASELINE_ADAPTATION_STEPS} steps)"
+#: the Where2comm models the rate-accuracy plot leaves out (in the tables only): release 3's curve,
+#: superseded by WHERE2COMM_LONG's, and WHERE2COMM_LONG's one-epoch start and base (one threshold each)
+WHERE2COMM_OFF_PLOT = ("where2comm", WHERE2COMM_RAW, WHERE2COMM_BASE)
 WHERE2COMM_COUNTERPARTS = {WHERE2COMM_RAW: "cobevt_raw", WHERE2COMM_BASE: FINE_TUNE_BASE, WHERE2COMM_LONG: LONG_CONTROL}
 
 
@@ -722,7 +725,8 @@ def zoo_main(argv: list[str]) -> int:
         where2comm_curves = {"release 3 (from the one-epoch CoBEVT)": ("where2comm", None),
                              WHERE2COMM_CURVE: (WHERE2COMM_LONG, WHERE2COMM_COUNTERPARTS[WHERE2COMM_LONG])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
-                            controls, families, long_references(), recipes, matched, curves, where2comm_curves)
+                            controls, families, long_references(), recipes, matched, curves, where2comm_curves,
+                            left_off_plot=WHERE2COMM_OFF_PLOT)
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -605,20 +605,21 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
 
 def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
                 recipes: dict[str, Recipe],
-                curves_of_models: dict[str, Sequence[str]] | None = None) -> list[dict[str, Any]]:
+                curves_of_models: dict[str, Sequence[str]] | None = None,
+                left_off: Sequence[str] = ()) -> list[dict[str, Any]]:
     """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
     and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
     such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
-    are joined by codec."""
+    are joined by codec. The models named in ``left_off`` (superseded ones) are not drawn."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
     curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
-    unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)}
+    unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
             if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
@@ -637,7 +638,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  recipes: dict[str, Recipe] | None = None,
                  matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None,
                  curves_of_models: dict[str, Sequence[str]] | None = None,
-                 where2comm_curves: dict[str, tuple[str, str | None]] | None = None) -> Path:
+                 where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
+                 left_off_plot: Sequence[str] = ()) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
@@ -645,12 +647,12 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`,
     ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
-    :func:`where2comm_comparison`. A recipe's K sweep
+    :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
-    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models),
+    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models, left_off_plot),
                        out / "rate_accuracy.png",
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",

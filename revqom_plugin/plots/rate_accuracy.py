@@ -106,9 +106,9 @@ def draw_rate_accuracy(summaries: list[dict[str, Any]], keys: tuple[str, ...] = 
 
 def _level_label(summary: dict[str, Any]) -> str:
     """A 0-bytes level's name: its method (no collaboration runs the raw codec), or Where2comm's
-    threshold that selected nothing."""
+    threshold that selected nothing (and its named ``family``)."""
     if summary.get("codec") == "where2comm":
-        return point_label(summary)
+        return point_label(summary) + (f" [{summary['family']}]" if summary.get("family") else "")
     return str(summary.get("method", "no collaboration"))
 
 
