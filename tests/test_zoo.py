@@ -270,6 +270,11 @@ def test_seed_table_and_own_ego_comparison_pair_each_seed_with_its_control(tmp_p
     assert differences[zoo.own_ego_name(0)][2] == "-"  # the fakes have no ego-visible subset
 
 
+def _long_control(seed: int) -> str:
+    """The 400-step control a 400-step model of ``seed`` is held against: its own seed's, else seed 0's."""
+    return zoo.long_control_name(seed) if seed in zoo.LONG_CONTROL_SEEDS else zoo.LONG_CONTROL
+
+
 def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_control(tmp_path: Path) -> None:
     references = zoo.long_references()
     known = zoo.zoo_by_name()
@@ -277,13 +282,14 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
     for name in ("where2comm", "cobevt_autoencoder_c4"):  # release 3's, from the one-epoch model
         assert name not in references and known[name].init_from == "cobevt_raw"
     assert known[zoo.LONG_OWN_EGO].model_args == {"revqom": {"keep_ego_features": True}}
-    for name, control in [(zoo.long_revqom_name(seed), zoo.long_control_name(seed)) for seed in zoo.SEEDS] + \
+    for name, control in [(zoo.long_revqom_name(seed), _long_control(seed)) for seed in zoo.SEEDS] + \
             [(zoo.LONG_OWN_EGO, zoo.LONG_CONTROL)]:  # each seed against the control of its own seed
-        assert references[name] == control and known[name].seed == known[control].seed
+        assert references[name] == control
         assert known[name].steps == known[control].steps == zoo.BASELINE_ADAPTATION_STEPS
         assert known[name].init_from == known[control].init_from == zoo.FINE_TUNE_BASE
-    for seed in zoo.SEEDS[1:]:  # the controls' seeds against the shorter control of the same seed
+    for seed in zoo.LONG_CONTROL_SEEDS[1:]:  # the controls' seeds against the shorter control of the same seed
         assert references[zoo.long_control_name(seed)] == zoo.control_name(seed)
+    assert zoo.LONG_CONTROL_SEEDS[0] == 0 and set(zoo.LONG_CONTROL_SEEDS) < set(zoo.SEEDS)  # seed 2: seed 0's
     # the 800-step models have one control (seed 0), which every seed of that length is held against
     assert references[zoo.best_try_name(1, zoo.LONGER_STEPS)] == zoo.LONGER_CONTROL
     # twice as long: ReVQom-S against the raw control of that length, which is held against the 400-step one
@@ -317,7 +323,7 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
         entry = known[zoo.best_try_name(seed)]
         assert (entry.init_from, entry.seed, entry.steps) == (zoo.FINE_TUNE_BASE, seed, zoo.BASELINE_ADAPTATION_STEPS)
         assert codec(entry.name) == codec(zoo.BEST_TRY)
-        assert references[entry.name] == zoo.long_control_name(seed)
+        assert references[entry.name] == _long_control(seed)
     for seed, name in enumerate((zoo.LONGER_BEST_TRY, f"{zoo.LONGER_BEST_TRY}_seed1")):
         longer = known[name]
         assert (longer.seed, longer.steps) == (seed, zoo.LONGER_STEPS) and codec(name) == codec(zoo.BEST_TRY)
@@ -528,12 +534,12 @@ def test_the_autoencoder_and_k4_of_the_best_codec_start_from_the_base_like_revqo
             entry = known[zoo.autoencoder_name(n, seed)]
             assert (entry.seed, hypes(entry.name)["model"]["args"]["compression"]) == (seed, n)
             assert entry.name == zoo.AUTOENCODER_FROM_BASE[n] or entry.name.endswith(f"_seed{seed}")
-            assert references[entry.name] == zoo.long_control_name(seed)
+            assert references[entry.name] == _long_control(seed)
     k4 = zoo.BEST_TRY_K_SWEEP["k4"][0]
     for seed in zoo.BEST_TRY_K4_SEEDS:
         name = zoo.best_try_k4_name(seed)
         assert (known[name].seed, known[name].steps, references[name]) == (seed, zoo.BASELINE_ADAPTATION_STEPS,
-                                                                           zoo.long_control_name(seed))
+                                                                           _long_control(seed))
         assert hypes(name)["model"]["args"]["revqom"] == hypes(k4)["model"]["args"]["revqom"]
     assert zoo.best_try_k4_name(0) == k4
 

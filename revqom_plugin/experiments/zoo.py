@@ -202,6 +202,11 @@ def long_revqom_name(seed: int) -> str:
     return seeded_name(LONG_REVQOM, seed)
 
 
+#: the fine-tuning seeds of LONG_CONTROL (``_seed<i>`` for seeds other than 0); a 400-step
+#: model of another seed is held against seed 0's
+LONG_CONTROL_SEEDS = SEEDS[:2]
+
+
 def long_control_name(seed: int) -> str:
     """LONG_CONTROL fine-tuned with ``seed`` (``_seed<i>`` for seeds other than 0)."""
     return seeded_name(LONG_CONTROL, seed)
@@ -433,7 +438,7 @@ ZOO: tuple[ZooModel, ...] = (
               f"Where2comm, one epoch + {BASE_DECAY_STEPS} + {BASELINE_ADAPTATION_STEPS} decaying steps",
               steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE,
               evaluations=where2comm_evaluations(WHERE2COMM_CURVE_THRESHOLDS)),
-    *(long_control_entry(seed) for seed in SEEDS[1:]),
+    *(long_control_entry(seed) for seed in LONG_CONTROL_SEEDS[1:]),
 )
 
 
@@ -683,7 +688,7 @@ def zoo_main(argv: list[str]) -> int:
 
         controls = [control_name(seed) for seed in SEEDS]
         long_revqom = [long_revqom_name(seed) for seed in SEEDS]
-        long_controls = [long_control_name(seed) for seed in SEEDS]
+        long_controls = [long_control_name(seed) for seed in LONG_CONTROL_SEEDS]
         best_tries = [best_try_name(seed) for seed in SEEDS]
         longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
