@@ -53,8 +53,9 @@ demo: $(STAMP)
 # about 5 minutes each; Where2comm and 2 autoencoders of 400 constant-rate steps and 31
 # fine-tunes of 400 decaying steps, 12-20 minutes each; 5 of 800 steps, about 30-40 minutes
 # each; V2X-ViT made the same way, one epoch about 50 minutes, its base and three fine-tunes;
-# zoo/*/recipe.yaml has the measured times), evaluated on the test split (69 evaluations,
-# about 3-5 minutes each) and copied into zoo/: about 20 hours on 2 cores.
+# Where2comm made the same way, one epoch about 25 minutes, its base and one fine-tune;
+# zoo/*/recipe.yaml has the measured times), evaluated on the test split (83 evaluations,
+# about 2-5 minutes each) and copied into zoo/: about 22 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
 	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo

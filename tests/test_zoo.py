@@ -289,7 +289,7 @@ def test_models_fine_tuned_as_long_as_the_baselines_are_paired_with_the_long_con
         assert known[name].init_from == known[control].init_from == zoo.FINE_TUNE_BASE
     for seed in zoo.LONG_CONTROL_SEEDS[1:]:  # the controls' seeds against the shorter control of the same seed
         assert references[zoo.long_control_name(seed)] == zoo.control_name(seed)
-    assert zoo.LONG_CONTROL_SEEDS[0] == 0 and set(zoo.LONG_CONTROL_SEEDS) < set(zoo.SEEDS)  # seed 2: seed 0's
+    assert zoo.LONG_CONTROL_SEEDS[0] == 0 and set(zoo.LONG_CONTROL_SEEDS) <= set(zoo.SEEDS)
     # the 800-step models have one control (seed 0), which every seed of that length is held against
     assert references[zoo.best_try_name(1, zoo.LONGER_STEPS)] == zoo.LONGER_CONTROL
     # twice as long: ReVQom-S against the raw control of that length, which is held against the 400-step one

@@ -204,7 +204,7 @@ def long_revqom_name(seed: int) -> str:
 
 #: the fine-tuning seeds of LONG_CONTROL (``_seed<i>`` for seeds other than 0); a 400-step
 #: model of another seed is held against seed 0's
-LONG_CONTROL_SEEDS = SEEDS[:2]
+LONG_CONTROL_SEEDS = SEEDS
 
 
 def long_control_name(seed: int) -> str:
