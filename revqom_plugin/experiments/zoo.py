@@ -119,6 +119,8 @@ WHERE2COMM_CURVE_THRESHOLDS = tuple(sorted((*WHERE2COMM_THRESHOLDS, 0.15, 0.2, 0
 def where2comm_evaluations(thresholds: tuple[float, ...]) -> tuple[ZooEvaluation, ...]:
     """One evaluation per communication threshold, tagged ``thre<t>``."""
     return tuple(ZooEvaluation(f"thre{t:g}", comm_thre=t) for t in thresholds)
+
+
 #: fine-tuning steps of the baselines whose new layers change the features' scale, 4x the
 #: others': Where2comm's parameter-free fusion hands CoBEVT's heads (trained on the LayerNorm-ed
 #: output of CoBEVT's fusion, std 0.75) the raw shrink features (std 27, up to 1875), and the
@@ -337,7 +339,7 @@ V2XVIT_COUNTERPARTS = {V2XVIT_RAW: "cobevt_raw", V2XVIT_BASE: FINE_TUNE_BASE, V2
 #: Where2comm made as CoBEVT and V2X-ViT are: RAW_EPOCHS from scratch with raw CoBEVT's
 #: optimizer (WHERE2COMM_RAW; its hypes file keeps release 3's lr 0.001 for the fine-tune from
 #: CoBEVT), BASE_DECAY_STEPS decaying steps (WHERE2COMM_BASE), then BASELINE_ADAPTATION_STEPS
-#: decaying steps (WHERE2COMM_LONG, seed 0), evaluated at every WHERE2COMM_THRESHOLDS. Each is
+#: decaying steps (WHERE2COMM_LONG, seed 0), evaluated at every WHERE2COMM_CURVE_THRESHOLDS. Each is
 #: paired with the raw CoBEVT trained the same way (WHERE2COMM_COUNTERPARTS)
 WHERE2COMM_RAW = "where2comm_one_epoch"
 WHERE2COMM_BASE = "where2comm_one_epoch_decayed"
