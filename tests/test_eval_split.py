@@ -16,6 +16,7 @@ from revqom_plugin.opencood.metrics import (
     EGO_VISIBLE,
     UNSEEN,
     DetectionStats,
+    VISIBILITY_SUBSETS_VERSION,
     SplitDetectionStats,
     match_with_dont_care,
     visibility_label,
@@ -140,7 +141,10 @@ def test_gt_boxes_map_to_vehicle_ids_and_ego_hits(sim_root) -> None:
         ego, paths = frame_yamls(dataset, idx)
         assert ego == "1000" and set(paths) == {"1000", "1001", "1002", "9000"}
         ego_vehicles = yaml.safe_load(Path(paths[ego]).read_text())["vehicles"]
+        assert int(ego) in {int(i) for i in ids}  # the collaborators label the ego's own car ...
         for vid, label in zip(ids, labels):
+            if int(vid) == int(ego):  # ... which no subset counts: found at the origin without a message
+                assert label == UNSEEN
             if vid in ego_vehicles:
                 entry = ego_vehicles[vid]
                 assert entry["num_lidar_hits"] == entry["num_lidar_hits_per_agent"][1000]
@@ -186,5 +190,7 @@ def test_evaluate_writes_split_keys(sim_root, tmp_path) -> None:
         for subset in ("ego_visible", "collab_only"):
             value = summary[f"{key}_{subset}"]
             assert math.isnan(value) or 0.0 <= value <= 1.0
-    assert summary["num_gt_ego_visible"] > 0 and summary["num_gt_collab_only"] > 0
+    # the ci preset's two test frames: every collaboration-only box is the ego's own car, in no subset now
+    assert summary["num_gt_ego_visible"] > 0 and "num_gt_collab_only" in summary
     assert summary["num_gt_ego_visible"] + summary["num_gt_collab_only"] <= 2 * 34
+    assert summary["visibility_subsets_version"] == VISIBILITY_SUBSETS_VERSION

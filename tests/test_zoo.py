@@ -411,19 +411,26 @@ def test_an_evaluation_at_another_score_threshold_is_redone(tmp_path: Path, monk
     data, folder = tmp_path / "data", tmp_path / entry.name
     calls = []
 
+    from revqom_plugin.opencood.metrics import VISIBILITY_SUBSETS_VERSION
+
     def fake_evaluate(model_dir: str, **options: object) -> dict:
         calls.append(options["score_threshold"])
         return {"dataset": options["dataset_dir"], "score_threshold": options["score_threshold"]}
 
     monkeypatch.setattr(inference, "evaluate", fake_evaluate)
     folder.mkdir()
-    cached = {"dataset": str(data / "test"), "score_threshold": zoo.EVALUATION_SCORE_THRESHOLD}
+    cached = {"dataset": str(data / "test"), "score_threshold": zoo.EVALUATION_SCORE_THRESHOLD,
+              "visibility_subsets_version": VISIBILITY_SUBSETS_VERSION}
     (folder / "eval_summary.json").write_text(json.dumps(cached))
     zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
-    assert calls == []  # same data, same threshold: the cached summary stands
+    assert calls == []  # same data, same threshold, same subsets: the cached summary stands
     (folder / "eval_summary.json").write_text(json.dumps({**cached, "score_threshold": 0.2}))
     zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
     assert calls == [zoo.EVALUATION_SCORE_THRESHOLD]
+    old_subsets = {k: v for k, v in cached.items() if k != "visibility_subsets_version"}  # before version 2
+    (folder / "eval_summary.json").write_text(json.dumps(old_subsets))
+    zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
+    assert len(calls) == 2
 
 
 def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: Path) -> None:

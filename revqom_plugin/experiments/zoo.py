@@ -534,10 +534,12 @@ def machine_description() -> str:
 
 def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, num_workers: int,
                  max_frames: int | None = None, tags: set[str] | None = None) -> list[dict[str, Any]]:
-    """Every evaluation of every entry on ``data/test`` (cached by summary), or those whose tag
-    is in ``tags`` (``""`` the plain one); the summaries, labelled."""
+    """Every evaluation of every entry on ``data/test`` (cached by summary; redone when made on
+    other data, at another score threshold or with other visibility subsets), or those whose
+    tag is in ``tags`` (``""`` the plain one); the summaries, labelled."""
     from ..codec import PLAIN_LINK, Link
     from ..opencood import inference
+    from ..opencood.metrics import VISIBILITY_SUBSETS_VERSION
 
     summaries = []
     for entry in entries:
@@ -546,7 +548,8 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
             path = model_dir / (f"eval_summary_{evaluation.tag}.json" if evaluation.tag else "eval_summary.json")
             summary = json.loads(path.read_text()) if path.is_file() else None
             stale = summary is None or summary.get("dataset") != str(data / "test") or \
-                summary.get("score_threshold") != evaluation.score_threshold
+                summary.get("score_threshold") != evaluation.score_threshold or \
+                summary.get("visibility_subsets_version") != VISIBILITY_SUBSETS_VERSION
             if stale or max_frames is not None:
                 print(f"[zoo] evaluating {entry.name} {evaluation.tag or ''}".rstrip())
                 link = PLAIN_LINK if evaluation.coding == "fixed" else Link(coding=evaluation.coding)

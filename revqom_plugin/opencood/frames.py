@@ -12,8 +12,11 @@ The hit counts come from the yamls of the frame (``dataset.scenario_database``: 
 scenario, per agent folder, per timestamp ``{'yaml': path, ...}`` and ``'ego'``): each
 vehicle entry of the synthetic data carries ``num_lidar_hits_per_agent`` {agent id:
 points}. A vehicle's entry is looked up in the ego's yaml first and, for vehicles the
-ego's file does not list (the ego vehicle itself, labelled by the collaborators), in the
-other agents' yamls of the same timestamp (the counts are the same in every file).
+ego's file does not list, in the other agents' yamls of the same timestamp (the counts are
+the same in every file). The ego vehicle itself, labelled only by the collaborators, gets no
+counts, so it is in neither subset: with none of the ego's points on it, it would otherwise
+count as collaboration-only in every frame although a model finds it at the origin without
+any message (``VISIBILITY_SUBSETS_VERSION`` 2).
 On the DAIR-V2X-C layout (our :class:`IntermediateFusionDatasetDAIR`, which has no
 scenario database) they come from the frame's cooperative label file: each object there
 carries ``num_lidar_hits_per_agent`` {"0": vehicle (the ego), "1": infrastructure}, and
@@ -87,13 +90,14 @@ def dair_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int,
 
 
 def frame_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:
-    """Ego agent id and {object id: {agent id: hits}} for ``object_ids``; None when the
-    labels have no counts (OPV2V-layout yamls, or DAIR-layout cooperative labels)."""
+    """Ego agent id and {object id: {agent id: hits}} for ``object_ids`` (the ego's own vehicle
+    left out, so it is "unseen"); None when the labels have no counts (OPV2V-layout yamls, or
+    DAIR-layout cooperative labels)."""
     found = frame_yamls(dataset, idx)
     if found is None:
         return dair_hit_counts(dataset, idx, object_ids)
     ego, paths = found
-    wanted = {int(i) for i in object_ids}
+    wanted = {int(i) for i in object_ids} - {int(ego)}
     hits: dict[int, dict[int, int]] = {}
     for cav in [ego, *[c for c in paths if c != ego]]:
         if wanted <= set(hits):

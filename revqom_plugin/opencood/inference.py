@@ -50,7 +50,13 @@ from .checkpoint import load_strict, resolve_checkpoint
 from .config import ReVQomSettings, revqom_settings
 from .datasets import build_dataset
 from .hypes import load_hypes, save_hypes
-from .metrics import BOOTSTRAP_RESAMPLES, DetectionStats, FrameMatches, SplitDetectionStats
+from .metrics import (
+    BOOTSTRAP_RESAMPLES,
+    VISIBILITY_SUBSETS_VERSION,
+    DetectionStats,
+    FrameMatches,
+    SplitDetectionStats,
+)
 from .meter import CommunicationMeter
 from .shims import require_opencood
 from .slots import codec_slots, measuring_slots
@@ -368,7 +374,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
     summary.update(num_frames=stats.detections.num_frames, checkpoint=Path(checkpoint).name,
                    seconds_per_frame=stats.seconds / max(1, stats.detections.num_frames),
                    dataset=hypes["validate_dir"], gt_range=gt_range, frame_seed=frame_seed,
-                   score_threshold=hypes["postprocess"]["target_args"].get("score_threshold"))
+                   score_threshold=hypes["postprocess"]["target_args"].get("score_threshold"),
+                   visibility_subsets_version=VISIBILITY_SUBSETS_VERSION)
     if stats.where2comm_rate is not None:
         summary["where2comm_rate"] = stats.where2comm_rate  # the model's own ``com``: selected / (L H W)
         summary["comm_thre"] = where2comm_threshold(hypes)

@@ -199,6 +199,10 @@ UNSEEN = "unseen"
 SUBSETS = (EGO_VISIBLE, COLLAB_ONLY)
 #: default: an object is ego-visible when the ego's own scan has at least this many points on it
 MIN_EGO_HITS = 1
+#: how the subsets are drawn, written to every summary: 2 keeps the ego's own vehicle out of
+#: both (in the OPV2V layout only the collaborators label it, and a model finds it at the origin
+#: without any message); 1 (summaries without the key) counted it as collaboration-only
+VISIBILITY_SUBSETS_VERSION = 2
 
 
 def visibility_label(hits_per_agent: dict[int, int] | None, ego_id: int, min_ego_hits: int = MIN_EGO_HITS) -> str:
