@@ -90,9 +90,9 @@ def dair_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int,
 
 
 def frame_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:
-    """Ego agent id and {object id: {agent id: hits}} for ``object_ids`` (the ego's own vehicle
-    left out, so it is "unseen"); None when the labels have no counts (OPV2V-layout yamls, or
-    DAIR-layout cooperative labels)."""
+    """Ego agent id and {object id: {agent id: hits}} for ``object_ids`` (in the OPV2V layout
+    without the ego's own vehicle, which is thus "unseen"); None when the labels have no counts
+    (OPV2V-layout yamls, or DAIR-layout cooperative labels)."""
     found = frame_yamls(dataset, idx)
     if found is None:
         return dair_hit_counts(dataset, idx, object_ids)
