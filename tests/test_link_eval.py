@@ -128,7 +128,8 @@ AP_KEYS = ("ap30", "ap50", "ap70", "ap30_per_frame", "ap50_per_frame", "ap70_per
 PLAIN_KEYS = {"method", "codec", "K", "n_q", "nominal_bits_per_pixel", *AP_KEYS, "bits_per_pixel",
               "bytes_per_agent_frame", "raw_bytes_per_agent_frame", "compression_ratio", "transmitting_agent_frames",
               "dense_message_bytes_per_agent_frame", "num_frames", "checkpoint", "seconds_per_frame", "dataset", "gt_range",
-              "frame_seed", "score_threshold", "ap30_ci95", "ap50_ci95", "ap70_ci95"}
+              "frame_seed", "score_threshold", "visibility_subsets_version",
+              "ap30_ci95", "ap50_ci95", "ap70_ci95"}
 
 
 @pytest.fixture(scope="module")
