@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from revqom_plugin.experiments import zoo, zoo_report
+from revqom_plugin.opencood.metrics import VISIBILITY_SUBSETS_VERSION
 from revqom_plugin.shipped_hypes import shipped_hypes_file
 
 REPOSITORY_ZOO = Path(__file__).resolve().parents[1] / "zoo"
@@ -90,8 +91,9 @@ def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: s
     suffix = f"_{tag}" if tag else ""
     subsets = ("all", "collab_only", "ego_visible") if ego_visible else ("all", "collab_only")
     (folder / f"eval_frames{suffix}.json").write_text(json.dumps({subset: {"0.5": frames} for subset in subsets}))
-    (folder / f"eval_summary{suffix}.json").write_text(json.dumps({"codec": codec, "ap50": sum(hits) / len(hits),
-                                                                   "bytes_per_agent_frame": 100.0, **summary}))
+    (folder / f"eval_summary{suffix}.json").write_text(json.dumps({
+        "codec": codec, "ap50": sum(hits) / len(hits), "bytes_per_agent_frame": 100.0,
+        "visibility_subsets_version": VISIBILITY_SUBSETS_VERSION, **summary}))
 
 
 def _fake_finished_run(folder: Path, epochs: int, seconds: float) -> None:
@@ -99,6 +101,27 @@ def _fake_finished_run(folder: Path, epochs: int, seconds: float) -> None:
     (folder / "config.yaml").write_text("root_dir: /elsewhere/train\nvalidate_dir: /elsewhere/validate\n")
     (folder / "zoo_run.json").write_text(json.dumps({"epochs": epochs, "seconds": seconds}))
     (folder / f"net_epoch{epochs}.pth").write_bytes(b"weights")
+
+
+def test_no_table_or_claim_shows_collaboration_only_numbers_of_an_older_rule(tmp_path: Path) -> None:
+    frames = 40
+    _fake_evaluation(tmp_path / "cobevt_raw_finetuned", [True] * frames, ap50_collab_only=0.5)
+    _fake_evaluation(tmp_path / "no_collaboration", [i % 2 == 0 for i in range(frames)], ap50_collab_only=0.4,
+                     visibility_subsets_version=1)  # the ego's own car counted as collaboration-only
+    found = zoo_report.load_zoo(tmp_path)
+    old = found["no_collaboration"][""]
+    assert "ap50_collab_only" not in old.summary and "collab_only" not in old.matches and "all" in old.matches
+    assert "collab_only" in found["cobevt_raw_finetuned"][""].matches
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in zoo_report.main_table(found, {}).splitlines()}
+    assert rows["no_collaboration"].endswith("| - [-, -] |")
+    assert rows["cobevt_raw_finetuned"].endswith("| 0.500 [-, -] |")
+    claim_a = next(line for line in zoo_report.claims_table(found, ["cobevt_raw_finetuned"]).splitlines()
+                   if line.startswith("| (a)"))
+    assert "on collaboration-only objects - |" in claim_a and "points [+" in claim_a  # the gain on all objects stands
+    differences = zoo_report.control_differences(found, ["cobevt_raw_finetuned"]).splitlines()[2]
+    assert differences.startswith("| no_collaboration |") and differences.endswith("| - |")
+    families = {"both": ["cobevt_raw_finetuned", "no_collaboration"]}
+    assert zoo_report.seed_table(found, families).splitlines()[2].endswith("| - | - |")  # no mean of one of two
 
 
 def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> None:
@@ -410,8 +433,6 @@ def test_an_evaluation_at_another_score_threshold_is_redone(tmp_path: Path, monk
     entry = zoo.zoo_by_name()["cobevt_raw"]
     data, folder = tmp_path / "data", tmp_path / entry.name
     calls = []
-
-    from revqom_plugin.opencood.metrics import VISIBILITY_SUBSETS_VERSION
 
     def fake_evaluate(model_dir: str, **options: object) -> dict:
         calls.append(options["score_threshold"])

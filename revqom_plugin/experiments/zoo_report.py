@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..opencood.inference import frame_matches_file, read_frame_matches
-from ..opencood.metrics import bootstrap_draws, paired_interval
+from ..opencood.metrics import COLLAB_ONLY, VISIBILITY_SUBSETS_VERSION, bootstrap_draws, paired_interval
 from ..plots import rate_accuracy_plot
 from .compare import format_value
 
@@ -48,8 +48,12 @@ class Evaluation:
 
     @cached_property
     def matches(self) -> dict[str, dict[float, list]]:
-        """The per-frame match record, read once (every paired difference uses it)."""
-        return read_frame_matches(frame_matches_file(self.folder, self.tag))
+        """The per-frame match record, read once (every paired difference uses it); without the
+        collaboration-only subset when the evaluation predates its current rule (:func:`load_zoo`)."""
+        matches = read_frame_matches(frame_matches_file(self.folder, self.tag))
+        if not current_subsets(self.summary):
+            matches.pop(COLLAB_ONLY, None)
+        return matches
 
     def frames(self, subset: str = "all", iou: float = 0.5) -> list:
         return self.matches[subset][iou]
@@ -61,13 +65,24 @@ class Evaluation:
         return self._draws[subset]
 
 
+def current_subsets(summary: dict[str, Any]) -> bool:
+    """Whether ``summary``'s collaboration-only subset follows today's rule
+    (:data:`~revqom_plugin.opencood.metrics.VISIBILITY_SUBSETS_VERSION`; before version 2 the
+    ego's own car counted as collaboration-only)."""
+    return summary.get("visibility_subsets_version") == VISIBILITY_SUBSETS_VERSION
+
+
 def load_zoo(zoo: Path) -> dict[str, dict[str, Evaluation]]:
-    """zoo model name -> evaluation tag ('' for the plain one) -> :class:`Evaluation`."""
+    """zoo model name -> evaluation tag ('' for the plain one) -> :class:`Evaluation`. An older
+    evaluation's collaboration-only numbers are dropped (shown as "-"), so that no table or claim
+    mixes two rules; its other numbers stand."""
     found: dict[str, dict[str, Evaluation]] = {}
     for path in sorted(Path(zoo).glob("*/eval_summary*.json")):
         tag = path.stem.removeprefix("eval_summary").lstrip("_")
-        found.setdefault(path.parent.name, {})[tag] = Evaluation(path.parent.name, tag,
-                                                                 json.loads(path.read_text()), path.parent)
+        summary = json.loads(path.read_text())
+        if not current_subsets(summary):
+            summary = {key: value for key, value in summary.items() if COLLAB_ONLY not in key}
+        found.setdefault(path.parent.name, {})[tag] = Evaluation(path.parent.name, tag, summary, path.parent)
     return found
 
 
@@ -224,11 +239,11 @@ def claims_table(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str] 
         fallback = next((plain[n] for n in recipe.controls if n in plain), raw)
         if fallback and recipe.no_collaboration in plain:
             alone = plain[recipe.no_collaboration]
-            gain, collab = paired(fallback, alone), paired(fallback, alone, "collab_only")
+            gain = paired(fallback, alone)
             verdict = VERDICTS[separation(gain, 0.0)]
             rows.append((f"(a) collaboration improves detection over the ego alone{suffix}",
                          f"{fallback.name} - {alone.name}: {_difference(gain)}; on collaboration-only "
-                         f"objects {_difference(collab)}", verdict))
+                         f"objects {_subset_difference(fallback, alone, COLLAB_ONLY)}", verdict))
         if fallback and seeds:
             rows.append(_revqom_s_claim(seeds, [seed_reference(plain, recipe.controls, i, fallback)
                                                 for i in range(len(seeds))], label))
@@ -419,15 +434,19 @@ def seed_table(zoo: dict[str, dict[str, Evaluation]], families: dict[str, Sequen
 
 
 def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
-    values = [s[key] for s in summaries if s.get(key) is not None]
-    return f"{statistics.mean(values):.3f}" if values else "-"
+    """The mean of ``key`` over every summary; "-" unless every summary has it."""
+    values = [s.get(key) for s in summaries]
+    return "-" if None in values or not values else f"{statistics.mean(values):.3f}"
+
+
+def _subset_difference(a: Evaluation, b: Evaluation, subset: str) -> str:
+    """a - b paired on ``subset``, formatted ("-" where either evaluation lacks the subset)."""
+    return _difference(paired(a, b, subset)) if subset in a.matches and subset in b.matches else "-"
 
 
 def _subset_differences(a: Evaluation, b: Evaluation) -> list[str]:
-    """a - b paired on all objects, the ego-visible and the collaboration-only ones ("-" where
-    either evaluation lacks the subset)."""
-    return [_difference(paired(a, b, subset)) if subset in a.matches and subset in b.matches else "-"
-            for subset in ("all", "ego_visible", "collab_only")]
+    """a - b paired on all objects, the ego-visible and the collaboration-only ones."""
+    return [_subset_difference(a, b, subset) for subset in ("all", "ego_visible", COLLAB_ONLY)]
 
 
 def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str],
@@ -467,7 +486,7 @@ def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence
             continue
         a, b, c = plain[own], plain[revqom], plain[control]
         lines.append(f"| {seed} | {_difference(paired(a, b))} | {_difference(paired(a, c))} | "
-                     f"{_difference(paired(b, c))} | {_difference(paired(a, b, 'collab_only'))} |")
+                     f"{_difference(paired(b, c))} | {_subset_difference(a, b, COLLAB_ONLY)} |")
     if len(lines) == 2:
         return "No own-ego ReVQom-S with its ReVQom-S and control seeds in the zoo.\n"
     return "\n".join(lines) + "\n"
