@@ -462,9 +462,17 @@ def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: P
     with pytest.raises(zoo.UsageError, match="not trained"):  # no zoo_run.json: training never finished
         zoo.publish([entry], data, runs, target)
     _fake_finished_run(runs / entry.name, epochs=2, seconds=60.0)
+    (runs / entry.name / "eval_frames.json.gz").write_bytes(b"today's matches")  # beside an earlier plain .json
+    (data / "data_protocol.yaml").write_text("seed: 1\n")
     zoo.publish([entry], data, runs, target)
     published = target / entry.name
     assert (published / "net_epoch2.pth").read_bytes() == b"weights"
+    assert (published / "eval_frames.json.gz").read_bytes() == b"today's matches"
+    assert not (published / "eval_frames.json").exists()  # the record the report would not read stays behind
+    assert (published / "data_protocol.yaml").read_text() == "seed: 1\n"
+    (runs / entry.name / "data_protocol.yaml").write_text("seed: 0\n")  # a run folder refilled from zoo/
+    zoo.publish([entry], data, runs, target)
+    assert (published / "data_protocol.yaml").read_text() == "seed: 0\n"
     assert "data/synthetic_zoo/train" in (published / "config.yaml").read_text()
     assert "--epochs 2" in (published / "recipe.yaml").read_text()
     assert not (runs / "hypes").exists()  # publishing writes nothing into the runs

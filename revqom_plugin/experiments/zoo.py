@@ -566,6 +566,8 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
 def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
     """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md`` (every
     entry of :data:`ZOO` with a folder there, so publishing a subset keeps the others listed)."""
+    from ..opencood.inference import frame_matches_file
+
     for entry in entries:
         source, target = runs / entry.name, zoo / entry.name
         epochs = trained_epochs(source)
@@ -579,11 +581,17 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
         config["root_dir"], config["validate_dir"] = f"{DEFAULT_DATA}/train", f"{DEFAULT_DATA}/validate"
         save_yaml_file(config, target / "config.yaml")
         shutil.copy2(checkpoint, target / checkpoint.name)
-        for pattern in ("eval_summary*.json", "eval_frames*.json*", "events.out.tfevents.*", "zoo_run.json"):
+        for pattern in ("eval_summary*.json", "events.out.tfevents.*", "zoo_run.json"):
             for path in source.glob(pattern):
                 shutil.copy2(path, target / path.name)
-        if (data / "data_protocol.yaml").is_file():
-            shutil.copy2(data / "data_protocol.yaml", target / "data_protocol.yaml")
+        for summary in source.glob("eval_summary*.json"):  # each evaluation's current match record only
+            frames = frame_matches_file(source, summary.stem.removeprefix("eval_summary").lstrip("_"))
+            if frames.is_file():
+                shutil.copy2(frames, target / frames.name)
+        protocol = source / "data_protocol.yaml"  # a run folder refilled from zoo/ keeps its copy, else the data's
+        protocol = protocol if protocol.is_file() else data / "data_protocol.yaml"
+        if protocol.is_file():
+            shutil.copy2(protocol, target / "data_protocol.yaml")
         save_yaml_file(recipe(entry, epochs, source), target / "recipe.yaml")
     (zoo / "README.md").write_text(zoo_readme([entry for entry in ZOO if (zoo / entry.name).is_dir()], zoo))
 
