@@ -123,6 +123,7 @@ def test_gt_boxes_map_to_vehicle_ids_and_ego_hits(sim_root) -> None:
     from support.opv2v import tiny_hypes
 
     from revqom_plugin.opencood.frames import (
+        frame_detection_regions,
         frame_visibility_labels,
         frame_yamls,
         gt_boxes_with_ids,
@@ -152,6 +153,14 @@ def test_gt_boxes_map_to_vehicle_ids_and_ego_hits(sim_root) -> None:
                 if label == COLLAB_ONLY:
                     assert sum(entry["num_lidar_hits_per_agent"].values()) >= 1
         assert set(labels) <= {EGO_VISIBLE, COLLAB_ONLY, UNSEEN} and EGO_VISIBLE in labels
+        # the GT boxes taken as detections: the ego's points on a car it sees lie in its
+        # footprint; its own car has none of its points (a blind area)
+        regions = frame_detection_regions(dataset, idx, gt)
+        for vid, label, region in zip(ids, labels, regions):
+            if label == EGO_VISIBLE:
+                assert region == EGO_VISIBLE, vid
+            if int(vid) == int(ego):
+                assert region == COLLAB_ONLY
 
 
 def test_no_hit_counts_means_no_split(tmp_path) -> None:
@@ -194,3 +203,47 @@ def test_evaluate_writes_split_keys(sim_root, tmp_path) -> None:
     assert summary["num_gt_ego_visible"] > 0 and "num_gt_collab_only" in summary
     assert summary["num_gt_ego_visible"] + summary["num_gt_collab_only"] <= 2 * 34
     assert summary["visibility_subsets_version"] == VISIBILITY_SUBSETS_VERSION
+
+
+def test_false_positive_counts_only_in_the_subset_of_its_area() -> None:
+    from revqom_plugin.opencood.metrics import region_label
+
+    assert region_label(0) == C and region_label(1) == E and region_label(2, min_ego_hits=3) == C
+    gt = corners([(0, 0), (10, 0)])
+    labels = [E, C]
+    # the highest score is a false positive where the ego sees the ground: it costs the
+    # ego-visible subset its precision, the collaboration-only subset nothing
+    preds = torch.cat([corners([(-20, 0)]), gt])
+    scores = torch.tensor([0.9, 0.8, 0.7])
+    stats = SplitDetectionStats()
+    stats.add_frame(preds, scores, gt, labels, regions=[E, E, C])
+    assert stats.average_precision(E, 0.5) == pytest.approx(0.5)
+    assert stats.average_precision(C, 0.5) == pytest.approx(1.0)
+    # in the ego's blind area it is the collaboration-only subset's false positive
+    blind = SplitDetectionStats()
+    blind.add_frame(preds, scores, gt, labels, regions=[C, E, C])
+    assert blind.average_precision(E, 0.5) == pytest.approx(1.0)
+    assert blind.average_precision(C, 0.5) == pytest.approx(0.5)
+    # without regions every unmatched detection is a false positive of both subsets (version 2)
+    both = SplitDetectionStats()
+    both.add_frame(preds, scores, gt, labels)
+    assert both.average_precision(E, 0.5) == pytest.approx(0.5)
+    assert both.average_precision(C, 0.5) == pytest.approx(0.5)
+    summary = stats.summary(resamples=0)
+    assert summary["recall50_ego_visible"] == 1.0 and summary["recall50_collab_only"] == 1.0
+    with pytest.raises(ValueError, match="region labels for 3 detections"):
+        stats.add_frame(preds, scores, gt, labels, regions=[E])
+
+
+def test_points_in_footprints_of_rotated_boxes() -> None:
+    import numpy as np
+    from opencood.utils.box_utils import boxes_to_corners_3d
+
+    from revqom_plugin.opencood.frames import points_in_footprints
+
+    apply_compat_shims()
+    # a 4 x 2 m car at (10, 5) turned 90 degrees: its footprint spans x 9..11, y 3..7
+    box = boxes_to_corners_3d(torch.tensor([[10.0, 5.0, 0.0, 1.5, 2.0, 4.0, math.pi / 2]]), order="hwl").numpy()
+    points = np.array([[10.0, 5.0], [10.9, 6.9], [9.2, 3.1], [11.5, 5.0], [10.0, 7.5], [12.0, 9.0]])
+    assert points_in_footprints(points, box).tolist() == [3]
+    assert points_in_footprints(points, np.zeros((0, 8, 3))).tolist() == []

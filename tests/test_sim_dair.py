@@ -304,7 +304,7 @@ def test_deterministic_per_seed(tmp_path: Path) -> None:
 def test_visibility_split_reads_the_cooperative_labels(root: Path, tmp_path: Path) -> None:
     """Ego-visible / collaboration-only labels of every test box from the label file's hit counts."""
     from revqom_plugin.opencood.metrics import COLLAB_ONLY, EGO_VISIBLE, MIN_EGO_HITS, UNSEEN
-    from revqom_plugin.opencood.frames import frame_visibility_labels, gt_boxes_with_ids
+    from revqom_plugin.opencood.frames import frame_detection_regions, frame_visibility_labels, gt_boxes_with_ids
 
     val = build_dataset(_hypes(root, root / "train.json"), visualize=False, train=False)
     seen = []
@@ -320,6 +320,10 @@ def test_visibility_split_reads_the_cooperative_labels(root: Path, tmp_path: Pat
             hits = objects[object_id]["num_lidar_hits_per_agent"]
             expected = EGO_VISIBLE if hits["0"] >= MIN_EGO_HITS else COLLAB_ONLY if hits["1"] >= 1 else UNSEEN
             assert label == expected, (object_id, hits)
+        # the GT boxes taken as detections: the vehicle's points on a car it sees lie in its footprint
+        regions = frame_detection_regions(val, idx, gt)
+        assert [r for r, label in zip(regions, labels) if label == EGO_VISIBLE] == \
+            [EGO_VISIBLE] * labels.count(EGO_VISIBLE)
         seen += labels
     assert EGO_VISIBLE in seen
 

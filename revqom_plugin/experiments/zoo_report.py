@@ -67,8 +67,9 @@ class Evaluation:
 
 def current_subsets(summary: dict[str, Any]) -> bool:
     """Whether ``summary``'s collaboration-only subset follows today's rule
-    (:data:`~revqom_plugin.opencood.metrics.VISIBILITY_SUBSETS_VERSION`; before version 2 the
-    ego's own car counted as collaboration-only)."""
+    (:data:`~revqom_plugin.opencood.metrics.VISIBILITY_SUBSETS_VERSION`: before version 2 the
+    ego's own car counted as collaboration-only, before version 3 every false positive of a
+    frame counted against both subsets)."""
     return summary.get("visibility_subsets_version") == VISIBILITY_SUBSETS_VERSION
 
 

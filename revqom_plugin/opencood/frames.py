@@ -17,6 +17,10 @@ the same in every file). The ego vehicle itself, labelled only by the collaborat
 counts, so it is in neither subset: with none of the ego's points on it, it would otherwise
 count as collaboration-only in every frame although a model finds it at the origin without
 any message (``VISIBILITY_SUBSETS_VERSION`` 2).
+A detection's area is labelled the same way from the ego's own scan
+(:func:`frame_detection_regions`): a detection that matches no GT box is a false positive
+of the ego-visible subset where the ego's points fall in its footprint, else of the
+collaboration-only subset (``VISIBILITY_SUBSETS_VERSION`` 3).
 On the DAIR-V2X-C layout (our :class:`IntermediateFusionDatasetDAIR`, which has no
 scenario database) they come from the frame's cooperative label file: each object there
 carries ``num_lidar_hits_per_agent`` {"0": vehicle (the ego), "1": infrastructure}, and
@@ -32,7 +36,7 @@ import numpy as np
 import torch
 
 from ..formats.yaml_files import load_yaml_file
-from .metrics import MIN_EGO_HITS, visibility_label
+from .metrics import MIN_EGO_HITS, region_label, visibility_label
 
 
 def gt_boxes_with_ids(data_dict: dict, order: str) -> tuple[torch.Tensor, list[int]]:
@@ -57,8 +61,9 @@ def gt_boxes_with_ids(data_dict: dict, order: str) -> tuple[torch.Tensor, list[i
     return corners[keep], [i for i, k in zip(ids, keep.tolist()) if k]
 
 
-def frame_yamls(dataset: Any, idx: int) -> tuple[str, dict[str, str]] | None:
-    """Ego agent folder and {agent folder: yaml path} of frame ``idx``; None without a scenario database."""
+def _frame_timestamp(dataset: Any, idx: int) -> tuple[dict, str] | None:
+    """The scenario (``scenario_database`` entry) and timestamp key of frame ``idx``; None
+    without a scenario database."""
     database = getattr(dataset, "scenario_database", None)
     len_record = getattr(dataset, "len_record", None)
     if not database or len_record is None:
@@ -68,10 +73,57 @@ def frame_yamls(dataset: Any, idx: int) -> tuple[str, dict[str, str]] | None:
         raise IndexError(f"frame {idx} beyond the dataset ({len_record[-1]} frames)")
     scenario = database[scenario_index]
     timestamp_index = idx if scenario_index == 0 else idx - len_record[scenario_index - 1]
-    timestamp = dataset.return_timestamp_key(scenario, timestamp_index)
+    return scenario, dataset.return_timestamp_key(scenario, timestamp_index)
+
+
+def frame_yamls(dataset: Any, idx: int) -> tuple[str, dict[str, str]] | None:
+    """Ego agent folder and {agent folder: yaml path} of frame ``idx``; None without a scenario database."""
+    found = _frame_timestamp(dataset, idx)
+    if found is None:
+        return None
+    scenario, timestamp = found
     ego = next(cav for cav, content in scenario.items() if content.get("ego"))
     paths = {cav: content[timestamp]["yaml"] for cav, content in scenario.items() if timestamp in content}
     return ego, paths
+
+
+def frame_ego_points(dataset: Any, idx: int) -> np.ndarray:
+    """The ego's own LiDAR points [P, 4] of frame ``idx`` (x, y, z in metres in its sensor
+    frame, the frame of the detections; intensity): read from the ego's ``.pcd`` alone in the
+    OPV2V layout, from ``retrieve_base_data`` otherwise (DAIR-V2X-C)."""
+    found = _frame_timestamp(dataset, idx)
+    if found is None:
+        base = dataset.retrieve_base_data(idx)
+        return np.asarray(next(c for c in base.values() if c["ego"])["lidar_np"])
+    from opencood.utils import pcd_utils
+
+    scenario, timestamp = found
+    ego = next(content for content in scenario.values() if content.get("ego"))
+    return np.asarray(pcd_utils.pcd_to_np(ego[timestamp]["lidar"]))
+
+
+def points_in_footprints(points_xy: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """How many of ``points_xy`` [P, 2] lie in each box's BEV footprint (``corners`` [D, 8, 3]
+    as OpenCOOD's ``boxes_to_corners_3d``, bottom face first): [D] counts, any height."""
+    corners = np.asarray(corners, dtype=np.float64)
+    if len(corners) == 0:
+        return np.zeros(0, dtype=np.int64)
+    origin = corners[:, 0, :2]  # [D, 2]; corners 1 and 3 are corner 0's neighbours on the bottom face
+    edge_u, edge_v = corners[:, 1, :2] - origin, corners[:, 3, :2] - origin
+    offset = np.asarray(points_xy, dtype=np.float64)[None, :, :2] - origin[:, None, :]  # [D, P, 2]
+    s = np.einsum("dpk,dk->dp", offset, edge_u) / np.einsum("dk,dk->d", edge_u, edge_u)[:, None]
+    t = np.einsum("dpk,dk->dp", offset, edge_v) / np.einsum("dk,dk->d", edge_v, edge_v)[:, None]
+    return ((s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)).sum(axis=1)
+
+
+def frame_detection_regions(dataset: Any, idx: int, pred_box: torch.Tensor | None,
+                            min_ego_hits: int = MIN_EGO_HITS) -> list[str]:
+    """Area label (:func:`~.metrics.region_label`) per detection of frame ``idx`` (``pred_box``
+    [D, 8, 3] corners in the ego's frame): whether the ego's own scan has points in its footprint."""
+    if pred_box is None or len(pred_box) == 0:
+        return []
+    counts = points_in_footprints(frame_ego_points(dataset, idx)[:, :2], pred_box.detach().cpu().numpy())
+    return [region_label(int(c), min_ego_hits) for c in counts]
 
 
 def dair_hit_counts(dataset: Any, idx: int, object_ids: list[int]) -> tuple[int, dict[int, dict[int, int]]] | None:

@@ -64,7 +64,7 @@ from .stack import evaluation_gt_range
 from .stack.evaluation import opencood_eval_results
 from .tables import fit_tables_on_split
 from .visualize import FrameOutputs
-from .frames import frame_visibility_labels
+from .frames import frame_detection_regions, frame_visibility_labels
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -298,7 +298,8 @@ def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: in
                     if labels is None:
                         stats.split = None  # the data carries no hit counts (not the synthetic data)
                     else:
-                        stats.split.add_frame(pred_box, pred_score, gt_box, labels)
+                        regions = frame_detection_regions(dataset, i, pred_box)
+                        stats.split.add_frame(pred_box, pred_score, gt_box, labels, regions)
                 stats.meter.add_frame([record for slot in slots for record in slot.records])
                 if outputs is not None:
                     outputs.add(dataset, i, pred_box, pred_score, gt_box, codec_slots(model), hypes.get("name", ""))

@@ -199,10 +199,15 @@ UNSEEN = "unseen"
 SUBSETS = (EGO_VISIBLE, COLLAB_ONLY)
 #: default: an object is ego-visible when the ego's own scan has at least this many points on it
 MIN_EGO_HITS = 1
-#: how the subsets are drawn, written to every summary: 2 keeps the ego's own vehicle out of
-#: both (in the OPV2V layout only the collaborators label it, and a model finds it at the origin
-#: without any message); 1 (summaries without the key) counted it as collaboration-only
-VISIBILITY_SUBSETS_VERSION = 2
+#: how the subsets are drawn, written to every summary. 3: a detection that matches no GT box
+#: is a false positive only in the subset of the area it lies on (:func:`region_label`: the
+#: ego's scan has points in its footprint, or not); before, every such detection of a frame
+#: counted against both subsets, so the small collaboration-only subset (5 % of the boxes)
+#: had its precision set by the false positives of the whole map. 2 keeps the ego's own
+#: vehicle out of both subsets (in the OPV2V layout only the collaborators label it, and a
+#: model finds it at the origin without any message); 1 (summaries without the key)
+#: counted it as collaboration-only
+VISIBILITY_SUBSETS_VERSION = 3
 
 
 def visibility_label(hits_per_agent: dict[int, int] | None, ego_id: int, min_ego_hits: int = MIN_EGO_HITS) -> str:
@@ -223,15 +228,26 @@ def visibility_label(hits_per_agent: dict[int, int] | None, ego_id: int, min_ego
     return UNSEEN
 
 
+def region_label(ego_points_in_footprint: int, min_ego_hits: int = MIN_EGO_HITS) -> str:
+    """Subset of the area a detection covers, from the ego's own points inside its BEV
+    footprint (any height, ground included): ``ego_visible`` with >= ``min_ego_hits``
+    points (the ego sees the place, so a false detection there is the ego-visible subset's),
+    else ``collab_only`` (the ego's scan does not reach it)."""
+    return EGO_VISIBLE if int(ego_points_in_footprint) >= min_ego_hits else COLLAB_ONLY
+
+
 def match_with_dont_care(pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor,
-                         care: np.ndarray, iou_thresh: float) -> tuple[list[int], list[int], list[float]]:
+                         care: np.ndarray, iou_thresh: float,
+                         counts_as_fp: np.ndarray | None = None) -> tuple[list[int], list[int], list[float]]:
     """Greedy matching as OpenCOOD's ``caluclate_tp_fp``, with "don't care" GT boxes.
 
     Detections in descending score order each take the remaining GT box (care or not)
     of highest BEV polygon IoU (OpenCOOD's ``convert_format`` / ``compute_iou``). At
     IoU >= ``iou_thresh`` the GT box is consumed; the detection is a TP when the box
     is cared for and is ignored (neither TP nor FP) when it is "don't care". Below the
-    threshold it is a FP. Returns per kept detection ``tp``, ``fp`` and ``score``.
+    threshold it is a FP, or ignored where ``counts_as_fp`` (one flag per detection, in the
+    order of ``pred_box``; default: all true) is false. Returns per kept detection ``tp``,
+    ``fp`` and ``score``.
     """
     from opencood.utils import common_utils
 
@@ -249,9 +265,14 @@ def match_with_dont_care(pred_box: torch.Tensor | None, pred_score: torch.Tensor
     gt_care = [bool(c) for c in np.asarray(care, dtype=bool).ravel()]
     if len(gt_care) != len(gt_polygons):
         raise ValueError(f"{len(gt_care)} care flags for {len(gt_polygons)} GT boxes")
+    fp_flags = np.ones(len(det), dtype=bool) if counts_as_fp is None else np.asarray(counts_as_fp, dtype=bool).ravel()
+    if len(fp_flags) != len(det):
+        raise ValueError(f"{len(fp_flags)} false-positive flags for {len(det)} detections")
     for i in order:
         ious = common_utils.compute_iou(det_polygons[i], gt_polygons) if gt_polygons else np.zeros(0)
         if len(gt_polygons) == 0 or np.max(ious) < iou_thresh:
+            if not fp_flags[i]:
+                continue
             tp.append(0)
             fp.append(1)
             scores.append(float(det_score[i]))
@@ -269,7 +290,9 @@ class SplitDetectionStats:
     """AP per visibility subset (``ego_visible`` / ``collab_only``), other GT boxes "don't care".
 
     For subset S, the GT boxes labelled S count (recall denominator), every other GT box
-    of the frame is "don't care" (:func:`match_with_dont_care`); detections are sorted
+    of the frame is "don't care" (:func:`match_with_dont_care`), and a detection that
+    matches no GT box is a false positive of S only when its area is S's
+    (:func:`region_label`, given per detection to :meth:`add_frame`); detections are sorted
     globally by score and AP is OpenCOOD's ``voc_ap``, as :class:`DetectionStats`.
     """
 
@@ -283,16 +306,22 @@ class SplitDetectionStats:
         self.num_frames = 0
 
     def add_frame(self, pred_box: torch.Tensor | None, pred_score: torch.Tensor | None, gt_box: torch.Tensor,
-                  labels: list[str]) -> None:
-        """One frame: predictions as :meth:`DetectionStats.add_frame`, one subset label per GT box."""
+                  labels: list[str], regions: list[str] | None = None) -> None:
+        """One frame: predictions as :meth:`DetectionStats.add_frame`, one subset label per GT
+        box and, in ``regions``, one area label per detection (:func:`region_label`; None:
+        an unmatched detection is a false positive of every subset)."""
         if len(labels) != len(gt_box):
             raise ValueError(f"{len(labels)} labels for {len(gt_box)} GT boxes")
+        num_detections = 0 if pred_box is None else len(pred_box)
+        if regions is not None and len(regions) != num_detections:
+            raise ValueError(f"{len(regions)} region labels for {num_detections} detections")
         labels_arr = np.asarray(labels, dtype=object)
         for subset in self.subsets:
             care = labels_arr == subset
+            counts_as_fp = None if regions is None else np.asarray(regions, dtype=object) == subset
             self.num_gt[subset] += int(care.sum())
             for iou in self.iou_thresholds:
-                tp, fp, scores = match_with_dont_care(pred_box, pred_score, gt_box, care, iou)
+                tp, fp, scores = match_with_dont_care(pred_box, pred_score, gt_box, care, iou, counts_as_fp)
                 entry = self.stat[subset][iou]
                 entry["tp"] += tp
                 entry["fp"] += fp
@@ -309,7 +338,9 @@ class SplitDetectionStats:
 
     def summary(self, resamples: int = BOOTSTRAP_RESAMPLES) -> dict[str, float | int | list[float]]:
         """``ap30_ego_visible`` ... ``ap70_collab_only``, their ``*_ci95`` (bootstrap over
-        frames; none when ``resamples`` is 0) and ``num_gt_ego_visible`` / ``num_gt_collab_only``."""
+        frames; none when ``resamples`` is 0), ``recall30_ego_visible`` ... (the share of the
+        subset's GT boxes that some kept detection matches; NaN without any) and
+        ``num_gt_ego_visible`` / ``num_gt_collab_only``."""
         out: dict[str, float | int | list[float]] = {}
         for subset in self.subsets:
             for iou in self.iou_thresholds:
@@ -317,6 +348,9 @@ class SplitDetectionStats:
                 out[key] = self.average_precision(subset, iou)
                 if resamples:
                     out[f"{key}_ci95"] = list(bootstrap_ap_interval(self.frames[subset][iou], resamples))
+                matched = sum(self.stat[subset][iou]["tp"])
+                out[f"recall{round(iou * 100)}_{subset}"] = matched / self.num_gt[subset] if self.num_gt[subset] \
+                    else math.nan
         for subset in self.subsets:
             out[f"num_gt_{subset}"] = self.num_gt[subset]
         return out
