@@ -105,8 +105,10 @@ def _fake_finished_run(folder: Path, epochs: int, seconds: float) -> None:
 
 def test_no_table_or_claim_shows_collaboration_only_numbers_of_an_older_rule(tmp_path: Path) -> None:
     frames = 40
-    _fake_evaluation(tmp_path / "cobevt_raw_finetuned", [True] * frames, ap50_collab_only=0.5)
+    _fake_evaluation(tmp_path / "cobevt_raw_finetuned", [True] * frames, ap50_collab_only=0.5,
+                     recall50_collab_only=0.6, num_gt_collab_only=110)
     _fake_evaluation(tmp_path / "no_collaboration", [i % 2 == 0 for i in range(frames)], ap50_collab_only=0.4,
+                     recall50_collab_only=0.1,
                      visibility_subsets_version=1)  # the ego's own car counted as collaboration-only
     found = zoo_report.load_zoo(tmp_path)
     old = found["no_collaboration"][""]
@@ -122,6 +124,9 @@ def test_no_table_or_claim_shows_collaboration_only_numbers_of_an_older_rule(tmp
     assert differences.startswith("| no_collaboration |") and differences.endswith("| - |")
     families = {"both": ["cobevt_raw_finetuned", "no_collaboration"]}
     assert zoo_report.seed_table(found, families).splitlines()[2].endswith("| - | - |")  # no mean of one of two
+    visibility = zoo_report.visibility_table(found, {"cobevt_raw_finetuned": "control"}).splitlines()
+    assert visibility[2] == "| control | - [-, -] | - | 0.500 [-, -] | 0.600 | 110 |" and len(visibility) == 5
+    assert visibility[4].startswith("1 model was last evaluated under an older subset rule")
 
 
 def test_claims_table_gives_verdicts_from_paired_differences(tmp_path: Path) -> None:

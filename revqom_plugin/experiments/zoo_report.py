@@ -112,6 +112,30 @@ def main_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str]) ->
     return "\n".join(lines) + "\n"
 
 
+def visibility_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str]) -> str:
+    """AP@0.5 and recall@0.5 (share of the boxes a kept detection matches) per visibility
+    subset, one row per plain evaluation drawn by today's subset rule; the others are counted."""
+    lines = ["| model | AP@0.5 ego-visible [95 %] | recall@0.5 ego-visible | AP@0.5 collab-only [95 %] | "
+             "recall@0.5 collab-only | collab-only boxes |", "|" + "---|" * 6]
+    older = 0
+    for name, evaluations in zoo.items():
+        evaluation = evaluations.get("")
+        if evaluation is None:
+            continue
+        s = evaluation.summary
+        if not current_subsets(s) or "recall50_collab_only" not in s:
+            older += 1
+            continue
+        lines.append(f"| {labels.get(name, name)} | {_interval(s, 'ap50_ego_visible')} | "
+                     f"{format_value(s.get('recall50_ego_visible'), '.3f')} | {_interval(s, 'ap50_collab_only')} | "
+                     f"{format_value(s.get('recall50_collab_only'), '.3f')} | "
+                     f"{format_value(s.get('num_gt_collab_only'), '.0f')} |")
+    if older:
+        lines += ["", f"{older} {'model was' if older == 1 else 'models were'} last evaluated under an older subset rule "
+                      f"(before `visibility_subsets_version` {VISIBILITY_SUBSETS_VERSION}) and are left out."]
+    return "\n".join(lines) + "\n"
+
+
 def paired(a: Evaluation, b: Evaluation, subset: str = "all") -> tuple[float, float, float]:
     """AP@0.5(a) - AP@0.5(b) on the same test frames, with its paired 95 % interval
     (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`, each side's draws kept).
@@ -677,6 +701,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
             main_table(zoo, labels),
+            "## Ego-visible and collaboration-only cars", "", visibility_table(zoo, labels),
             "## Paired differences to the control", "", control_differences(zoo, controls, references),
             "## Fine-tuning seeds", "", seed_table(zoo, families or {}),
             "## The paper's claims", "", claims_table(zoo, controls, recipes),
