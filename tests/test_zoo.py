@@ -115,7 +115,7 @@ def test_no_table_or_claim_shows_collaboration_only_numbers_of_an_older_rule(tmp
     assert "ap50_collab_only" not in old.summary and "collab_only" not in old.matches and "all" in old.matches
     assert "collab_only" in found["cobevt_raw_finetuned"][""].matches
     rows = {line.split(" | ")[0].lstrip("| "): line for line in zoo_report.main_table(found, {}).splitlines()}
-    assert rows["no_collaboration"].endswith("| - [-, -] |")
+    assert rows["no_collaboration"].endswith("| - |")
     assert rows["cobevt_raw_finetuned"].endswith("| 0.500 [-, -] |")
     claim_a = next(line for line in zoo_report.claims_table(found, ["cobevt_raw_finetuned"]).splitlines()
                    if line.startswith("| (a)"))
@@ -125,7 +125,7 @@ def test_no_table_or_claim_shows_collaboration_only_numbers_of_an_older_rule(tmp
     families = {"both": ["cobevt_raw_finetuned", "no_collaboration"]}
     assert zoo_report.seed_table(found, families).splitlines()[2].endswith("| - | - |")  # no mean of one of two
     visibility = zoo_report.visibility_table(found, {"cobevt_raw_finetuned": "control"}).splitlines()
-    assert visibility[2] == "| control | - [-, -] | - | 0.500 [-, -] | 0.600 | 110 |" and len(visibility) == 5
+    assert visibility[2] == "| control | - | - | 0.500 [-, -] | 0.600 | 110 |" and len(visibility) == 5
     assert visibility[4].startswith("1 model was last evaluated under an older subset rule")
 
 

@@ -88,6 +88,9 @@ def load_zoo(zoo: Path) -> dict[str, dict[str, Evaluation]]:
 
 
 def _interval(summary: dict[str, Any], key: str) -> str:
+    """``value [low, high]``; ``-`` alone when the summary has no such value."""
+    if summary.get(key) is None:
+        return "-"
     low, high = summary.get(f"{key}_ci95") or (None, None)
     return f"{format_value(summary.get(key), '.3f')} [{format_value(low, '.3f')}, {format_value(high, '.3f')}]"
 
