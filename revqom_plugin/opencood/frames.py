@@ -104,16 +104,29 @@ def frame_ego_points(dataset: Any, idx: int) -> np.ndarray:
 
 def points_in_footprints(points_xy: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """How many of ``points_xy`` [P, 2] lie in each box's BEV footprint (``corners`` [D, 8, 3]
-    as OpenCOOD's ``boxes_to_corners_3d``, bottom face first): [D] counts, any height."""
+    as OpenCOOD's ``boxes_to_corners_3d``, bottom face first): [D] counts, any height.
+
+    Each box tests only the points of its axis-aligned bounding box (points sorted by x once),
+    not all P: a scan has ~50 000 points and a frame up to a few hundred detections."""
     corners = np.asarray(corners, dtype=np.float64)
+    counts = np.zeros(len(corners), dtype=np.int64)
     if len(corners) == 0:
-        return np.zeros(0, dtype=np.int64)
-    origin = corners[:, 0, :2]  # [D, 2]; corners 1 and 3 are corner 0's neighbours on the bottom face
-    edge_u, edge_v = corners[:, 1, :2] - origin, corners[:, 3, :2] - origin
-    offset = np.asarray(points_xy, dtype=np.float64)[None, :, :2] - origin[:, None, :]  # [D, P, 2]
-    s = np.einsum("dpk,dk->dp", offset, edge_u) / np.einsum("dk,dk->d", edge_u, edge_u)[:, None]
-    t = np.einsum("dpk,dk->dp", offset, edge_v) / np.einsum("dk,dk->d", edge_v, edge_v)[:, None]
-    return ((s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)).sum(axis=1)
+        return counts
+    points = np.asarray(points_xy, dtype=np.float64)[:, :2]
+    points = points[np.argsort(points[:, 0], kind="stable")]
+    footprints = corners[:, :4, :2]
+    low, high = footprints.min(axis=1), footprints.max(axis=1)  # [D, 2] bounding boxes
+    starts = np.searchsorted(points[:, 0], low[:, 0], side="left")
+    stops = np.searchsorted(points[:, 0], high[:, 0], side="right")
+    for d, (start, stop) in enumerate(zip(starts, stops)):
+        near = points[start:stop]
+        near = near[(near[:, 1] >= low[d, 1]) & (near[:, 1] <= high[d, 1])]
+        origin = footprints[d, 0]  # corners 1 and 3 are corner 0's neighbours on the bottom face
+        edge_u, edge_v = footprints[d, 1] - origin, footprints[d, 3] - origin
+        s = (near - origin) @ edge_u / (edge_u @ edge_u)
+        t = (near - origin) @ edge_v / (edge_v @ edge_v)
+        counts[d] = np.count_nonzero((s >= 0) & (s <= 1) & (t >= 0) & (t <= 1))
+    return counts
 
 
 def frame_detection_regions(dataset: Any, idx: int, pred_box: torch.Tensor | None,
