@@ -581,10 +581,11 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
         config["root_dir"], config["validate_dir"] = f"{DEFAULT_DATA}/train", f"{DEFAULT_DATA}/validate"
         save_yaml_file(config, target / "config.yaml")
         shutil.copy2(checkpoint, target / checkpoint.name)
-        for pattern in ("eval_summary*.json", "events.out.tfevents.*", "zoo_run.json"):
+        for pattern in ("events.out.tfevents.*", "zoo_run.json"):
             for path in source.glob(pattern):
                 shutil.copy2(path, target / path.name)
-        for summary in source.glob("eval_summary*.json"):  # each evaluation's current match record only
+        for summary in source.glob("eval_summary*.json"):  # with its current match record only
+            shutil.copy2(summary, target / summary.name)
             frames = frame_matches_file(source, summary.stem.removeprefix("eval_summary").lstrip("_"))
             if frames.is_file():
                 shutil.copy2(frames, target / frames.name)

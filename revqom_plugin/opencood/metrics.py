@@ -316,9 +316,10 @@ class SplitDetectionStats:
         if regions is not None and len(regions) != num_detections:
             raise ValueError(f"{len(regions)} region labels for {num_detections} detections")
         labels_arr = np.asarray(labels, dtype=object)
+        regions_arr = None if regions is None else np.asarray(regions, dtype=object)
         for subset in self.subsets:
             care = labels_arr == subset
-            counts_as_fp = None if regions is None else np.asarray(regions, dtype=object) == subset
+            counts_as_fp = None if regions_arr is None else regions_arr == subset
             self.num_gt[subset] += int(care.sum())
             for iou in self.iou_thresholds:
                 tp, fp, scores = match_with_dont_care(pred_box, pred_score, gt_box, care, iou, counts_as_fp)
