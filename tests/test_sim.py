@@ -20,7 +20,7 @@ from revqom_plugin.opencood.shims import apply_compat_shims  # noqa: E402
 from revqom_plugin.sim.dataset import PROTOCOL, generate_dataset, is_up_to_date  # noqa: E402
 from revqom_plugin.sim.geometry import pose_to_matrix  # noqa: E402
 from revqom_plugin.sim.presets import SimConfig, SplitConfig, make_preset  # noqa: E402
-from revqom_plugin.sim.stats import OPV2V_RANGE, split_visibility  # noqa: E402
+from revqom_plugin.sim.stats import OPV2V_RANGE, frame_visibility, split_visibility  # noqa: E402
 from revqom_plugin.sim.writer import to_yaml  # noqa: E402
 
 MARGIN = 0.03  # metres added to every half extent in the alignment check
@@ -246,6 +246,20 @@ def test_share_of_cars_the_ego_barely_sees(tmp_path: Path) -> None:
     proto = yaml.safe_load((tmp_path / PROTOCOL).read_text())
     v = proto["splits"]["test"]["visibility"]["opv2v_range"]
     assert v["share_ego_below_5"] == pytest.approx(stats["share_ego_below"], abs=1e-3)
+
+
+def test_visibility_rows_leave_out_the_ego_vehicle() -> None:
+    """The collaborator's yaml labels the ego's car; it is not a row (it needs no message),
+    while the collaborator's car, labelled by the ego, is."""
+    def car(x: float, hits: dict[int, int]) -> dict:
+        return {"location": [x, 0.0, 0.0], "center": [0.0, 0.0, 0.8], "angle": [0.0, 0.0, 0.0],
+                "extent": [2.0, 1.0, 0.8], "type": "car", "num_lidar_hits_per_agent": hits}
+
+    yamls = {"1000": {"lidar_pose": [0.0, 0.0, 1.8, 0.0, 0.0, 0.0], "vehicles": {1001: car(10.0, {1000: 40})}},
+             "1001": {"lidar_pose": [10.0, 0.0, 1.8, 0.0, 0.0, 0.0], "vehicles": {1000: car(0.0, {1001: 30})}}}
+    rows = frame_visibility(yamls)
+    assert [(r["id"], r["ego"], r["fused"]) for r in rows] == [(1001, 40, 40)]
+    assert [r["id"] for r in frame_visibility(yamls, ego="1001")] == [1000]
 
 
 def test_negative_rsu_id_is_never_the_ego(tmp_path: Path) -> None:

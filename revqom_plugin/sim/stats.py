@@ -40,7 +40,9 @@ def frame_visibility(agent_yamls: dict[str, dict[str, Any]], lidar_range: Sequen
     """Per ground-truth vehicle of one timestep: id, type, ego points, fused points.
 
     ``agent_yamls`` maps agent folder names to their loaded yaml; the ego is ``ego``, by
-    default the first string-sorted folder (OpenCOOD's choice).
+    default the first string-sorted folder (OpenCOOD's choice). The ego's own vehicle
+    (labelled only by the collaborators' yamls) is left out, as in the evaluation's
+    visibility subsets: it is at the origin and never needs a message.
     """
     names = sorted(agent_yamls)
     if ego is not None:
@@ -57,7 +59,7 @@ def frame_visibility(agent_yamls: dict[str, dict[str, Any]], lidar_range: Sequen
     out = []
     ego_id = int(names[0])
     for vid, v in gt.items():
-        if not _in_range(v, to_ego, lidar_range):
+        if int(vid) == ego_id or not _in_range(v, to_ego, lidar_range):
             continue
         per = v["num_lidar_hits_per_agent"]
         out.append({"id": int(vid), "type": v.get("type"),
