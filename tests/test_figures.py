@@ -263,3 +263,59 @@ def test_infer_save_vis_and_npy(trained: tuple[Path, Path], tmp_path: Path) -> N
     assert compare.main([str(model_dir), "--tag", "vis", "--out", str(out)]) == 0
     assert "[vis]" in (out / "compare.md").read_text()
     assert compare.main([str(model_dir), "--tag", "nosuch", "--out", str(out)]) == 2
+
+
+def test_pixel_regions_and_region_error_tally() -> None:
+    from revqom_plugin.experiments.codec_error import BACKGROUND, RegionErrorTally, pixel_regions
+
+    # a 2 m x 1 m car centred at (1.5, -3.0) on a 4 x 4 map of [-4, 4] m (2 m pixels)
+    x, y = np.meshgrid([0.5, 2.5], [-3.5, -2.5])
+    corners = np.zeros((1, 8, 3))
+    corners[0, :, 0] = np.tile(x.ravel(), 2)
+    corners[0, :, 1] = np.tile(y.ravel(), 2)
+    regions = pixel_regions(corners, ["collab_only"], [-4, -4, -3, 4, 4, 1], (4, 4))
+    expected = np.full((4, 4), BACKGROUND, dtype=object)
+    expected[0, 2] = expected[0, 3] = "collab_only"  # rows along y from -4, columns along x from -4
+    assert (regions == expected).all()
+    far = corners + np.array([20.0, 0.0, 0.0])
+    assert (pixel_regions(far, ["ego_visible"], [-4, -4, -3, 4, 4, 1], (4, 4)) == BACKGROUND).all()
+
+    features = torch.ones(3, 2, 4, 4)
+    restored = features.clone()
+    restored[1:, :, 0, 2:] = 0.0  # the collaborators lose the car's pixels entirely
+    tally = RegionErrorTally()
+    tally.add(features, restored, regions)
+    rows = {(r["rows"], r["region"]): r for r in tally.rows()}
+    assert rows["collaborators", "collab_only"]["relative_error"] == pytest.approx(1.0)
+    assert rows["collaborators", "collab_only"]["pixels"] == 4
+    assert rows["collaborators", BACKGROUND]["relative_error"] == 0.0
+    assert rows["ego", "collab_only"]["relative_error"] == 0.0
+    assert rows["ego", BACKGROUND]["energy_per_pixel"] == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="shapes differ"):
+        tally.add(features, restored[:, :, :2], regions)
+
+
+def test_codec_error_tool(trained: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from revqom_plugin.experiments import codec_error
+    from revqom_plugin.opencood.hypes import load_hypes, save_hypes
+
+    model_dir, root = trained
+    out = tmp_path / "codec_error.md"
+    assert codec_error.main([str(model_dir), "--dataset_dir", str(root / "test"), "--max_frames", "2",
+                             "--device", "cpu", "--out", str(out)]) == 0
+    rows = codec_error.codec_error_by_region(model_dir, str(root / "test"), max_frames=2, device_name="cpu")
+    kinds = {(r["rows"], r["region"]) for r in rows}
+    assert {("ego", "background"), ("collaborators", "background")} <= kinds
+    assert any(region in {"ego_visible", "collab_only"} for _, region in kinds)  # the sim data has hit counts
+    for r in rows:
+        assert r["pixels"] > 0 and np.isfinite(r["relative_error"]) and r["relative_error"] >= 0.0
+        assert r["energy_per_pixel"] > 0.0
+    assert "| collaborators | background |" in out.read_text() and "revqom_model" in capsys.readouterr().out
+    raw_dir = tmp_path / "raw"
+    raw_dir.mkdir()
+    hypes = load_hypes(model_dir / "config.yaml")
+    hypes["model"]["args"].pop("compression")
+    hypes["model"]["args"].pop("revqom")
+    save_hypes(hypes, raw_dir / "config.yaml")
+    assert codec_error.main([str(raw_dir), "--device", "cpu"]) == 2
+    assert "not a ReVQom model" in capsys.readouterr().err

@@ -1,0 +1,188 @@
+"""`revqom-codec-error`: where a ReVQom model's reconstruction error sits on the BEV map.
+
+    revqom-codec-error runs/zoo/cobevt_revqom_k64_long --dataset_dir data/synthetic_zoo/test
+    revqom-codec-error MODEL_DIR --max_frames 30 --out results/codec_error.md
+
+Runs the model over the first frames of a split (batch 1, the wire in the loop as in
+``revqom-infer``) and splits every map the codec slot sees into pixel regions: the BEV
+bounding rectangle of each ground-truth car, labelled with its visibility subset
+(``ego_visible`` / ``collab_only`` / ``unseen``, docs/opencood.md; ``car`` for data
+without hit counts), and ``background`` (every other pixel). For the ego's row and for the
+collaborators' rows apart it prints, per region, the pixels counted, the relative error
+``sum ||F_hat - F||^2 / sum ||F||^2`` over them and the feature energy ``sum ||F||^2`` per
+pixel, where F is the map entering the codec and F_hat what the receiver restores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from ..cli import run_tool
+from ..errors import UsageError
+from ..opencood.batch import resolve_device, to_device
+from ..opencood.builder import build_model
+from ..opencood.checkpoint import load_strict, resolve_checkpoint
+from ..opencood.config import revqom_settings
+from ..opencood.datasets import build_dataset
+from ..opencood.frames import frame_visibility_labels
+from ..opencood.hypes import load_hypes
+from ..opencood.inference import inference_function
+from ..opencood.shims import require_opencood
+from ..opencood.slots import codec_slots
+
+BACKGROUND = "background"
+CAR = "car"  # a box of data without per-agent hit counts
+
+
+def pixel_regions(corners: np.ndarray, labels: Sequence[str], lidar_range: Sequence[float],
+                  shape: tuple[int, int]) -> np.ndarray:
+    """Region label of every pixel of an (H, W) BEV map over ``lidar_range`` (metres;
+    rows along y, columns along x, as PointPillars scatters): the label of the box whose
+    BEV bounding rectangle covers the pixel (a later box wins), else ``background``.
+    ``corners``: (N, 8, 3) box corners in the map's frame, metres."""
+    height, width = shape
+    x_min, y_min, x_max, y_max = lidar_range[0], lidar_range[1], lidar_range[3], lidar_range[4]
+    size_x, size_y = (x_max - x_min) / width, (y_max - y_min) / height
+    regions = np.full((height, width), BACKGROUND, dtype=object)
+    for box, label in zip(np.asarray(corners, dtype=float), labels):
+        (x0, y0), (x1, y1) = box[:, :2].min(0), box[:, :2].max(0)
+        c0, c1 = int(np.floor((x0 - x_min) / size_x)), int(np.floor((x1 - x_min) / size_x))
+        r0, r1 = int(np.floor((y0 - y_min) / size_y)), int(np.floor((y1 - y_min) / size_y))
+        if c1 < 0 or r1 < 0 or c0 >= width or r0 >= height:
+            continue
+        regions[max(r0, 0):min(r1, height - 1) + 1, max(c0, 0):min(c1, width - 1) + 1] = label
+    return regions
+
+
+@dataclass
+class RegionError:
+    """Sums over the pixels of one (row role, region) pair."""
+    pixels: int = 0
+    error: float = 0.0  # sum ||F_hat - F||^2
+    energy: float = 0.0  # sum ||F||^2
+
+    def row(self, role: str, region: str) -> dict[str, Any]:
+        return {"rows": role, "region": region, "pixels": self.pixels,
+                "relative_error": self.error / self.energy if self.energy > 0 else float("nan"),
+                "energy_per_pixel": self.energy / self.pixels if self.pixels else float("nan")}
+
+
+class RegionErrorTally:
+    """Relative reconstruction error per row role (``ego``: row 0 of a one-sample batch,
+    OpenCOOD's ego; ``collaborators``: the other rows) and pixel region."""
+
+    def __init__(self) -> None:
+        self.sums: dict[tuple[str, str], RegionError] = {}
+
+    def add(self, features: torch.Tensor, restored: torch.Tensor, regions: np.ndarray) -> None:
+        """One frame: ``features`` and ``restored`` (agents, C, H, W), ``regions`` (H, W)."""
+        if features.shape != restored.shape or features.shape[-2:] != regions.shape:
+            raise ValueError(f"shapes differ: features {tuple(features.shape)}, restored {tuple(restored.shape)}, "
+                             f"regions {regions.shape}")
+        error = (restored.float() - features.float()).square().sum(1).cpu().numpy()
+        energy = features.float().square().sum(1).cpu().numpy()
+        for name in np.unique(regions):
+            mask = regions == name
+            for role, rows in (("ego", slice(0, 1)), ("collaborators", slice(1, None))):
+                if not error[rows].size:
+                    continue
+                entry = self.sums.setdefault((role, str(name)), RegionError())
+                entry.pixels += int(mask.sum()) * error[rows].shape[0]
+                entry.error += float(error[rows][:, mask].sum())
+                entry.energy += float(energy[rows][:, mask].sum())
+
+    def rows(self) -> list[dict[str, Any]]:
+        return [entry.row(role, region) for (role, region), entry in sorted(self.sums.items())]
+
+
+def codec_error_by_region(model_dir: str | Path, dataset_dir: str | None = None, max_frames: int = 30,
+                          device_name: str = "") -> list[dict[str, Any]]:
+    """The table rows of :class:`RegionErrorTally` over the first ``max_frames`` frames of
+    ``dataset_dir`` (default: the config's ``validate_dir``) for the model of ``model_dir``
+    (its latest checkpoint, loaded strictly)."""
+    require_opencood()
+    model_path = Path(model_dir)
+    hypes = load_hypes(model_path / "config.yaml")
+    if dataset_dir:
+        hypes["validate_dir"] = dataset_dir
+    settings = revqom_settings(hypes)
+    if settings is None:
+        raise UsageError(f"{model_path} is not a ReVQom model (compression: revqom): no codec to measure")
+    device = resolve_device(device_name)
+    model = build_model(hypes, settings)
+    load_strict(model, resolve_checkpoint(str(model_path), None))
+    model.to(device).eval()
+    slot = codec_slots(model)[0]
+    captured: dict[str, torch.Tensor] = {}
+    hook = slot.register_forward_hook(lambda module, args, output: captured.update(features=args[0], restored=output))
+    dataset = build_dataset(hypes, visualize=False, train=False)
+    loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0, collate_fn=dataset.collate_batch_test)
+    infer = inference_function(hypes)
+    lidar_range = hypes["preprocess"]["cav_lidar_range"]
+    tally = RegionErrorTally()
+    total = min(max_frames, len(loader))
+    try:
+        with torch.no_grad():
+            for i, batch in enumerate(tqdm(loader, total=total, desc="codec error", leave=False)):
+                if i >= total:
+                    break
+                batch = to_device(batch, device)
+                _, _, gt_box = infer(batch, model, dataset)
+                labels = frame_visibility_labels(dataset, i, batch, gt_box) or [CAR] * len(gt_box)
+                features = captured["features"]
+                regions = pixel_regions(gt_box.cpu().numpy(), labels, lidar_range, tuple(features.shape[-2:]))
+                tally.add(features, captured["restored"], regions)
+    finally:
+        hook.remove()
+    return tally.rows()
+
+
+def format_table(rows: list[dict[str, Any]], title: str) -> str:
+    """A markdown table of :func:`codec_error_by_region`'s rows."""
+    lines = [f"### {title}", "", "| rows | region | pixels | relative error | energy per pixel |", "|---|---|---|---|---|"]
+    lines += [f"| {r['rows']} | {r['region']} | {r['pixels']} | {r['relative_error']:.3f} | {r['energy_per_pixel']:.1f} |"
+              for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="revqom-codec-error", description=__doc__.split("\n")[0])
+    parser.add_argument("model_dir", nargs="+", help="ReVQom model dirs (config.yaml and a checkpoint)")
+    parser.add_argument("--dataset_dir", help="the split to run on (default: each config's validate_dir)")
+    parser.add_argument("--max_frames", type=int, default=30, help="frames from the split's start (default 30)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
+    parser.add_argument("--out", help="also write the tables to this markdown file")
+    args = parser.parse_args(argv)
+    if args.max_frames < 1:
+        parser.error("--max_frames must be >= 1")
+    return args
+
+
+def _main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    tables = []
+    for model_dir in args.model_dir:
+        rows = codec_error_by_region(model_dir, args.dataset_dir, args.max_frames, args.device)
+        tables.append(format_table(rows, f"{Path(model_dir).name} ({args.max_frames} frames at most)"))
+        print(tables[-1])
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(tables))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_tool("revqom-codec-error", _main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
