@@ -38,6 +38,7 @@ from ..opencood.hypes import load_hypes
 from ..opencood.inference import inference_function
 from ..opencood.shims import require_opencood
 from ..opencood.slots import codec_slots
+from ..opencood.stack import evaluation_gt_range
 
 BACKGROUND = "background"
 CAR = "car"  # a box of data without per-agent hit counts
@@ -124,14 +125,15 @@ def codec_error_by_region(model_dir: str | Path, dataset_dir: str | None = None,
     slot = codec_slots(model)[0]
     captured: dict[str, torch.Tensor] = {}
     hook = slot.register_forward_hook(lambda module, args, output: captured.update(features=args[0], restored=output))
-    dataset = build_dataset(hypes, visualize=False, train=False)
-    loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0, collate_fn=dataset.collate_batch_test)
     infer = inference_function(hypes)
     lidar_range = hypes["preprocess"]["cav_lidar_range"]
     tally = RegionErrorTally()
-    total = min(max_frames, len(loader))
     try:
-        with torch.no_grad():
+        with torch.no_grad(), evaluation_gt_range(hypes):  # the ground truth revqom-infer scores against
+            dataset = build_dataset(hypes, visualize=False, train=False)
+            loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
+                                collate_fn=dataset.collate_batch_test)
+            total = min(max_frames, len(loader))
             for i, batch in enumerate(tqdm(loader, total=total, desc="codec error", leave=False)):
                 if i >= total:
                     break
