@@ -34,9 +34,7 @@ from ..opencood.checkpoint import load_strict, resolve_checkpoint
 from ..opencood.config import revqom_settings
 from ..opencood.datasets import build_dataset
 from ..opencood.frames import frame_visibility_labels
-from ..opencood.hypes import load_hypes
-from ..opencood.inference import inference_function
-from ..opencood.shims import require_opencood
+from ..opencood.inference import inference_function, model_hypes
 from ..opencood.slots import codec_slots
 from ..opencood.stack import evaluation_gt_range
 
@@ -110,11 +108,8 @@ def codec_error_by_region(model_dir: str | Path, dataset_dir: str | None = None,
     """The table rows of :class:`RegionErrorTally` over the first ``max_frames`` frames of
     ``dataset_dir`` (default: the config's ``validate_dir``) for the model of ``model_dir``
     (its latest checkpoint, loaded strictly)."""
-    require_opencood()
     model_path = Path(model_dir)
-    hypes = load_hypes(model_path / "config.yaml")
-    if dataset_dir:
-        hypes["validate_dir"] = dataset_dir
+    hypes = model_hypes(model_path, dataset_dir)
     settings = revqom_settings(hypes)
     if settings is None:
         raise UsageError(f"{model_path} is not a ReVQom model (compression: revqom): no codec to measure")

@@ -311,6 +311,16 @@ def run_frames(model: torch.nn.Module, hypes: dict, dataset: Any, max_frames: in
     return stats
 
 
+def model_hypes(model_dir: str | Path, dataset_dir: str | None = None) -> dict:
+    """A model dir's ``config.yaml`` (OpenCOOD must import), with ``validate_dir`` set to
+    ``dataset_dir`` when one is given."""
+    require_opencood()
+    hypes = load_hypes(Path(model_dir) / "config.yaml")
+    if dataset_dir:
+        hypes["validate_dir"] = dataset_dir
+    return hypes
+
+
 def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | None = None,
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
@@ -339,11 +349,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
             frame's matches go to ``eval_frames[_tag].json.gz`` for paired comparisons.
     """
-    require_opencood()
     model_path = Path(model_dir)
-    hypes = load_hypes(model_path / "config.yaml")
-    if dataset_dir:
-        hypes["validate_dir"] = dataset_dir
+    hypes = model_hypes(model_path, dataset_dir)
     settings = revqom_settings(hypes)
     _check_request(settings, link, table_frames, tag)
     if comm_thre is not None:
