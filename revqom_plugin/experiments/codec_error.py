@@ -29,12 +29,10 @@ from tqdm import tqdm
 from ..cli import run_tool
 from ..errors import UsageError
 from ..opencood.batch import resolve_device, to_device
-from ..opencood.builder import build_model
-from ..opencood.checkpoint import load_strict, resolve_checkpoint
 from ..opencood.config import revqom_settings
 from ..opencood.datasets import build_dataset
 from ..opencood.frames import frame_visibility_labels
-from ..opencood.inference import inference_function, model_hypes
+from ..opencood.inference import inference_function, load_trained_model, model_hypes
 from ..opencood.slots import codec_slots
 from ..opencood.stack import evaluation_gt_range
 
@@ -109,14 +107,10 @@ def codec_error_by_region(model_dir: str | Path, dataset_dir: str | None = None,
     ``dataset_dir`` (default: the config's ``validate_dir``) for the model of ``model_dir``
     (its latest checkpoint, loaded strictly)."""
     model_path = Path(model_dir)
-    hypes = model_hypes(model_path, dataset_dir)
-    settings = revqom_settings(hypes)
-    if settings is None:
+    if revqom_settings(model_hypes(model_path)) is None:
         raise UsageError(f"{model_path} is not a ReVQom model (compression: revqom): no codec to measure")
     device = resolve_device(device_name)
-    model = build_model(hypes, settings)
-    load_strict(model, resolve_checkpoint(str(model_path), None))
-    model.to(device).eval()
+    hypes, _, model = load_trained_model(model_path, dataset_dir, device)
     slot = codec_slots(model)[0]
     captured: dict[str, torch.Tensor] = {}
     hook = slot.register_forward_hook(lambda module, args, output: captured.update(features=args[0], restored=output))

@@ -19,13 +19,9 @@ from typing import Any
 import torch
 
 from ..opencood.batch import resolve_device, to_device
-from ..opencood.builder import build_model
-from ..opencood.checkpoint import load_strict, resolve_checkpoint
-from ..opencood.config import revqom_settings
 from ..opencood.datasets import build_dataset
 from ..opencood.frames import frame_points_by_agent, frame_with_rsu
-from ..opencood.hypes import load_hypes
-from ..opencood.inference import inference_function
+from ..opencood.inference import inference_function, load_trained_model
 from ..opencood.shims import require_opencood
 from ..opencood.slots import codec_slots
 from ..opencood.stack import evaluation_gt_range
@@ -79,12 +75,7 @@ def write_demo_figures(model_dirs: dict[str, Path], out_dir: Path, dataset_dir: 
         return []
     name = "revqom" if "revqom" in available else next(iter(available))
     device = resolve_device(device_name)
-    hypes = load_hypes(available[name] / "config.yaml")
-    hypes["validate_dir"] = str(dataset_dir)
-    settings = revqom_settings(hypes)
-    model = build_model(hypes, settings)
-    load_strict(model, resolve_checkpoint(str(available[name])))
-    model.to(device).eval()
+    hypes, settings, model = load_trained_model(available[name], str(dataset_dir), device)
     dataset = build_dataset(hypes, visualize=False, train=False)
     idx, agents = frame_with_rsu(dataset)
     batch = to_device(dataset.collate_batch_test([dataset[idx]]), device)

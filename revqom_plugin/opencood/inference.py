@@ -321,6 +321,19 @@ def model_hypes(model_dir: str | Path, dataset_dir: str | None = None) -> dict:
     return hypes
 
 
+def load_trained_model(model_dir: str | Path, dataset_dir: str | None = None,
+                       device: torch.device | None = None) -> tuple[dict, ReVQomSettings | None, torch.nn.Module]:
+    """``(hypes, ReVQom settings or None, model)`` of a model dir: :func:`model_hypes`, the
+    model built from them with its latest checkpoint loaded strictly, on ``device`` (default
+    the CPU) in eval mode."""
+    hypes = model_hypes(model_dir, dataset_dir)
+    settings = revqom_settings(hypes)
+    model = build_model(hypes, settings)
+    load_strict(model, resolve_checkpoint(str(model_dir), None))
+    model.to(device or torch.device("cpu")).eval()
+    return hypes, settings, model
+
+
 def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | None = None,
              max_frames: int | None = None, num_workers: int = 2, device_name: str = "",
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
