@@ -119,6 +119,21 @@ def test_slot_tile_loss_falls_back_to_ego(slot: CodecSlot) -> None:
     assert torch.equal(own[1:].permute(0, 2, 3, 1)[lost], features[0].expand_as(own[1:]).permute(0, 2, 3, 1)[lost])
 
 
+def test_slot_bypass_passes_raw_maps_in_eval_only(slot: CodecSlot) -> None:
+    features = blob_features(102)
+    coded = forward(slot, PLAIN_LINK, features)
+    assert not torch.equal(coded, features)
+    slot.bypass = True
+    out = forward(slot, PLAIN_LINK, features)
+    assert out is features  # unchanged, not even copied
+    record = slot.last
+    assert record.bits_per_pixel == 32.0 * 16 and record.senders == [1, 2]
+    assert record.indices is None and record.sent_bytes is None  # no codes, no messages
+    slot.train()
+    with pytest.raises(RuntimeError, match="evaluation diagnostic"):
+        slot(features)
+
+
 # --------------------------------------------------------------------------------------
 # Through inference.evaluate on a tiny trained F-Cooper + ReVQom (2 collaborators)
 # --------------------------------------------------------------------------------------
@@ -214,3 +229,23 @@ def test_cli_tile_loss(model_dir: Path) -> None:
     assert summary["lost_fraction"] == pytest.approx(0.5, abs=0.15)
     assert all(math.isnan(summary[k]) or 0.0 <= summary[k] <= 1.0 for k in AP_KEYS)
     assert "table_entropy_bits_per_pixel" in summary and summary["decode_ms_per_message"] > 0
+
+
+def test_evaluate_with_the_codec_bypassed(model_dir: Path) -> None:
+    from revqom_plugin.errors import UsageError
+    from revqom_plugin.opencood import inference
+
+    plain = run(model_dir, tag="coded")
+    bypassed = run(model_dir, tag="bypassed", bypass_codec=True)
+    assert bypassed["codec_bypassed"] is True and "codec_bypassed" not in plain
+    assert bypassed["method"] == f"{plain['method']}, codec bypassed"
+    # raw float32 is counted for what crosses: 32 * C bits a pixel, a compression ratio of 1
+    assert bypassed["bits_per_pixel"] == 32.0 * 256 and bypassed["compression_ratio"] == 1.0
+    assert bypassed["bytes_per_agent_frame"] == plain["raw_bytes_per_agent_frame"]
+    assert "index_entropy_bits_per_pixel" not in bypassed  # no codes were made
+    assert json.loads((model_dir / "eval_summary_bypassed.json").read_text())["codec_bypassed"] is True
+    with pytest.raises(UsageError, match="no codec to bypass"):  # a raw-feature model
+        inference._check_request(None, PLAIN_LINK, 0, "", bypass_codec=True)
+    for bad in ({"link": Link(num_stages=1)}, {"table_frames": 1}):
+        with pytest.raises(UsageError, match="bypass_codec sends no messages"):
+            run(model_dir, bypass_codec=True, **bad)

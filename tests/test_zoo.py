@@ -356,10 +356,13 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
         longer = known[name]
         assert (longer.seed, longer.steps) == (seed, zoo.LONGER_STEPS) and codec(name) == codec(zoo.BEST_TRY)
         assert references[name] == zoo.LONGER_CONTROL
-    assert [e.coding for e in known[f"{zoo.LONGER_BEST_TRY}_seed1"].evaluations] == ["fixed"]
+    assert [e.tag for e in known[f"{zoo.LONGER_BEST_TRY}_seed1"].evaluations] == ["", zoo.BYPASS.tag]
+    assert [e.tag for e in known[zoo.best_try_name(1)].evaluations] == [""]  # 400 steps: plain only
     assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
     assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
     assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}
+    for name in (zoo.LONGER_REVQOM, zoo.LONGER_BEST_TRY):  # the 800-step codecs are also measured bypassed
+        assert [e.bypass_codec for e in known[name].evaluations if e.tag == zoo_report.BYPASS_TAG] == [True]
     for role, (name, _, _) in zoo.BEST_TRY_K_SWEEP.items():  # the same codec with a smaller codebook
         changed = {key: value for key, value in codec(name).items() if codec(zoo.BEST_TRY).get(key) != value}
         assert changed == {"codebook_size": int(role[1:])}
@@ -701,3 +704,29 @@ def test_a_where2comm_curve_is_paired_with_its_reference_and_held_against_revqom
     assert sorted(p["comm_thre"] for p in points if p.get("family") == "W") == [0.01, 0.1, 0.3]
     assert not [p for p in zoo_report.plot_points(zoo_dir, {}, {}, {}, left_off=["w2c"]) if p.get("comm_thre")]
     assert set(zoo.WHERE2COMM_OFF_PLOT) == {"where2comm", zoo.WHERE2COMM_RAW, zoo.WHERE2COMM_BASE}
+
+
+def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_path: Path) -> None:
+    frames = 40
+    name, control = "cobevt_revqom_k64_800steps", "cobevt_raw_800steps"
+    _fake_evaluation(tmp_path / control, [True] * frames, ego_visible=True, ap50_collab_only=1.0)
+    _fake_evaluation(tmp_path / name, [i % 2 == 0 for i in range(frames)], codec="revqom", ego_visible=True,
+                     ap50_collab_only=0.5)
+    assert "No model evaluated" in zoo_report.bypass_table(zoo_report.load_zoo(tmp_path), {name: control})
+    _fake_evaluation(tmp_path / name, [i % 4 != 0 for i in range(frames)], codec="revqom", tag=zoo_report.BYPASS_TAG,
+                     ego_visible=True, ap50_collab_only=0.75, codec_bypassed=True)
+    found = zoo_report.load_zoo(tmp_path)
+    rows = [line.split(" | ") for line in zoo_report.bypass_table(found, {name: control}).splitlines()[2:]]
+    assert [row[2] for row in rows] == ["all", "ego_visible", "collab_only"]
+    collab = rows[2]
+    assert collab[0] == f"| {name}" and collab[1] == control and collab[3:5] == ["0.500", "0.750"]
+    plain = found[name][""]
+    bypassed = found[name][zoo_report.BYPASS_TAG]
+    assert collab[5] == zoo_report._difference(zoo_report.paired(bypassed, plain, "collab_only"))
+    control_plain = found[control][""]
+    assert collab[6] == zoo_report._difference(zoo_report.paired(plain, control_plain, "collab_only"))
+    assert collab[7].rstrip(" |") == zoo_report._difference(zoo_report.paired(bypassed, control_plain, "collab_only"))
+    assert collab[5].startswith("+") and collab[6].startswith("-") and collab[7].startswith("-")
+    assert "No model evaluated" in zoo_report.bypass_table(found, {})  # no control: no row
+    points = zoo_report.plot_points(found, {}, {}, {})
+    assert len(points) == 2 and not any(p.get("codec_bypassed") for p in points)  # raw features are no codec rate

@@ -69,13 +69,15 @@ class ZooEvaluation:
     """One evaluation of a zoo model on the test split: ``tag`` names its files
     (``eval_summary_<tag>.json``); ``comm_thre`` sets Where2comm's threshold, ``coding``
     the message coding (entropy-coded ones fit their tables on training frames),
-    ``score_threshold`` the post-processor's confidence threshold."""
+    ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets the
+    collaborators' raw features through the codec (a diagnostic, see ``inference.evaluate``)."""
 
     tag: str = ""
     comm_thre: float | None = None
     score_threshold: float = EVALUATION_SCORE_THRESHOLD
     coding: str = "fixed"
     table_frames: int = 0
+    bypass_codec: bool = False
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,9 @@ def where2comm_evaluations(thresholds: tuple[float, ...]) -> tuple[ZooEvaluation
 #: detected nothing. LONG_REVQOM and LONG_CONTROL get as many, so that they compare at equal length
 BASELINE_ADAPTATION_STEPS = 400
 ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
+#: the fine-tuned model with its codec bypassed: is what it loses on the collaboration-only cars
+#: in the codec's features, or in what fine-tuning through the codec made of fusion and head?
+BYPASS = ZooEvaluation("bypass", bypass_codec=True)
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
@@ -294,13 +299,20 @@ def best_try_name(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> str:
     return seeded_name(stem, seed)
 
 
+def best_try_evaluations(steps: int, seed: int) -> tuple[ZooEvaluation, ...]:
+    """BEST_TRY's evaluations: plain; at LONGER_STEPS also bypassed, and seed 0 entropy-coded."""
+    if steps != LONGER_STEPS:
+        return (ZooEvaluation(),)
+    return (ZooEvaluation(), ENTROPY, BYPASS) if seed == 0 else (ZooEvaluation(), BYPASS)
+
+
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
     """BEST_TRY fine-tuned ``steps`` steps with ``seed`` (named by :func:`best_try_name`; seed 0 of
     LONGER_STEPS is also measured entropy-coded)."""
     stem, change, args = GAP_TRIES[BEST_TRY]
     return fine_tune(best_try_name(seed, steps), stem, f"CoBEVT + ReVQom, {change}, {steps} fine-tuning steps, seed {seed}", seed,
                      steps=steps, model_args=args,
-                     evaluations=(ZooEvaluation(), ENTROPY) if (steps, seed) == (LONGER_STEPS, 0) else (ZooEvaluation(),))
+                     evaluations=best_try_evaluations(steps, seed))
 
 
 #: the best try at smaller codebooks (400 steps, seed 0): does fixing the scale help where K is
@@ -403,7 +415,7 @@ ZOO: tuple[ZooModel, ...] = (
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
-              evaluations=(ZooEvaluation(), ENTROPY)),
+              evaluations=(ZooEvaluation(), ENTROPY, BYPASS)),
     fine_tune(LONGER_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} fine-tuning steps (control), seed 0", steps=LONGER_STEPS),
     fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",
@@ -557,7 +569,7 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
                 summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
                                              num_workers=num_workers, device_name=device, link=link,
                                              table_frames=evaluation.table_frames, tag=evaluation.tag,
-                                             comm_thre=evaluation.comm_thre,
+                                             comm_thre=evaluation.comm_thre, bypass_codec=evaluation.bypass_codec,
                                              score_threshold=evaluation.score_threshold)
             summaries.append({**summary, "zoo_name": entry.name, "label": entry.label, "tag": evaluation.tag})
     return summaries

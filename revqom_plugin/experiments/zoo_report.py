@@ -32,6 +32,11 @@ SEED_STD_LIMIT = 0.015
 REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
 #: ReVQom-S whose ego keeps its own features, the same seeds
 OWN_EGO_SEEDS = tuple(name.replace("_seed", "_own_ego_seed") for name in REVQOM_S_SEEDS)
+#: the tag of an evaluation with the codec bypassed (``experiments.zoo.BYPASS``)
+BYPASS_TAG = "bypass"
+#: evaluations the rate-accuracy plot leaves out: entropy-coded ones (the plain one stands for
+#: the model) and those with the codec bypassed (raw features: not a rate of the codec)
+UNPLOTTED_TAGS = ("entropy", BYPASS_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
 
@@ -502,6 +507,30 @@ def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequenc
     return "\n".join(lines) + "\n"
 
 
+def bypass_table(zoo: dict[str, dict[str, Evaluation]], references: dict[str, str] | None = None) -> str:
+    """Each model evaluated with its codec bypassed (tag ``bypass``) against itself with its
+    codec and against its control (``references``), paired, on all objects and each visibility
+    subset: does the model lose in the codec's features or in its fine-tuned fusion and head?"""
+    plain = plain_evaluations(zoo)
+    references = references or {}
+    lines = ["| model | control | subset | AP@0.5 with codec | bypassed | bypassed - with codec | "
+             "with codec - control | bypassed - control |", "|" + "---|" * 8]
+    for name, evaluations in zoo.items():
+        bypassed, coded = evaluations.get(BYPASS_TAG), plain.get(name)
+        control = plain.get(references.get(name, ""))
+        if bypassed is None or coded is None or control is None:
+            continue
+        for subset in ("all", "ego_visible", COLLAB_ONLY):
+            key = "ap50" if subset == "all" else f"ap50_{subset}"
+            cells = [name, control.name, subset, format_value(coded.summary.get(key), ".3f"),
+                     format_value(bypassed.summary.get(key), ".3f"), _subset_difference(bypassed, coded, subset),
+                     _subset_difference(coded, control, subset), _subset_difference(bypassed, control, subset)]
+            lines.append("| " + " | ".join(cells) + " |")
+    if len(lines) == 2:
+        return "No model evaluated with its codec bypassed (and its control) in the zoo.\n"
+    return "\n".join(lines) + "\n"
+
+
 def own_ego_comparison(zoo: dict[str, dict[str, Evaluation]], controls: Sequence[str]) -> str:
     """Where ReVQom-S loses: per seed, the own-ego variant (the ego fuses its raw map, only the
     collaborators' maps are quantized) against ReVQom-S and against the control, paired."""
@@ -669,7 +698,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
     for name, evaluations in zoo.items():
         for tag, evaluation in evaluations.items():
-            if tag == "entropy" or name in unplotted or (name in in_families and not tag and name not in curves):
+            if tag in UNPLOTTED_TAGS or name in unplotted or (name in in_families and not tag and name not in curves):
                 continue
             label = labels.get(name, name)
             if name in curves and (not tag or evaluation.summary.get("codec") == "where2comm"):
@@ -715,6 +744,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             *(line for label, (changed, reference) in (matched or {}).items()
               for line in (f"## {label}, seed by seed", "", matched_seeds_table(zoo, changed, reference))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
+            "## Where the codec models lose: the codec bypassed", "", bypass_table(zoo, references),
             *(line for label, (model, reference) in (where2comm_curves or {"": ("where2comm", None)}).items()
               for line in (f"## ReVQom-S against Where2comm's curve{f', {label}' if label else ''}", "",
                            where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}

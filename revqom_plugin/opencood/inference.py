@@ -105,6 +105,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
     wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
+    wire.add_argument("--bypass_codec", action="store_true",
+                      help="a diagnostic: the codec passes every map unchanged, so the model fuses the "
+                           "collaborators' raw features (bytes counted as raw float32); not with a link option")
     args = parser.parse_args(argv)
     if args.max_frames is not None and args.max_frames < 1:
         parser.error(f"--max_frames must be >= 1, got {args.max_frames}")
@@ -189,8 +192,13 @@ def inference_function(hypes: dict):
     return inference_utils.inference_intermediate_fusion
 
 
-def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: int, tag: str) -> None:
+def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: int, tag: str,
+                   bypass_codec: bool = False) -> None:
     """Refuse evaluation options that do not fit each other or the model."""
+    if bypass_codec and settings is None:
+        raise UsageError("bypass_codec needs a ReVQom model (compression: revqom): this one has no codec to bypass")
+    if bypass_codec and (link != PLAIN_LINK or table_frames):
+        raise UsageError("bypass_codec sends no messages: it takes no link options and no entropy tables")
     if tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", tag):
         raise UsageError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
     if table_frames < 0:
@@ -339,7 +347,7 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
              frame_seed: int = 0, save_vis: str | None = None, vis_frames: int = 10, save_npy: bool = False,
              comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES,
-             score_threshold: float | None = None) -> dict[str, Any]:
+             score_threshold: float | None = None, bypass_codec: bool = False) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
@@ -361,11 +369,14 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
             (default: the config's); the summary records the one used as ``score_threshold``.
         bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
             frame's matches go to ``eval_frames[_tag].json.gz`` for paired comparisons.
+        bypass_codec: a diagnostic of a ReVQom model (:attr:`~.slots.CodecSlot.bypass`): its codecs
+            pass every map unchanged, so fusion and head see the collaborators' raw features;
+            the summary says ``codec_bypassed`` and counts raw float32 bytes.
     """
     model_path = Path(model_dir)
     hypes = model_hypes(model_path, dataset_dir)
     settings = revqom_settings(hypes)
-    _check_request(settings, link, table_frames, tag)
+    _check_request(settings, link, table_frames, tag, bypass_codec)
     if comm_thre is not None:
         set_where2comm_threshold(hypes, comm_thre)
     if score_threshold is not None:
@@ -382,6 +393,7 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
     for slot in slots:
         slot.link = link
+        slot.bypass = bypass_codec
     with evaluation_gt_range(hypes) as gt_range:  # postprocess.gt_range when set, else OpenCOOD's
         dataset = build_dataset(hypes, visualize=False, train=False, frame_seed=frame_seed)
         npy_dir = model_path / (f"npy_{tag}" if tag else "npy") if save_npy else None
@@ -402,7 +414,9 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         summary["comm_thre"] = where2comm_threshold(hypes)
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
-    if settings is not None:
+    if bypass_codec:
+        summary.update(codec_bypassed=True, method=f"{description['method']}, codec bypassed")
+    elif settings is not None:
         tables = [slot.wire.entropy_tables for slot in slots]
         summary.update(stats.meter.code_summary(tables, None if link == PLAIN_LINK else link))
     if table_frames:
@@ -511,7 +525,7 @@ def infer_main(argv: list[str]) -> int:
                        link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,
                        frame_seed=args.frame_seed, save_vis=args.save_vis, vis_frames=args.vis_frames,
                        save_npy=args.save_npy, comm_thre=args.comm_thre, bootstrap=args.bootstrap,
-                       score_threshold=args.score_threshold)
+                       score_threshold=args.score_threshold, bypass_codec=args.bypass_codec)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0

@@ -135,6 +135,9 @@ class CodecSlot(MeasuringSlot):
         keep_ego_features: each ego keeps its own input features (the others are
             reconstructions); the codec still sees every row, so its codebooks and
             losses are as without.
+        bypass: evaluation only (a diagnostic, not a codec): every map passes unchanged and is
+            recorded as raw float32 (32 * C bits per pixel), so the rest of the model fuses
+            the collaborators' raw features; a plain attribute, not in the state dict.
     """
 
     def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True, keep_ego_features: bool = False,
@@ -147,6 +150,7 @@ class CodecSlot(MeasuringSlot):
         self.frozen = False
         self.link: Link = PLAIN_LINK
         self.frames = 0
+        self.bypass = False
 
     def freeze(self) -> None:
         self.frozen = True
@@ -164,6 +168,11 @@ class CodecSlot(MeasuringSlot):
         n, c, h, w = features.shape
         egos = self.egos(n, required=self.keep_ego_features) if ego_rows is None else list(ego_rows)
         quantizer = self.codec.quantizer
+        if self.bypass:
+            if self.training:
+                raise RuntimeError("CodecSlot.bypass is an evaluation diagnostic: set it on a model in eval mode")
+            self.records.append(SlotRecord(n, c, h, w, 32.0 * c, [row for row in range(n) if row not in egos]))
+            return features
         if not self.training and self.wire_in_eval:
             sent = transmit(self.wire, features, self.link, ego_rows=egos, frame_id=self.frames,
                             keep_own=self.keep_ego_features)
