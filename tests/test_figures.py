@@ -266,7 +266,8 @@ def test_infer_save_vis_and_npy(trained: tuple[Path, Path], tmp_path: Path) -> N
 
 
 def test_pixel_regions_and_region_error_tally() -> None:
-    from revqom_plugin.experiments.codec_error import BACKGROUND, RegionErrorTally, pixel_regions
+    from revqom_plugin.experiments.codec_error import RegionErrorTally
+    from revqom_plugin.experiments.regions import BACKGROUND, pixel_regions
 
     # a 2 m x 1 m car centred at (1.5, -3.0) on a 4 x 4 map of [-4, 4] m (2 m pixels)
     x, y = np.meshgrid([0.5, 2.5], [-3.5, -2.5])
@@ -319,3 +320,66 @@ def test_codec_error_tool(trained: tuple[Path, Path], tmp_path: Path, capsys: py
     save_hypes(hypes, raw_dir / "config.yaml")
     assert codec_error.main([str(raw_dir), "--device", "cpu"]) == 2
     assert "not a ReVQom model" in capsys.readouterr().err
+
+
+def test_fusion_weight_tally_splits_the_ego_query_by_region() -> None:
+    from revqom_plugin.experiments.fusion_weights import FusionWeightTally
+    from revqom_plugin.experiments.regions import BACKGROUND
+    from revqom_plugin.fusion.where2comm_attn import AttentionFusion
+
+    fusion = AttentionFusion(2)
+    regions = np.full((2, 2), BACKGROUND, dtype=object)
+    regions[0, 0] = "collab_only"
+    maps = torch.zeros(3, 2, 2, 2)  # ego, a collaborator that sends the car, one that sends nothing
+    maps[1, :, 0, 0] = 1.0
+    tally = FusionWeightTally()
+    tally.add(maps, fusion.weights(maps), regions)  # an empty ego query: every agent weighs 1/3
+    car = {r["region"]: r for r in tally.rows()}["collab_only"]
+    assert car["pixels"] == 1 and car["ego_weight"] == pytest.approx(1 / 3)
+    assert car["sent_weight"] == pytest.approx(1 / 3) and car["unsent_weight"] == pytest.approx(1 / 3)
+    assert car["collaborator_majority"] == 0.0 and car["ego_norm"] == 0.0
+    assert car["sent_norm"] == pytest.approx(2 ** 0.5)
+
+    maps[0, :, 0, 0] = 2.0  # a bright ego background, the collaborator's car in its direction but weaker:
+    maps[1, :, 0, 0] = 1.5  # the ego's own score 8 / sqrt 2 beats the collaborator's 6 / sqrt 2
+    tally = FusionWeightTally()
+    tally.add(maps, fusion.weights(maps), regions)
+    car = {r["region"]: r for r in tally.rows()}["collab_only"]
+    assert car["ego_weight"] > 0.5 > car["sent_weight"] > 0 and car["collaborator_majority"] == 0.0
+    maps[1, :, 0, 0] = 4.0  # a collaborator vector twice the ego's length along it takes the pixel
+    tally = FusionWeightTally()
+    tally.add(maps, fusion.weights(maps), regions)
+    car = {r["region"]: r for r in tally.rows()}["collab_only"]
+    assert car["sent_weight"] > 0.99 and car["collaborator_majority"] == 1.0
+    with pytest.raises(ValueError, match="shapes differ"):
+        tally.add(maps, fusion.weights(maps)[:2], regions)
+
+
+def test_fusion_weights_tool(trained: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from support.opv2v import tiny_where2comm_hypes
+
+    from revqom_plugin.experiments import fusion_weights
+    from revqom_plugin.opencood import train
+    from revqom_plugin.opencood.hypes import save_hypes
+
+    revqom_dir, root = trained
+    hypes = tiny_where2comm_hypes(root, multi_scale=False, revqom=False)
+    hypes["train_params"]["batch_size"] = 1
+    save_hypes(hypes, tmp_path / "where2comm.yaml")
+    model_dir = tmp_path / "where2comm"
+    assert train.main(["--hypes_yaml", str(tmp_path / "where2comm.yaml"), "--out", str(model_dir), "--epochs", "1",
+                       "--max_batches", "1", "--num_workers", "0", "--device", "cpu", "--no_validation"]) == 0
+    out = tmp_path / "weights.md"
+    assert fusion_weights.main([str(model_dir), "--dataset_dir", str(root / "test"), "--max_frames", "2",
+                                "--comm_thre", "0", "--device", "cpu", "--out", str(out)]) == 0
+    rows = {r["region"]: r for r in fusion_weights.fusion_weights_by_region(
+        model_dir, str(root / "test"), max_frames=2, device_name="cpu", comm_thre=0.0)}
+    assert "background" in rows and any(region in rows for region in ("ego_visible", "collab_only"))
+    for r in rows.values():  # each pixel's weights sum to one over the agents
+        assert r["ego_weight"] + r["sent_weight"] + r["unsent_weight"] == pytest.approx(1.0, abs=1e-4)
+        assert r["pixels"] > 0 and r["ego_norm"] >= 0.0
+    assert "| background |" in out.read_text() and "threshold 0" in capsys.readouterr().out
+    assert fusion_weights.main([str(revqom_dir), "--device", "cpu"]) == 2  # F-Cooper: no attention fusion
+    assert "not a Where2comm model" in capsys.readouterr().err
+    assert fusion_weights.main([str(revqom_dir), "--comm_thre", "0.1", "--device", "cpu"]) == 2
+    assert "applies to Where2comm models" in capsys.readouterr().err

@@ -19,46 +19,18 @@ import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from ..cli import run_tool
 from ..errors import UsageError
-from ..opencood.batch import resolve_device, to_device
+from ..opencood.batch import resolve_device
 from ..opencood.config import revqom_settings
-from ..opencood.datasets import build_dataset
-from ..opencood.frames import frame_visibility_labels
-from ..opencood.inference import inference_function, load_trained_model, model_hypes
+from ..opencood.inference import load_trained_model, model_hypes
 from ..opencood.slots import codec_slots
-from ..opencood.stack import evaluation_gt_range
-
-BACKGROUND = "background"
-CAR = "car"  # a box of data without per-agent hit counts
-
-
-def pixel_regions(corners: np.ndarray, labels: Sequence[str], lidar_range: Sequence[float],
-                  shape: tuple[int, int]) -> np.ndarray:
-    """Region label of every pixel of an (H, W) BEV map over ``lidar_range`` (metres;
-    rows along y, columns along x, as PointPillars scatters): the label of the box whose
-    BEV bounding rectangle covers the pixel (a later box wins), else ``background``.
-    ``corners``: (N, 8, 3) box corners in the map's frame, metres."""
-    height, width = shape
-    x_min, y_min, x_max, y_max = lidar_range[0], lidar_range[1], lidar_range[3], lidar_range[4]
-    size_x, size_y = (x_max - x_min) / width, (y_max - y_min) / height
-    regions = np.full((height, width), BACKGROUND, dtype=object)
-    for box, label in zip(np.asarray(corners, dtype=float), labels):
-        (x0, y0), (x1, y1) = box[:, :2].min(0), box[:, :2].max(0)
-        c0, c1 = int(np.floor((x0 - x_min) / size_x)), int(np.floor((x1 - x_min) / size_x))
-        r0, r1 = int(np.floor((y0 - y_min) / size_y)), int(np.floor((y1 - y_min) / size_y))
-        if c1 < 0 or r1 < 0 or c0 >= width or r0 >= height:
-            continue
-        regions[max(r0, 0):min(r1, height - 1) + 1, max(c0, 0):min(c1, width - 1) + 1] = label
-    return regions
-
+from .regions import labelled_frames, pixel_regions, write_tables
 
 @dataclass
 class RegionError:
@@ -114,24 +86,13 @@ def codec_error_by_region(model_dir: str | Path, dataset_dir: str | None = None,
     slot = codec_slots(model)[0]
     captured: dict[str, torch.Tensor] = {}
     hook = slot.register_forward_hook(lambda module, args, output: captured.update(features=args[0], restored=output))
-    infer = inference_function(hypes)
     lidar_range = hypes["preprocess"]["cav_lidar_range"]
     tally = RegionErrorTally()
     try:
-        with torch.no_grad(), evaluation_gt_range(hypes):  # the ground truth revqom-infer scores against
-            dataset = build_dataset(hypes, visualize=False, train=False)
-            loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=0,
-                                collate_fn=dataset.collate_batch_test)
-            total = min(max_frames, len(loader))
-            for i, batch in enumerate(tqdm(loader, total=total, desc="codec error", leave=False)):
-                if i >= total:
-                    break
-                batch = to_device(batch, device)
-                _, _, gt_box = infer(batch, model, dataset)
-                labels = frame_visibility_labels(dataset, i, batch, gt_box) or [CAR] * len(gt_box)
-                features = captured["features"]
-                regions = pixel_regions(gt_box.cpu().numpy(), labels, lidar_range, tuple(features.shape[-2:]))
-                tally.add(features, captured["restored"], regions)
+        for corners, labels in labelled_frames(model, hypes, max_frames, device, "codec error"):
+            features = captured["features"]
+            tally.add(features, captured["restored"], pixel_regions(corners, labels, lidar_range,
+                                                                    tuple(features.shape[-2:])))
     finally:
         hook.remove()
     return tally.rows()
@@ -165,9 +126,7 @@ def _main(argv: list[str]) -> int:
         rows = codec_error_by_region(model_dir, args.dataset_dir, args.max_frames, args.device)
         tables.append(format_table(rows, f"{Path(model_dir).name} ({args.max_frames} frames at most)"))
         print(tables[-1])
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text("\n".join(tables))
+    write_tables(tables, args.out)
     return 0
 
 

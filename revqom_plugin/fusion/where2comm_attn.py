@@ -160,14 +160,17 @@ class AttentionFusion(nn.Module):
         super().__init__()
         self.feature_dim = int(feature_dim)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: [L, C, H, W] (ego first) -> [C, H, W]."""
+    def weights(self, x: torch.Tensor) -> torch.Tensor:
+        """x: [L, C, H, W] (ego first) -> [L, 1, H, W], the ego query's softmax weight on
+        each agent's map at every pixel (they sum to 1 over the agents)."""
         if x.shape[1] != self.feature_dim:
             raise ValueError(f"AttentionFusion({self.feature_dim}) got {x.shape[1]} channels")
-        ego = x[:1]
-        scores = (x * ego).sum(dim=1, keepdim=True) / math.sqrt(self.feature_dim)  # [L, 1, H, W]
-        weights = torch.softmax(scores, dim=0)
-        return (weights * x).sum(dim=0)
+        scores = (x * x[:1]).sum(dim=1, keepdim=True) / math.sqrt(self.feature_dim)  # [L, 1, H, W]
+        return torch.softmax(scores, dim=0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: [L, C, H, W] (ego first) -> [C, H, W]."""
+        return (self.weights(x) * x).sum(dim=0)
 
 
 class Where2comm(nn.Module):

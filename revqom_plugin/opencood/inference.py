@@ -330,11 +330,15 @@ def model_hypes(model_dir: str | Path, dataset_dir: str | None = None) -> dict:
 
 
 def load_trained_model(model_dir: str | Path, dataset_dir: str | None = None,
-                       device: torch.device | None = None) -> tuple[dict, ReVQomSettings | None, torch.nn.Module]:
+                       device: torch.device | None = None,
+                       comm_thre: float | None = None) -> tuple[dict, ReVQomSettings | None, torch.nn.Module]:
     """``(hypes, ReVQom settings or None, model)`` of a model dir: :func:`model_hypes`, the
     model built from them with its latest checkpoint loaded strictly, on ``device`` (default
-    the CPU) in eval mode."""
+    the CPU) in eval mode; ``comm_thre`` sets a Where2comm model's threshold
+    (:func:`set_where2comm_threshold`)."""
     hypes = model_hypes(model_dir, dataset_dir)
+    if comm_thre is not None:
+        set_where2comm_threshold(hypes, comm_thre)
     settings = revqom_settings(hypes)
     model = build_model(hypes, settings)
     load_strict(model, resolve_checkpoint(str(model_dir), None))
