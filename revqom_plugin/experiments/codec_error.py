@@ -30,7 +30,7 @@ from ..opencood.batch import resolve_device
 from ..opencood.config import revqom_settings
 from ..opencood.inference import load_trained_model, model_hypes
 from ..opencood.slots import codec_slots
-from .regions import labelled_frames, pixel_regions, write_tables
+from .regions import labelled_frames, parse_probe_args, pixel_regions, print_and_write_tables, probe_parser
 
 @dataclass
 class RegionError:
@@ -107,27 +107,14 @@ def format_table(rows: list[dict[str, Any]], title: str) -> str:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="revqom-codec-error", description=__doc__.split("\n")[0])
-    parser.add_argument("model_dir", nargs="+", help="ReVQom model dirs (config.yaml and a checkpoint)")
-    parser.add_argument("--dataset_dir", help="the split to run on (default: each config's validate_dir)")
-    parser.add_argument("--max_frames", type=int, default=30, help="frames from the split's start (default 30)")
-    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
-    parser.add_argument("--out", help="also write the tables to this markdown file")
-    args = parser.parse_args(argv)
-    if args.max_frames < 1:
-        parser.error("--max_frames must be >= 1")
-    return args
+    return parse_probe_args(probe_parser("revqom-codec-error", __doc__.split("\n")[0], "ReVQom"), argv)
 
 
 def _main(argv: list[str]) -> int:
     args = parse_args(argv)
-    tables = []
-    for model_dir in args.model_dir:
-        rows = codec_error_by_region(model_dir, args.dataset_dir, args.max_frames, args.device)
-        tables.append(format_table(rows, f"{Path(model_dir).name} ({args.max_frames} frames at most)"))
-        print(tables[-1])
-    write_tables(tables, args.out)
-    return 0
+    return print_and_write_tables(args, lambda model_dir: format_table(
+        codec_error_by_region(model_dir, args.dataset_dir, args.max_frames, args.device),
+        f"{Path(model_dir).name} ({args.max_frames} frames at most)"))
 
 
 def main(argv: list[str] | None = None) -> int:

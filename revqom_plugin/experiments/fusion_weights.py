@@ -29,7 +29,7 @@ from ..errors import UsageError
 from ..fusion.where2comm_attn import AttentionFusion
 from ..opencood.batch import resolve_device
 from ..opencood.inference import load_trained_model
-from .regions import labelled_frames, pixel_regions, write_tables
+from .regions import labelled_frames, parse_probe_args, pixel_regions, print_and_write_tables, probe_parser
 
 
 @dataclass
@@ -126,29 +126,17 @@ def format_table(rows: list[dict[str, Any]], title: str) -> str:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="revqom-fusion-weights", description=__doc__.split("\n")[0])
-    parser.add_argument("model_dir", nargs="+", help="Where2comm model dirs (config.yaml and a checkpoint)")
-    parser.add_argument("--dataset_dir", help="the split to run on (default: each config's validate_dir)")
-    parser.add_argument("--max_frames", type=int, default=30, help="frames from the split's start (default 30)")
+    parser = probe_parser("revqom-fusion-weights", __doc__.split("\n")[0], "Where2comm")
     parser.add_argument("--comm_thre", type=float, help="Where2comm's communication threshold (default: the config's)")
-    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
-    parser.add_argument("--out", help="also write the tables to this markdown file")
-    args = parser.parse_args(argv)
-    if args.max_frames < 1:
-        parser.error("--max_frames must be >= 1")
-    return args
+    return parse_probe_args(parser, argv)
 
 
 def _main(argv: list[str]) -> int:
     args = parse_args(argv)
-    tables = []
-    for model_dir in args.model_dir:
-        rows = fusion_weights_by_region(model_dir, args.dataset_dir, args.max_frames, args.device, args.comm_thre)
-        threshold = "" if args.comm_thre is None else f", threshold {args.comm_thre:g}"
-        tables.append(format_table(rows, f"{Path(model_dir).name} ({args.max_frames} frames at most{threshold})"))
-        print(tables[-1])
-    write_tables(tables, args.out)
-    return 0
+    threshold = "" if args.comm_thre is None else f", threshold {args.comm_thre:g}"
+    return print_and_write_tables(args, lambda model_dir: format_table(
+        fusion_weights_by_region(model_dir, args.dataset_dir, args.max_frames, args.device, args.comm_thre),
+        f"{Path(model_dir).name} ({args.max_frames} frames at most{threshold})"))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,8 @@ without hit counts), or ``background`` (every other pixel).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import argparse
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Sequence
 
@@ -68,8 +69,34 @@ def labelled_frames(model: torch.nn.Module, hypes: dict, max_frames: int, device
             yield gt_box.cpu().numpy(), labels
 
 
-def write_tables(tables: list[str], out: str | None) -> None:
-    """Writes a probe's markdown tables to ``out`` (its folder made), when given."""
-    if out:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text("\n".join(tables))
+def print_and_write_tables(args: argparse.Namespace, table_of: Callable[[str], str]) -> int:
+    """Prints ``table_of(model_dir)`` for every ``args.model_dir`` and, with ``args.out``,
+    writes the tables there (its folder made); the exit status 0."""
+    tables = []
+    for model_dir in args.model_dir:
+        tables.append(table_of(model_dir))
+        print(tables[-1])
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(tables))
+    return 0
+
+
+def probe_parser(prog: str, description: str, models: str) -> argparse.ArgumentParser:
+    """The options of every map probe: model dirs (``models`` says which kind), ``--dataset_dir``,
+    ``--max_frames``, ``--device`` and ``--out``; parse with :func:`parse_probe_args`."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("model_dir", nargs="+", help=f"{models} model dirs (config.yaml and a checkpoint)")
+    parser.add_argument("--dataset_dir", help="the split to run on (default: each config's validate_dir)")
+    parser.add_argument("--max_frames", type=int, default=30, help="frames from the split's start (default 30)")
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: cuda:0 when available, else cpu)")
+    parser.add_argument("--out", help="also write the tables to this markdown file")
+    return parser
+
+
+def parse_probe_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``parser``'s arguments, ``--max_frames`` checked to be >= 1."""
+    args = parser.parse_args(argv)
+    if args.max_frames < 1:
+        parser.error("--max_frames must be >= 1")
+    return args
