@@ -123,12 +123,20 @@ def test_slot_bypass_passes_raw_maps_in_eval_only(slot: CodecSlot) -> None:
     features = blob_features(102)
     coded = forward(slot, PLAIN_LINK, features)
     assert not torch.equal(coded, features)
-    slot.bypass = True
+    slot.bypass = "all"
     out = forward(slot, PLAIN_LINK, features)
     assert out is features  # unchanged, not even copied
     record = slot.last
     assert record.bits_per_pixel == 32.0 * 16 and record.senders == [1, 2]
     assert record.indices is None and record.sent_bytes is None  # no codes, no messages
+    slot.bypass = "collaborators"  # the ego's map as coded in the loop, the collaborators' raw
+    out = forward(slot, PLAIN_LINK, features)
+    assert torch.equal(out[0], coded[0]) and torch.equal(out[1:], features[1:])
+    assert slot.last.bits_per_pixel == 32.0 * 16 and slot.last.senders == [1, 2]
+    slot.bypass = "ego"
+    with pytest.raises(ValueError, match="all, collaborators"):
+        forward(slot, PLAIN_LINK, features)
+    slot.bypass = "all"
     slot.train()
     with pytest.raises(RuntimeError, match="evaluation diagnostic"):
         slot(features)
@@ -236,16 +244,22 @@ def test_evaluate_with_the_codec_bypassed(model_dir: Path) -> None:
     from revqom_plugin.opencood import inference
 
     plain = run(model_dir, tag="coded")
-    bypassed = run(model_dir, tag="bypassed", bypass_codec=True)
-    assert bypassed["codec_bypassed"] is True and "codec_bypassed" not in plain
+    bypassed = run(model_dir, tag="bypassed", bypass_codec="all")
+    assert bypassed["codec_bypassed"] == "all" and "codec_bypassed" not in plain
     assert bypassed["method"] == f"{plain['method']}, codec bypassed"
+    messages = run(model_dir, tag="raw_messages", bypass_codec="collaborators")
+    assert messages["codec_bypassed"] == "collaborators"
+    assert messages["method"] == f"{plain['method']}, collaborators' maps raw"
+    assert messages["bytes_per_agent_frame"] == bypassed["bytes_per_agent_frame"]
     # raw float32 is counted for what crosses: 32 * C bits a pixel, a compression ratio of 1
     assert bypassed["bits_per_pixel"] == 32.0 * 256 and bypassed["compression_ratio"] == 1.0
     assert bypassed["bytes_per_agent_frame"] == plain["raw_bytes_per_agent_frame"]
     assert "index_entropy_bits_per_pixel" not in bypassed  # no codes were made
-    assert json.loads((model_dir / "eval_summary_bypassed.json").read_text())["codec_bypassed"] is True
+    assert json.loads((model_dir / "eval_summary_bypassed.json").read_text())["codec_bypassed"] == "all"
+    with pytest.raises(UsageError, match="bypass_codec must be one of"):
+        run(model_dir, bypass_codec="ego")
     with pytest.raises(UsageError, match="no codec to bypass"):  # a raw-feature model
-        inference._check_request(None, PLAIN_LINK, 0, "", bypass_codec=True)
+        inference._check_request(None, PLAIN_LINK, 0, "", bypass_codec="all")
     for bad in ({"link": Link(num_stages=1)}, {"table_frames": 1}):
         with pytest.raises(UsageError, match="bypass_codec sends no messages"):
-            run(model_dir, bypass_codec=True, **bad)
+            run(model_dir, bypass_codec="collaborators", **bad)

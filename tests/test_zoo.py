@@ -356,13 +356,15 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
         longer = known[name]
         assert (longer.seed, longer.steps) == (seed, zoo.LONGER_STEPS) and codec(name) == codec(zoo.BEST_TRY)
         assert references[name] == zoo.LONGER_CONTROL
-    assert [e.tag for e in known[f"{zoo.LONGER_BEST_TRY}_seed1"].evaluations] == ["", zoo.BYPASS.tag]
+    assert [e.tag for e in known[f"{zoo.LONGER_BEST_TRY}_seed1"].evaluations] == ["", zoo.BYPASS.tag,
+                                                                                 zoo.RAW_MESSAGES.tag]
     assert [e.tag for e in known[zoo.best_try_name(1)].evaluations] == [""]  # 400 steps: plain only
     assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
     assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
     assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}
     for name in (zoo.LONGER_REVQOM, zoo.LONGER_BEST_TRY):  # the 800-step codecs are also measured bypassed
-        assert [e.bypass_codec for e in known[name].evaluations if e.tag == zoo_report.BYPASS_TAG] == [True]
+        assert {e.tag: e.bypass_codec for e in known[name].evaluations if e.bypass_codec} == {
+            zoo_report.BYPASS_TAG: "all", zoo_report.RAW_MESSAGES_TAG: "collaborators"}
     for role, (name, _, _) in zoo.BEST_TRY_K_SWEEP.items():  # the same codec with a smaller codebook
         changed = {key: value for key, value in codec(name).items() if codec(zoo.BEST_TRY).get(key) != value}
         assert changed == {"codebook_size": int(role[1:])}
@@ -714,7 +716,7 @@ def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_p
                      ap50_collab_only=0.5)
     assert "No model evaluated" in zoo_report.bypass_table(zoo_report.load_zoo(tmp_path), {name: control})
     _fake_evaluation(tmp_path / name, [i % 4 != 0 for i in range(frames)], codec="revqom", tag=zoo_report.BYPASS_TAG,
-                     ego_visible=True, ap50_collab_only=0.75, codec_bypassed=True)
+                     ego_visible=True, ap50_collab_only=0.75, codec_bypassed="all")
     found = zoo_report.load_zoo(tmp_path)
     rows = [line.split(" | ") for line in zoo_report.bypass_table(found, {name: control}).splitlines()[2:]]
     assert [row[2] for row in rows] == ["all", "ego_visible", "collab_only"]
@@ -728,5 +730,11 @@ def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_p
     assert collab[7].rstrip(" |") == zoo_report._difference(zoo_report.paired(bypassed, control_plain, "collab_only"))
     assert collab[5].startswith("+") and collab[6].startswith("-") and collab[7].startswith("-")
     assert "No model evaluated" in zoo_report.bypass_table(found, {})  # no control: no row
+    assert "No model evaluated" in zoo_report.bypass_table(found, {name: control}, zoo_report.RAW_MESSAGES_TAG)
+    _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", tag=zoo_report.RAW_MESSAGES_TAG,
+                     ego_visible=True, ap50_collab_only=1.0, codec_bypassed="collaborators")
+    found = zoo_report.load_zoo(tmp_path)
+    messages = zoo_report.bypass_table(found, {name: control}, zoo_report.RAW_MESSAGES_TAG).splitlines()[4]
+    assert messages.split(" | ")[4] == "1.000" and messages.endswith("+0.0 points [+0.0, +0.0] |")  # = control
     points = zoo_report.plot_points(found, {}, {}, {})
     assert len(points) == 2 and not any(p.get("codec_bypassed") for p in points)  # raw features are no codec rate

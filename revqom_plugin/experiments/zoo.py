@@ -69,15 +69,16 @@ class ZooEvaluation:
     """One evaluation of a zoo model on the test split: ``tag`` names its files
     (``eval_summary_<tag>.json``); ``comm_thre`` sets Where2comm's threshold, ``coding``
     the message coding (entropy-coded ones fit their tables on training frames),
-    ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets the
-    collaborators' raw features through the codec (a diagnostic, see ``inference.evaluate``)."""
+    ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets raw
+    features through the codec (``"all"`` maps or the ``"collaborators"``' only; a diagnostic,
+    see ``inference.evaluate``)."""
 
     tag: str = ""
     comm_thre: float | None = None
     score_threshold: float = EVALUATION_SCORE_THRESHOLD
     coding: str = "fixed"
     table_frames: int = 0
-    bypass_codec: bool = False
+    bypass_codec: str | None = None
 
 
 @dataclass(frozen=True)
@@ -131,9 +132,11 @@ def where2comm_evaluations(thresholds: tuple[float, ...]) -> tuple[ZooEvaluation
 #: detected nothing. LONG_REVQOM and LONG_CONTROL get as many, so that they compare at equal length
 BASELINE_ADAPTATION_STEPS = 400
 ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
-#: the fine-tuned model with its codec bypassed: is what it loses on the collaboration-only cars
-#: in the codec's features, or in what fine-tuning through the codec made of fusion and head?
-BYPASS = ZooEvaluation("bypass", bypass_codec=True)
+#: the fine-tuned model with its codec bypassed (every map raw), and with the collaborators' maps
+#: raw (each ego's coded as trained: a lossless link): is what it loses on the collaboration-only
+#: cars in the messages, or in what fine-tuning through the codec made of the rest of the model?
+BYPASS = ZooEvaluation("bypass", bypass_codec="all")
+RAW_MESSAGES = ZooEvaluation("raw_messages", bypass_codec="collaborators")
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
@@ -300,10 +303,10 @@ def best_try_name(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> str:
 
 
 def best_try_evaluations(steps: int, seed: int) -> tuple[ZooEvaluation, ...]:
-    """BEST_TRY's evaluations: plain; at LONGER_STEPS also bypassed, and seed 0 entropy-coded."""
+    """BEST_TRY's evaluations: plain; at LONGER_STEPS also bypassed both ways, and seed 0 entropy-coded."""
     if steps != LONGER_STEPS:
         return (ZooEvaluation(),)
-    return (ZooEvaluation(), ENTROPY, BYPASS) if seed == 0 else (ZooEvaluation(), BYPASS)
+    return (ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES) if seed == 0 else (ZooEvaluation(), BYPASS, RAW_MESSAGES)
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
@@ -415,7 +418,7 @@ ZOO: tuple[ZooModel, ...] = (
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
-              evaluations=(ZooEvaluation(), ENTROPY, BYPASS)),
+              evaluations=(ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES)),
     fine_tune(LONGER_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} fine-tuning steps (control), seed 0", steps=LONGER_STEPS),
     fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",

@@ -32,11 +32,13 @@ SEED_STD_LIMIT = 0.015
 REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
 #: ReVQom-S whose ego keeps its own features, the same seeds
 OWN_EGO_SEEDS = tuple(name.replace("_seed", "_own_ego_seed") for name in REVQOM_S_SEEDS)
-#: the tag of an evaluation with the codec bypassed (``experiments.zoo.BYPASS``)
+#: the tags of the evaluations with the codec bypassed (``experiments.zoo.BYPASS``: every map raw)
+#: and with the collaborators' maps raw (``experiments.zoo.RAW_MESSAGES``)
 BYPASS_TAG = "bypass"
+RAW_MESSAGES_TAG = "raw_messages"
 #: evaluations the rate-accuracy plot leaves out: entropy-coded ones (the plain one stands for
 #: the model) and those with the codec bypassed (raw features: not a rate of the codec)
-UNPLOTTED_TAGS = ("entropy", BYPASS_TAG)
+UNPLOTTED_TAGS = ("entropy", BYPASS_TAG, RAW_MESSAGES_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
 
@@ -507,16 +509,18 @@ def control_differences(zoo: dict[str, dict[str, Evaluation]], controls: Sequenc
     return "\n".join(lines) + "\n"
 
 
-def bypass_table(zoo: dict[str, dict[str, Evaluation]], references: dict[str, str] | None = None) -> str:
-    """Each model evaluated with its codec bypassed (tag ``bypass``) against itself with its
-    codec and against its control (``references``), paired, on all objects and each visibility
-    subset: does the model lose in the codec's features or in its fine-tuned fusion and head?"""
+def bypass_table(zoo: dict[str, dict[str, Evaluation]], references: dict[str, str] | None = None,
+                 tag: str = BYPASS_TAG) -> str:
+    """Each model evaluated with raw features through its codec (``tag``: :data:`BYPASS_TAG`, every
+    map; :data:`RAW_MESSAGES_TAG`, the collaborators' only) against itself with its codec and
+    against its control (``references``), paired, on all objects and each visibility subset:
+    does the model lose in the messages or in what fine-tuning made of the rest?"""
     plain = plain_evaluations(zoo)
     references = references or {}
     lines = ["| model | control | subset | AP@0.5 with codec | bypassed | bypassed - with codec | "
              "with codec - control | bypassed - control |", "|" + "---|" * 8]
     for name, evaluations in zoo.items():
-        bypassed, coded = evaluations.get(BYPASS_TAG), plain.get(name)
+        bypassed, coded = evaluations.get(tag), plain.get(name)
         control = plain.get(references.get(name, ""))
         if bypassed is None or coded is None or control is None:
             continue
@@ -527,7 +531,7 @@ def bypass_table(zoo: dict[str, dict[str, Evaluation]], references: dict[str, st
                      _subset_difference(coded, control, subset), _subset_difference(bypassed, control, subset)]
             lines.append("| " + " | ".join(cells) + " |")
     if len(lines) == 2:
-        return "No model evaluated with its codec bypassed (and its control) in the zoo.\n"
+        return f"No model evaluated with raw features ({tag}) and its control in the zoo.\n"
     return "\n".join(lines) + "\n"
 
 
@@ -745,6 +749,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
               for line in (f"## {label}, seed by seed", "", matched_seeds_table(zoo, changed, reference))),
             "## Where ReVQom-S loses: the ego's own map", "", own_ego_comparison(zoo, controls),
             "## Where the codec models lose: the codec bypassed", "", bypass_table(zoo, references),
+            "## Where the codec models lose: the collaborators' maps raw", "",
+            bypass_table(zoo, references, RAW_MESSAGES_TAG),
             *(line for label, (model, reference) in (where2comm_curves or {"": ("where2comm", None)}).items()
               for line in (f"## ReVQom-S against Where2comm's curve{f', {label}' if label else ''}", "",
                            where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}

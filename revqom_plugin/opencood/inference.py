@@ -59,7 +59,7 @@ from .metrics import (
 )
 from .meter import CommunicationMeter
 from .shims import require_opencood
-from .slots import codec_slots, measuring_slots
+from .slots import BYPASS_ROWS, codec_slots, measuring_slots
 from .stack import evaluation_gt_range
 from .stack.evaluation import opencood_eval_results
 from .tables import fit_tables_on_split
@@ -105,9 +105,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
     wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
-    wire.add_argument("--bypass_codec", action="store_true",
-                      help="a diagnostic: the codec passes every map unchanged, so the model fuses the "
-                           "collaborators' raw features (bytes counted as raw float32); not with a link option")
+    wire.add_argument("--bypass_codec", choices=BYPASS_ROWS,
+                      help="a diagnostic: the codec passes every map (all) or the collaborators' maps only "
+                           "(collaborators; each ego's is coded as trained) unchanged; bytes counted as raw "
+                           "float32; not with a link option")
     args = parser.parse_args(argv)
     if args.max_frames is not None and args.max_frames < 1:
         parser.error(f"--max_frames must be >= 1, got {args.max_frames}")
@@ -193,8 +194,10 @@ def inference_function(hypes: dict):
 
 
 def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: int, tag: str,
-                   bypass_codec: bool = False) -> None:
+                   bypass_codec: str | None = None) -> None:
     """Refuse evaluation options that do not fit each other or the model."""
+    if bypass_codec is not None and bypass_codec not in BYPASS_ROWS:
+        raise UsageError(f"bypass_codec must be one of {', '.join(BYPASS_ROWS)}, got {bypass_codec!r}")
     if bypass_codec and settings is None:
         raise UsageError("bypass_codec needs a ReVQom model (compression: revqom): this one has no codec to bypass")
     if bypass_codec and (link != PLAIN_LINK or table_frames):
@@ -351,7 +354,7 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
              frame_seed: int = 0, save_vis: str | None = None, vis_frames: int = 10, save_npy: bool = False,
              comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES,
-             score_threshold: float | None = None, bypass_codec: bool = False) -> dict[str, Any]:
+             score_threshold: float | None = None, bypass_codec: str | None = None) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
@@ -373,9 +376,10 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
             (default: the config's); the summary records the one used as ``score_threshold``.
         bootstrap: resamples of the APs' 95 % intervals over test frames (0: none); every
             frame's matches go to ``eval_frames[_tag].json.gz`` for paired comparisons.
-        bypass_codec: a diagnostic of a ReVQom model (:attr:`~.slots.CodecSlot.bypass`): its codecs
-            pass every map unchanged, so fusion and head see the collaborators' raw features;
-            the summary says ``codec_bypassed`` and counts raw float32 bytes.
+        bypass_codec: a diagnostic of a ReVQom model (:attr:`~.slots.CodecSlot.bypass`): ``"all"``,
+            its codecs pass every map unchanged; ``"collaborators"``, the collaborators' maps
+            only (each ego's is coded and decoded as trained). The summary records it as
+            ``codec_bypassed`` and counts raw float32 bytes.
     """
     model_path = Path(model_dir)
     hypes = model_hypes(model_path, dataset_dir)
@@ -419,7 +423,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
     if description["codec"] in {"none", "late"}:
         summary.update(bits_per_pixel=0.0, bytes_per_agent_frame=0.0, compression_ratio=None)
     if bypass_codec:
-        summary.update(codec_bypassed=True, method=f"{description['method']}, codec bypassed")
+        passed = "codec bypassed" if bypass_codec == "all" else "collaborators' maps raw"
+        summary.update(codec_bypassed=bypass_codec, method=f"{description['method']}, {passed}")
     elif settings is not None:
         tables = [slot.wire.entropy_tables for slot in slots]
         summary.update(stats.meter.code_summary(tables, None if link == PLAIN_LINK else link))

@@ -115,6 +115,10 @@ class MeasuringSlot(nn.Module):
         return rows
 
 
+#: what :attr:`CodecSlot.bypass` lets through raw: every map, or the collaborators' only
+BYPASS_ROWS = ("all", "collaborators")
+
+
 class CodecSlot(MeasuringSlot):
     """Compress-and-reconstruct one feature map of every agent: [N, C, H, W] -> same shape.
 
@@ -135,9 +139,11 @@ class CodecSlot(MeasuringSlot):
         keep_ego_features: each ego keeps its own input features (the others are
             reconstructions); the codec still sees every row, so its codebooks and
             losses are as without.
-        bypass: evaluation only (a diagnostic, not a codec): every map passes unchanged and is
-            recorded as raw float32 (32 * C bits per pixel), so the rest of the model fuses
-            the collaborators' raw features; a plain attribute, not in the state dict.
+        bypass: evaluation only (a diagnostic, not a codec; one of :data:`BYPASS_ROWS`, None
+            for the codec): ``"all"``: every map passes unchanged; ``"collaborators"``: each
+            ego's map is coded and decoded as usual (as trained), the collaborators' maps pass
+            unchanged, as over a lossless link of raw features. What passes is recorded as raw
+            float32 (32 * C bits per pixel). A plain attribute, not in the state dict.
     """
 
     def __init__(self, codec: ReVQomCodec, wire_in_eval: bool = True, keep_ego_features: bool = False,
@@ -150,7 +156,7 @@ class CodecSlot(MeasuringSlot):
         self.frozen = False
         self.link: Link = PLAIN_LINK
         self.frames = 0
-        self.bypass = False
+        self.bypass: str | None = None
 
     def freeze(self) -> None:
         self.frozen = True
@@ -164,15 +170,27 @@ class CodecSlot(MeasuringSlot):
             self.codec.eval()
         return self
 
+    def _bypass(self, features: torch.Tensor, egos: list[int]) -> torch.Tensor:
+        """The maps as :attr:`bypass` says (evaluation only)."""
+        if self.bypass not in BYPASS_ROWS:
+            raise ValueError(f"CodecSlot.bypass must be one of {', '.join(BYPASS_ROWS)} or None, got {self.bypass!r}")
+        if self.training:
+            raise RuntimeError("CodecSlot.bypass is an evaluation diagnostic: set it on a model in eval mode")
+        n, c, h, w = features.shape
+        senders = [row for row in range(n) if row not in egos]
+        self.records.append(SlotRecord(n, c, h, w, 32.0 * c, senders))
+        if self.bypass == "all" or self.keep_ego_features or not senders:
+            return features
+        rows = torch.tensor(senders, device=features.device)
+        decoded = self.codec(features).features
+        return decoded.index_copy(0, rows, features.index_select(0, rows).to(decoded.dtype))
+
     def forward(self, features: torch.Tensor, ego_rows: list[int] | None = None) -> torch.Tensor:
         n, c, h, w = features.shape
         egos = self.egos(n, required=self.keep_ego_features) if ego_rows is None else list(ego_rows)
         quantizer = self.codec.quantizer
-        if self.bypass:
-            if self.training:
-                raise RuntimeError("CodecSlot.bypass is an evaluation diagnostic: set it on a model in eval mode")
-            self.records.append(SlotRecord(n, c, h, w, 32.0 * c, [row for row in range(n) if row not in egos]))
-            return features
+        if self.bypass is not None:
+            return self._bypass(features, egos)
         if not self.training and self.wire_in_eval:
             sent = transmit(self.wire, features, self.link, ego_rows=egos, frame_id=self.frames,
                             keep_own=self.keep_ego_features)
