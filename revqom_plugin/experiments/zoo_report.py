@@ -517,8 +517,8 @@ def bypass_table(zoo: dict[str, dict[str, Evaluation]], references: dict[str, st
     does the model lose in the messages or in what fine-tuning made of the rest?"""
     plain = plain_evaluations(zoo)
     references = references or {}
-    lines = ["| model | control | subset | AP@0.5 with codec | bypassed | bypassed - with codec | "
-             "with codec - control | bypassed - control |", "|" + "---|" * 8]
+    lines = ["| model | control | subset | AP@0.5 with codec | with raw features | raw - with codec | "
+             "with codec - control | raw - control |", "|" + "---|" * 8]
     for name, evaluations in zoo.items():
         bypassed, coded = evaluations.get(tag), plain.get(name)
         control = plain.get(references.get(name, ""))
