@@ -115,6 +115,12 @@ class MeasuringSlot(nn.Module):
         return rows
 
 
+def _with_rows_of(restored: torch.Tensor, features: torch.Tensor, rows: list[int]) -> torch.Tensor:
+    """``restored`` [N, C, H, W] with the maps of ``rows`` taken from ``features`` (same shape)."""
+    index = torch.tensor(rows, device=features.device)
+    return restored.index_copy(0, index, features.index_select(0, index).to(restored.dtype))
+
+
 #: what :attr:`CodecSlot.bypass` lets through raw: every map, or the collaborators' only
 BYPASS_ROWS = ("all", "collaborators")
 
@@ -181,9 +187,7 @@ class CodecSlot(MeasuringSlot):
         self.records.append(SlotRecord(n, c, h, w, 32.0 * c, senders))
         if self.bypass == "all" or self.keep_ego_features or not senders:
             return features
-        rows = torch.tensor(senders, device=features.device)
-        decoded = self.codec(features).features
-        return decoded.index_copy(0, rows, features.index_select(0, rows).to(decoded.dtype))
+        return _with_rows_of(self.codec(features).features, features, senders)
 
     def forward(self, features: torch.Tensor, ego_rows: list[int] | None = None) -> torch.Tensor:
         n, c, h, w = features.shape
@@ -215,8 +219,7 @@ class CodecSlot(MeasuringSlot):
         restored = out.features if mask is None else out.features * mask
         if not self.keep_ego_features:
             return restored
-        rows = torch.tensor(egos, device=features.device)
-        return restored.index_copy(0, rows, features.index_select(0, rows).to(restored.dtype))
+        return _with_rows_of(restored, features, egos)
 
 
 class RawProbeSlot(MeasuringSlot):
