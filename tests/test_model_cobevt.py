@@ -19,6 +19,7 @@ from revqom_plugin.opencood.stack import create_opencood_loss  # noqa: E402
 apply_compat_shims()
 
 from revqom_plugin.opencood.builder import build_model  # noqa: E402
+from revqom_plugin.opencood.config import ReVQomConfigError  # noqa: E402
 from revqom_plugin.opencood.hypes import load_hypes  # noqa: E402
 from revqom_plugin.opencood.loss import ReVQomLoss  # noqa: E402
 from revqom_plugin.opencood.models import resolve_model  # noqa: E402
@@ -282,6 +283,34 @@ def test_revqom_backbone_fix_trains_only_the_fusion(opv2v_root: Path) -> None:
     trainable = {name.split(".")[0] for name, p in model.named_parameters() if p.requires_grad}
     assert trainable == {"fusion_net"}
     assert codec_slots(model)[0].frozen
+
+
+def test_revqom_freeze_network_trains_only_the_codec(opv2v_root: Path) -> None:
+    hypes = tiny_cobevt_hypes(opv2v_root, revqom=True)
+    hypes["model"]["args"]["revqom"]["freeze_network"] = True
+    model = build_model(hypes)
+    trainable = {name.split(".")[0] for name, p in model.named_parameters() if p.requires_grad}
+    assert trainable == {"naive_compressor"}
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    batch = first_batch(hypes)["ego"]
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    model.train()
+    out = model(batch)
+    ReVQomLoss(create_opencood_loss(hypes))(out, batch["label_dict"]).backward()
+    optimizer.step()
+    assert model.naive_compressor.training and model.naive_compressor.codec.training
+    assert not model.fusion_net.training and not model.backbone.training
+    changed = {k for k, v in model.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed and all(k.startswith("naive_compressor.") for k in changed), sorted(changed)
+    assert any(".running_mean" in k for k in before if k.startswith("backbone.")), "a BatchNorm to keep fixed"
+
+
+def test_revqom_freeze_network_refuses_backbone_fix(opv2v_root: Path) -> None:
+    hypes = tiny_cobevt_hypes(opv2v_root, revqom=True)
+    hypes["model"]["args"]["revqom"]["freeze_network"] = True
+    hypes["model"]["args"]["backbone_fix"] = True
+    with pytest.raises(ReVQomConfigError, match="freeze_network.*backbone_fix"):
+        build_model(hypes)
 
 
 @pytest.mark.parametrize("name", ["point_pillar_cobevt", "point_pillar_cobevt_revqom"])

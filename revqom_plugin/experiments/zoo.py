@@ -369,6 +369,23 @@ WHERE2COMM_OFF_PLOT = ("where2comm", WHERE2COMM_RAW, WHERE2COMM_BASE)
 WHERE2COMM_COUNTERPARTS = {WHERE2COMM_RAW: "cobevt_raw", WHERE2COMM_BASE: FINE_TUNE_BASE, WHERE2COMM_LONG: LONG_CONTROL}
 
 
+#: ReVQom-S and BEST_TRY's codec trained alone (``freeze_network``) for LONGER_STEPS steps
+#: against LONGER_CONTROL's network, which stays as it was trained on raw features: what the
+#: codec's loss of information costs a network that is not fitted to the codec (seed 0)
+FROZEN_NETWORK_REVQOM = "cobevt_revqom_k64_frozen_network"
+FROZEN_NETWORK_BEST_TRY = "cobevt_revqom_k64_frozen_network_batchnorm_decoder3x3"
+
+
+def frozen_network_entry(name: str, change: str, revqom: dict[str, Any]) -> ZooModel:
+    """A codec (ReVQom-S with ``revqom`` changed) trained against LONGER_CONTROL's frozen network;
+    evaluated with its codes and with the collaborators' maps raw (as LONGER_REVQOM)."""
+    return fine_tune(name, "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + {change} trained alone, {LONGER_STEPS} steps, against the "
+                     f"{LONGER_STEPS}-step control's frozen network, seed 0", steps=LONGER_STEPS,
+                     base=LONGER_CONTROL, model_args={"revqom": {**revqom, "freeze_network": True}},
+                     evaluations=(ZooEvaluation(), RAW_MESSAGES))
+
+
 def autoencoder_name(n: int, seed: int = 0) -> str:
     """AUTOENCODER_FROM_BASE's C/``n``, with ``_seed<i>`` for seeds other than 0."""
     return seeded_name(AUTOENCODER_FROM_BASE[n], seed)
@@ -457,6 +474,8 @@ ZOO: tuple[ZooModel, ...] = (
               steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE,
               evaluations=where2comm_evaluations(WHERE2COMM_CURVE_THRESHOLDS)),
     *(long_control_entry(seed) for seed in LONG_CONTROL_SEEDS[1:]),
+    frozen_network_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}),
+    frozen_network_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"]),
 )
 
 
@@ -470,6 +489,7 @@ def long_references() -> dict[str, str]:
     each Where2comm (WHERE2COMM_COUNTERPARTS; WHERE2COMM_LONG's curve is paired in its own table)."""
     controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
                 (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
+                (LONGER_CONTROL, LONGER_STEPS): (LONGER_CONTROL, None),  # the frozen-network codecs
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
     known = zoo_by_name()
     seeded = lambda name, seed: seeded_name(name, seed) if seeded_name(name, seed) in known else name  # noqa: E731

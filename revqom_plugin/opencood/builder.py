@@ -20,7 +20,9 @@ loss reaches every codec parameter, and zeroing the codec's output changes the h
 A forward hook adds ``revqom_losses`` (``commit``, ``ortho`` and, with ``recon_weight >
 0``, ``recon``) to the model's output dict, and a pre-hook shares each batch's ego rows
 with the slots. With ``backbone_fix: true`` the codecs are frozen (parameters and
-codebooks), as OpenCOOD freezes its own compressor.
+codebooks), as OpenCOOD freezes its own compressor; with ``revqom.freeze_network: true``
+the opposite: everything but the codecs is frozen (parameters, and the modes of the
+modules that hold no codec, kept by :class:`~.slots.KeepNetworkInEval`).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ from .config import (
 )
 from .models import resolve_model
 from .models.pillar_base import feature_channels
-from .slots import (AddCodecOutputs, CodecSlot, CompressBeforeFusion, MeasureOutput, RawProbeSlot, ShareEgoRows,
-                    codec_slots, measuring_slots)
+from .slots import (AddCodecOutputs, CodecSlot, CompressBeforeFusion, KeepNetworkInEval, MeasureOutput, RawProbeSlot,
+                    ShareEgoRows, codec_free_modules, codec_slots, measuring_slots)
 from .stack import create_opencood_model
 
 # An attacher places slots in a stock model: make_slot(channels, where[, sparse_input]) -> nn.Module.
@@ -117,6 +119,9 @@ def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, 
             f"compression: revqom is not verified for model.core_method {core_method!r}: nothing has shown that "
             "its fusion uses OpenCOOD's compressor slot (a fusion that bypasses it would silently send raw "
             f"features); supported: {', '.join(VERIFIED_MODELS)} (docs/architecture.md: adding a model)")
+    if settings.freeze_network and args.get("backbone_fix"):
+        raise ReVQomConfigError(f"model.args.{BLOCK_KEY}.freeze_network (train only the codec) and "
+                                "model.args.backbone_fix (freeze the codec) together leave nothing to train")
     model = create_opencood_model(stock_hypes(hypes))
 
     def make_slot(channels: int, where: str, sparse_input: bool = False) -> nn.Module:
@@ -127,6 +132,8 @@ def build_model(hypes: dict, settings: ReVQomSettings | None | object = _PARSE, 
     if args.get("backbone_fix"):
         for slot in codec_slots(model):
             slot.freeze()
+    if settings.freeze_network:
+        _freeze_network(model)
     _share_ego_rows(model)
     model.register_forward_hook(AddCodecOutputs(codec_slots(model)))
     return model
@@ -139,6 +146,16 @@ def _probe_opencood_autoencoder(model: nn.Module, channels: int) -> None:
     probe = RawProbeSlot(raw_channels=channels)
     model.autoencoder_probe = probe
     model.naive_compressor.encoder.register_forward_hook(MeasureOutput(probe))
+
+
+def _freeze_network(model: nn.Module) -> None:
+    """``freeze_network``: every parameter outside the codecs stops training, and the modules
+    that hold no codec are put back in eval mode before each forward."""
+    codec_parameters = {id(p) for slot in codec_slots(model) for p in slot.codec.parameters()}
+    for parameter in model.parameters():
+        if id(parameter) not in codec_parameters:
+            parameter.requires_grad = False
+    model.register_forward_pre_hook(KeepNetworkInEval(codec_free_modules(model)))
 
 
 def _share_ego_rows(model: nn.Module) -> None:

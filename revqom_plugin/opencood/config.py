@@ -56,6 +56,12 @@ class ReVQomSettings:
             collaborators' maps are replaced by their reconstruction, in training and in
             evaluation (a receiver has its own features; nothing on the wire changes).
             False (default) reconstructs the ego's map too, as the paper does.
+        freeze_network: only the codecs train. Every parameter outside them is frozen and
+            every module that holds no codec stays in eval mode while training (BatchNorm
+            statistics fixed, no dropout), so the network is exactly the one the run starts
+            from (``--init_from``) and the codec is fitted to a network trained on raw
+            features, not the network to the codec. False (default) trains everything, as
+            the paper does. Not in the paper.
     """
 
     channel_reduction_ratio: int = 16
@@ -75,6 +81,7 @@ class ReVQomSettings:
     quantizer_dropout: float = 0.0
     keep_ego_features: bool = False
     codec_warmup_steps: int = 0
+    freeze_network: bool = False
 
     @classmethod
     def from_block(cls, block: Any) -> ReVQomSettings:

@@ -317,6 +317,34 @@ class AddCodecOutputs:
         return output
 
 
+class KeepNetworkInEval:
+    """Forward pre-hook on the whole model (``revqom.freeze_network``): puts ``modules`` (the
+    parts of the network that hold no codec, :func:`codec_free_modules`) in eval mode before
+    each forward, so that a training loop's ``model.train()`` changes only the codecs and the
+    modules that contain them: BatchNorm statistics stay fixed and dropout stays off."""
+
+    def __init__(self, modules: list[nn.Module]) -> None:
+        self.modules = modules
+
+    def __call__(self, module: nn.Module, args: tuple) -> None:
+        for part in self.modules:
+            part.eval()
+
+
+def codec_free_modules(model: nn.Module) -> list[nn.Module]:
+    """The largest submodules of ``model`` that hold no :class:`CodecSlot`: together with the
+    slots and the modules on the way to them, they make up the model."""
+    parts: list[nn.Module] = []
+    for child in model.children():
+        if isinstance(child, CodecSlot):
+            continue
+        if any(isinstance(m, CodecSlot) for m in child.modules()):
+            parts += codec_free_modules(child)
+        else:
+            parts.append(child)
+    return parts
+
+
 def codec_slots(model: nn.Module) -> list[CodecSlot]:
     """Every codec slot in a model (unwraps DDP), in registration order."""
     model = getattr(model, "module", model)
