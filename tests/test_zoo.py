@@ -82,6 +82,22 @@ def test_each_setting_of_the_sweep_changes_one_thing_of_the_long_revqom_s(tmp_pa
         assert changed == change, name
 
 
+def test_frozen_network_codecs_start_from_the_longer_control_and_train_only_the_codec(tmp_path: Path) -> None:
+    from revqom_plugin.opencood.hypes import load_hypes
+
+    known = zoo.zoo_by_name()
+    codec = lambda entry: load_hypes(zoo.zoo_hypes(entry, tmp_path / "data", tmp_path / "runs")[0])[  # noqa: E731
+        "model"]["args"]["revqom"]
+    for stem, joint in ((zoo.FROZEN_NETWORK_REVQOM, zoo.LONGER_REVQOM), (zoo.FROZEN_NETWORK_BEST_TRY, zoo.LONGER_BEST_TRY)):
+        for seed in zoo.FROZEN_NETWORK_SEEDS:
+            entry = known[zoo.seeded_name(stem, seed)]
+            assert (entry.init_from, entry.seed, entry.steps) == (zoo.LONGER_CONTROL, seed, zoo.LONGER_STEPS)
+            assert zoo.long_references()[entry.name] == zoo.LONGER_CONTROL
+            changed = {k: v for k, v in codec(entry).items() if codec(known[joint]).get(k) != v}
+            assert changed == {"freeze_network": True}, entry.name
+            assert {e.tag for e in entry.evaluations} == {"", "raw_messages"}
+
+
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
                      **summary: object) -> None:
     """An evaluation of one detection per frame, a true positive where ``hits`` says so; the

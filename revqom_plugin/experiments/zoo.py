@@ -371,17 +371,20 @@ WHERE2COMM_COUNTERPARTS = {WHERE2COMM_RAW: "cobevt_raw", WHERE2COMM_BASE: FINE_T
 
 #: ReVQom-S and BEST_TRY's codec trained alone (``freeze_network``) for LONGER_STEPS steps
 #: against LONGER_CONTROL's network, which stays as it was trained on raw features: what the
-#: codec's loss of information costs a network that is not fitted to the codec (seed 0)
+#: codec's loss of information costs a network that is not fitted to the codec. Seeds change
+#: only the codec's training (its initialisation and the batch order); ``_seed<i>`` as elsewhere
 FROZEN_NETWORK_REVQOM = "cobevt_revqom_k64_frozen_network"
 FROZEN_NETWORK_BEST_TRY = "cobevt_revqom_k64_frozen_network_batchnorm_decoder3x3"
+#: the seeds of both (FROZEN_NETWORK_BEST_TRY's to hold against LONGER_BEST_TRY's three)
+FROZEN_NETWORK_SEEDS = SEEDS
 
 
-def frozen_network_entry(name: str, change: str, revqom: dict[str, Any]) -> ZooModel:
+def frozen_network_entry(stem_name: str, change: str, revqom: dict[str, Any], seed: int = 0) -> ZooModel:
     """A codec (ReVQom-S with ``revqom`` changed) trained against LONGER_CONTROL's frozen network;
     evaluated with its codes and with the collaborators' maps raw (as LONGER_REVQOM)."""
-    return fine_tune(name, "point_pillar_cobevt_revqom_k64",
+    return fine_tune(seeded_name(stem_name, seed), "point_pillar_cobevt_revqom_k64",
                      f"CoBEVT + {change} trained alone, {LONGER_STEPS} steps, against the "
-                     f"{LONGER_STEPS}-step control's frozen network, seed 0", steps=LONGER_STEPS,
+                     f"{LONGER_STEPS}-step control's frozen network, seed {seed}", seed, steps=LONGER_STEPS,
                      base=LONGER_CONTROL, model_args={"revqom": {**revqom, "freeze_network": True}},
                      evaluations=(ZooEvaluation(), RAW_MESSAGES))
 
@@ -474,8 +477,9 @@ ZOO: tuple[ZooModel, ...] = (
               steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE,
               evaluations=where2comm_evaluations(WHERE2COMM_CURVE_THRESHOLDS)),
     *(long_control_entry(seed) for seed in LONG_CONTROL_SEEDS[1:]),
-    frozen_network_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}),
-    frozen_network_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"]),
+    *(frozen_network_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
+                           seed) for seed in FROZEN_NETWORK_SEEDS),
 )
 
 
@@ -742,6 +746,9 @@ def zoo_main(argv: list[str]) -> int:
         best_tries = [best_try_name(seed) for seed in SEEDS]
         longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
+        frozen_revqom = [seeded_name(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS]
+        frozen_best_tries = [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS]
+        frozen = f"trained alone against the {LONGER_STEPS}-step control's frozen network"
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
@@ -751,6 +758,8 @@ def zoo_main(argv: list[str]) -> int:
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_tries,
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {LONGER_STEPS} steps": longer_best_tries,
                     f"ReVQom K=4 + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_try_k4,
+                    f"ReVQom-S, {frozen}": frozen_revqom,
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {frozen}": frozen_best_tries,
                     **{f"OpenCOOD autoencoder C/{n}, {BASELINE_ADAPTATION_STEPS} steps":
                        [autoencoder_name(n, seed) for seed in AUTOENCODER_SEEDS] for n in AUTOENCODER_SEEDED}}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
@@ -766,13 +775,21 @@ def zoo_main(argv: list[str]) -> int:
                    f"{LONGER_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
                        Recipe(longer_best_tries, [LONGER_CONTROL]),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, V2X-ViT":
-                       Recipe([V2XVIT_REVQOM], [V2XVIT_CONTROL], tries=(V2XVIT_BEST_TRY,))}
+                       Recipe([V2XVIT_REVQOM], [V2XVIT_CONTROL], tries=(V2XVIT_BEST_TRY,)),
+                   f"{LONGER_STEPS} steps, the codec {frozen}":
+                       Recipe(frozen_revqom, [LONGER_CONTROL], tries=(FROZEN_NETWORK_BEST_TRY,)),
+                   f"{LONGER_STEPS} steps, BatchNorm + 3x3 decoder {frozen}":
+                       Recipe(frozen_best_tries, [LONGER_CONTROL])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom),
                    f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": (best_try_k4, long_revqom),
                    f"V2X-ViT + ReVQom-S against raw V2X-ViT, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
-                   ([V2XVIT_REVQOM], [V2XVIT_CONTROL])}
+                   ([V2XVIT_REVQOM], [V2XVIT_CONTROL]),
+                   f"The codec {frozen} against the codec fine-tuned with the network, {LONGER_STEPS} steps: "
+                   "ReVQom-S": (frozen_revqom, [LONGER_REVQOM]),
+                   f"The codec {frozen} against the codec fine-tuned with the network, {LONGER_STEPS} steps: "
+                   "BatchNorm + 3x3 decoder": (frozen_best_tries, longer_best_tries)}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
                   list(AUTOENCODER_FROM_BASE.values()),
                   f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM],
