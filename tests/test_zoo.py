@@ -99,14 +99,16 @@ def test_frozen_network_codecs_start_from_the_longer_control_and_train_only_the_
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
-                     **summary: object) -> None:
+                     ious: tuple[str, ...] = ("0.5", "0.7"), **summary: object) -> None:
     """An evaluation of one detection per frame, a true positive where ``hits`` says so; the
-    collaboration-only subset (and with ``ego_visible`` the ego-visible one) the same frames."""
+    collaboration-only subset (and with ``ego_visible`` the ego-visible one) the same frames, at
+    each IoU of ``ious``."""
     frames = [[[1 if hit else 0], [0 if hit else 1], [0.9], 1] for hit in hits]
     folder.mkdir(parents=True, exist_ok=True)
     suffix = f"_{tag}" if tag else ""
     subsets = ("all", "collab_only", "ego_visible") if ego_visible else ("all", "collab_only")
-    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({subset: {"0.5": frames} for subset in subsets}))
+    (folder / f"eval_frames{suffix}.json").write_text(json.dumps({subset: {iou: frames for iou in ious}
+                                                                  for subset in subsets}))
     (folder / f"eval_summary{suffix}.json").write_text(json.dumps({
         "codec": codec, "ap50": sum(hits) / len(hits), "bytes_per_agent_frame": 100.0,
         "visibility_subsets_version": VISIBILITY_SUBSETS_VERSION, **summary}))
@@ -569,13 +571,16 @@ def test_a_change_over_seeds_is_held_against_revqom_s_of_the_same_seed(tmp_path:
     table = zoo_report.matched_seeds_table(found, changed, reference)
     rows = [line.split(" | ") for line in table.splitlines() if re.match(r"\| \d ", line)]
     assert [row[0] for row in rows] == ["| 0", "| 1"] and all(row[2] == "0.500" for row in rows)
-    assert all(row[3] == row[4] == row[5].rstrip(" |") == zoo_report._difference(gain) for row in rows)
+    assert all(row[3] == row[4] == row[5] == row[6].rstrip(" |") == zoo_report._difference(gain) for row in rows)
     assert f"Mean difference over 2 seeds: {gain[0] * 100:+.1f} points; better on every seed." in table
     _fake_evaluation(tmp_path / changed[1], [i % 2 == 0 for i in range(frames)], codec="revqom", ego_visible=True)
     table = zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed, reference)
     assert "| 1 | " in table and "+0.0 points [+0.0, +0.0]" in table  # seed 1 now equals its reference
     assert f"{gain[0] * 50:+.1f} points; not separable on every seed." in table
     assert "No seed" in zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed[2:], reference[2:])
+    _fake_evaluation(tmp_path / changed[1], [True] * frames, codec="revqom", ego_visible=True, ious=("0.5",))
+    table = zoo_report.matched_seeds_table(zoo_report.load_zoo(tmp_path), changed, reference)
+    assert [line.rsplit(" | ", 1)[1] for line in table.splitlines() if line.startswith("| 1 ")] == ["- |"]
 
 
 def test_the_autoencoder_and_k4_of_the_best_codec_start_from_the_base_like_revqom_s(tmp_path: Path) -> None:

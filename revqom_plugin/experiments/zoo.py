@@ -789,7 +789,11 @@ def zoo_main(argv: list[str]) -> int:
                    f"The codec {frozen} against the codec fine-tuned with the network, {LONGER_STEPS} steps: "
                    "ReVQom-S": (frozen_revqom, [LONGER_REVQOM]),
                    f"The codec {frozen} against the codec fine-tuned with the network, {LONGER_STEPS} steps: "
-                   "BatchNorm + 3x3 decoder": (frozen_best_tries, longer_best_tries)}
+                   "BatchNorm + 3x3 decoder": (frozen_best_tries, longer_best_tries),
+                   f"The codec {frozen} against that control, whose network it keeps: ReVQom-S":
+                   (frozen_revqom, [LONGER_CONTROL] * len(frozen_revqom)),
+                   f"The codec {frozen} against that control, whose network it keeps: BatchNorm + 3x3 decoder":
+                   (frozen_best_tries, [LONGER_CONTROL] * len(frozen_best_tries))}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
                   list(AUTOENCODER_FROM_BASE.values()),
                   f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM],

@@ -51,7 +51,7 @@ class Evaluation:
     tag: str
     summary: dict[str, Any]
     folder: Path
-    _draws: dict[str, tuple[float, np.ndarray]] = field(default_factory=dict, repr=False)
+    _draws: dict[tuple[str, float], tuple[float, np.ndarray]] = field(default_factory=dict, repr=False)
 
     @cached_property
     def matches(self) -> dict[str, dict[float, list]]:
@@ -65,11 +65,11 @@ class Evaluation:
     def frames(self, subset: str = "all", iou: float = 0.5) -> list:
         return self.matches[subset][iou]
 
-    def draws(self, subset: str = "all") -> tuple[float, np.ndarray]:
-        """AP@0.5 on ``subset`` and its bootstrap draws, computed once (each costs about a second)."""
-        if subset not in self._draws:
-            self._draws[subset] = bootstrap_draws(self.frames(subset))
-        return self._draws[subset]
+    def draws(self, subset: str = "all", iou: float = 0.5) -> tuple[float, np.ndarray]:
+        """AP@``iou`` on ``subset`` and its bootstrap draws, computed once (each costs about a second)."""
+        if (subset, iou) not in self._draws:
+            self._draws[subset, iou] = bootstrap_draws(self.frames(subset, iou))
+        return self._draws[subset, iou]
 
 
 def current_subsets(summary: dict[str, Any]) -> bool:
@@ -146,8 +146,8 @@ def visibility_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, st
     return "\n".join(lines) + "\n"
 
 
-def paired(a: Evaluation, b: Evaluation, subset: str = "all") -> tuple[float, float, float]:
-    """AP@0.5(a) - AP@0.5(b) on the same test frames, with its paired 95 % interval
+def paired(a: Evaluation, b: Evaluation, subset: str = "all", iou: float = 0.5) -> tuple[float, float, float]:
+    """AP@``iou``(a) - AP@``iou``(b) (default AP@0.5) on the same test frames, with its paired 95 % interval
     (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`, each side's draws kept).
 
     Raises:
@@ -155,7 +155,7 @@ def paired(a: Evaluation, b: Evaluation, subset: str = "all") -> tuple[float, fl
     """
     if len(a.frames(subset)) != len(b.frames(subset)):
         raise ValueError(f"{a.name} and {b.name} were evaluated on different numbers of frames")
-    return paired_interval(a.draws(subset), b.draws(subset))
+    return paired_interval(a.draws(subset, iou), b.draws(subset, iou))
 
 
 def _difference(value: tuple[float, float, float]) -> str:
@@ -410,11 +410,11 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
     if not pairs:
         return "No seed of this change in the zoo.\n"
     lines = ["| seed | AP@0.5 [95 %] | reference AP@0.5 | - reference | - reference, ego-visible cars | "
-             "- reference, collab-only cars |", "|---|---|---|---|---|---|"]
+             "- reference, collab-only cars | - reference, AP@0.7 |", "|---|---|---|---|---|---|---|"]
     differences = [paired(a, b) for _, a, b in pairs]
     for seed, a, b in pairs:
         lines.append(f"| {seed} | {_interval(a.summary, 'ap50')} | {b.summary['ap50']:.3f} | "
-                     + " | ".join(_subset_differences(a, b)) + " |")
+                     + " | ".join(_subset_differences(a, b)) + f" | {_strict_difference(a, b)} |")
     outcome = ("better on every seed" if all(d[1] > 0 for d in differences) else
                "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
     mean = statistics.mean(d[0] for d in differences)
@@ -466,6 +466,11 @@ def seed_table(zoo: dict[str, dict[str, Evaluation]], families: dict[str, Sequen
         lines.append(f"| {label} | {' / '.join(f'{v:.3f}' for v in values)} | {statistics.mean(values):.3f} | "
                      f"{spread} | {_mean_of(found, 'ap50_ego_visible')} | {_mean_of(found, 'ap50_collab_only')} |")
     return "\n".join(lines) + "\n"
+
+
+def _strict_difference(a: Evaluation, b: Evaluation, iou: float = 0.7) -> str:
+    """AP@``iou`` of ``a`` minus ``b``, paired; "-" unless both match records hold that IoU."""
+    return _difference(paired(a, b, iou=iou)) if iou in a.matches["all"] and iou in b.matches["all"] else "-"
 
 
 def _mean_of(summaries: list[dict[str, Any]], key: str) -> str:
