@@ -153,7 +153,7 @@ def paired(a: Evaluation, b: Evaluation, subset: str = "all", iou: float = 0.5) 
     Raises:
         ValueError: the two evaluations have different numbers of frames.
     """
-    if len(a.frames(subset)) != len(b.frames(subset)):
+    if len(a.frames(subset, iou)) != len(b.frames(subset, iou)):
         raise ValueError(f"{a.name} and {b.name} were evaluated on different numbers of frames")
     return paired_interval(a.draws(subset, iou), b.draws(subset, iou))
 

@@ -43,7 +43,7 @@ from .config import (
 from .models import resolve_model
 from .models.pillar_base import feature_channels
 from .slots import (AddCodecOutputs, CodecSlot, CompressBeforeFusion, KeepNetworkInEval, MeasureOutput, RawProbeSlot,
-                    ShareEgoRows, codec_free_modules, codec_slots, measuring_slots)
+                    ShareEgoRows, codec_free_modules, codec_slots, measuring_slots, network_parameters)
 from .stack import create_opencood_model
 
 # An attacher places slots in a stock model: make_slot(channels, where[, sparse_input]) -> nn.Module.
@@ -151,10 +151,8 @@ def _probe_opencood_autoencoder(model: nn.Module, channels: int) -> None:
 def _freeze_network(model: nn.Module) -> None:
     """``freeze_network``: every parameter outside the codecs stops training, and the modules
     that hold no codec are put back in eval mode before each forward."""
-    codec_parameters = {id(p) for slot in codec_slots(model) for p in slot.codec.parameters()}
-    for parameter in model.parameters():
-        if id(parameter) not in codec_parameters:
-            parameter.requires_grad = False
+    for parameter in network_parameters(model):
+        parameter.requires_grad = False
     model.register_forward_pre_hook(KeepNetworkInEval(codec_free_modules(model)))
 
 

@@ -351,6 +351,12 @@ def codec_slots(model: nn.Module) -> list[CodecSlot]:
     return [m for m in model.modules() if isinstance(m, CodecSlot)]
 
 
+def network_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """Every parameter of ``model`` outside its codecs: the network's (unwraps DDP)."""
+    codec = {id(p) for slot in codec_slots(model) for p in slot.codec.parameters()}
+    return [p for p in model.parameters() if id(p) not in codec]
+
+
 def measuring_slots(model: nn.Module) -> list[MeasuringSlot]:
     """Codec slots and raw probes, in registration order."""
     model = getattr(model, "module", model)

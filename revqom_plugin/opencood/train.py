@@ -46,7 +46,7 @@ from .hypes import load_hypes, save_hypes
 from .loss import ReVQomLoss
 from .run_dir import RunDirectory, atomic_write
 from .shims import require_opencood
-from .slots import codec_slots
+from .slots import codec_slots, network_parameters
 from .stack import create_opencood_loss, setup_lr_scheduler
 
 
@@ -212,8 +212,7 @@ def prepare_run(args: argparse.Namespace, hypes: dict, settings: ReVQomSettings 
     if rank == 0 and not args.model_dir:
         atomic_write(out_dir / "config.yaml", lambda path: save_hypes(resolved_hypes(hypes, settings), path))
     held_steps = settings.codec_warmup_steps if settings else 0
-    codec_parameters = {id(p) for slot in codec_slots(model) for p in slot.codec.parameters()}
-    held = [p for p in model.parameters() if id(p) not in codec_parameters] if held_steps else []
+    held = network_parameters(model) if held_steps else []
     return Run(out_dir, rank, world_size, device, model, criterion, optimizer, scheduler, train_loader, val_loader,
                sampler, start_epoch, hypes["train_params"], half=args.half,
                scaler=gradient_scaler(device, args.half), best_validation=best_validation,
