@@ -153,10 +153,10 @@ SEEDS = (0, 1, 2)
 
 
 def fine_tune(name: str, stem: str, label: str, seed: int = 0, steps: int = FINE_TUNE_STEPS,
-              base: str = FINE_TUNE_BASE, **changes: Any) -> ZooModel:
-    """A model fine-tuned from ``base``: ``steps`` steps, lr decaying from FINE_TUNE_LR."""
+              base: str = FINE_TUNE_BASE, lr: float = FINE_TUNE_LR, **changes: Any) -> ZooModel:
+    """A model fine-tuned from ``base``: ``steps`` steps, lr decaying from ``lr`` to FINE_TUNE_LR_MIN."""
     return ZooModel(name, stem, label, init_from=base, epochs=1, steps=steps, seed=seed,
-                    lr=FINE_TUNE_LR, schedule=FINE_TUNE_SCHEDULE, **changes)
+                    lr=lr, schedule=FINE_TUNE_SCHEDULE, **changes)
 
 
 def seeded_name(name: str, seed: int) -> str:
@@ -377,15 +377,43 @@ FROZEN_NETWORK_REVQOM = "cobevt_revqom_k64_frozen_network"
 FROZEN_NETWORK_BEST_TRY = "cobevt_revqom_k64_frozen_network_batchnorm_decoder3x3"
 #: the seeds of both (FROZEN_NETWORK_BEST_TRY's to hold against LONGER_BEST_TRY's three)
 FROZEN_NETWORK_SEEDS = SEEDS
+#: BEST_TRY's codec at K=4 (6 bpp) trained the same way (release 17; the same seeds): claim (c)
+#: and the K=4 goal without the joint fine-tuning (evaluated with its codes only)
+FROZEN_NETWORK_BEST_TRY_K4 = "cobevt_revqom_k4_frozen_network_batchnorm_decoder3x3"
 
 
-def frozen_network_entry(stem_name: str, change: str, revqom: dict[str, Any], seed: int = 0) -> ZooModel:
-    """A codec (ReVQom-S with ``revqom`` changed) trained against LONGER_CONTROL's frozen network;
-    evaluated with its codes and with the collaborators' maps raw (as LONGER_REVQOM)."""
-    return fine_tune(seeded_name(stem_name, seed), "point_pillar_cobevt_revqom_k64",
+def frozen_network_entry(stem_name: str, change: str, revqom: dict[str, Any], seed: int = 0,
+                         hypes_stem: str = "point_pillar_cobevt_revqom_k64",
+                         evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(), RAW_MESSAGES)) -> ZooModel:
+    """A codec (``hypes_stem``'s, ReVQom-S by default, with ``revqom`` changed) trained against
+    LONGER_CONTROL's frozen network; evaluated with its codes and by default with the
+    collaborators' maps raw (as LONGER_REVQOM)."""
+    return fine_tune(seeded_name(stem_name, seed), hypes_stem,
                      f"CoBEVT + {change} trained alone, {LONGER_STEPS} steps, against the "
                      f"{LONGER_STEPS}-step control's frozen network, seed {seed}", seed, steps=LONGER_STEPS,
                      base=LONGER_CONTROL, model_args={"revqom": {**revqom, "freeze_network": True}},
+                     evaluations=evaluations)
+
+
+#: the second stage (release 17): each frozen-network codec, fitted alone, then the whole model
+#: fine-tuned together SECOND_STAGE_STEPS steps from SECOND_STAGE_LR (a fifth of FINE_TUNE_LR, so
+#: that the network adapts to the decoded features without forgetting what it learnt raw): does it
+#: recover AP@0.7 (the boxes' placement) and keep the collaboration-only cars? SECOND_STAGE_CONTROL
+#: continues LONGER_CONTROL on raw features the same way, so a difference measures the codec, not the steps
+SECOND_STAGE_STEPS = 200
+SECOND_STAGE_LR = 2e-4
+SECOND_STAGE_CONTROL = f"{LONGER_CONTROL}_then_{SECOND_STAGE_STEPS}"
+#: each frozen-network codec's second stage, by the first stage's name (seed 0)
+SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in (FROZEN_NETWORK_BEST_TRY, FROZEN_NETWORK_REVQOM)}
+
+
+def second_stage_entry(first_stage: str, change: str, revqom: dict[str, Any], seed: int) -> ZooModel:
+    """The frozen-network codec ``first_stage`` (seed ``seed``; ReVQom-S with ``revqom`` changed)
+    fine-tuned with its network (SECOND_STAGE_*)."""
+    return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), "point_pillar_cobevt_revqom_k64",
+                     f"CoBEVT + {change} trained alone, then {SECOND_STAGE_STEPS} steps with the network, "
+                     f"seed {seed}", seed, steps=SECOND_STAGE_STEPS, base=seeded_name(first_stage, seed),
+                     lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)},
                      evaluations=(ZooEvaluation(), RAW_MESSAGES))
 
 
@@ -480,6 +508,15 @@ ZOO: tuple[ZooModel, ...] = (
     *(frozen_network_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
                            seed) for seed in FROZEN_NETWORK_SEEDS),
+    fine_tune(SECOND_STAGE_CONTROL, "point_pillar_cobevt",
+              f"CoBEVT, raw features, {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps (the second stage's control), seed 0",
+              steps=SECOND_STAGE_STEPS, base=LONGER_CONTROL, lr=SECOND_STAGE_LR),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
+                         seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},",
+                           GAP_TRIES[BEST_TRY][2]["revqom"], seed, BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),))
+      for seed in FROZEN_NETWORK_SEEDS),
 )
 
 
@@ -490,10 +527,14 @@ def long_references() -> dict[str, str]:
     ``_seed<i>``, where the zoo has one); CoBEVT's controls -> the control of the next shorter
     length (CONTROL, LONG_CONTROL; the same seed's); each raw V2X-ViT -> the CoBEVT
     made the same way (V2XVIT_COUNTERPARTS: the fusion's difference at equal training), and so
-    each Where2comm (WHERE2COMM_COUNTERPARTS; WHERE2COMM_LONG's curve is paired in its own table)."""
+    each Where2comm (WHERE2COMM_COUNTERPARTS; WHERE2COMM_LONG's curve is paired in its own table);
+    the frozen-network codecs -> LONGER_CONTROL, and their second stage -> SECOND_STAGE_CONTROL."""
     controls = {(FINE_TUNE_BASE, BASELINE_ADAPTATION_STEPS): (LONG_CONTROL, CONTROL),
                 (FINE_TUNE_BASE, LONGER_STEPS): (LONGER_CONTROL, LONG_CONTROL),
                 (LONGER_CONTROL, LONGER_STEPS): (LONGER_CONTROL, None),  # the frozen-network codecs
+                (LONGER_CONTROL, SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, LONGER_CONTROL),
+                **{(seeded_name(first, seed), SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, None)
+                   for first in SECOND_STAGES for seed in FROZEN_NETWORK_SEEDS},
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
     known = zoo_by_name()
     seeded = lambda name, seed: seeded_name(name, seed) if seeded_name(name, seed) in known else name  # noqa: E731
@@ -748,7 +789,12 @@ def zoo_main(argv: list[str]) -> int:
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
         frozen_revqom = [seeded_name(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS]
         frozen_best_tries = [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS]
+        frozen_k4 = [seeded_name(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS]
         frozen = f"trained alone against the {LONGER_STEPS}-step control's frozen network"
+        second_stages = {first: [seeded_name(SECOND_STAGES[first], seed) for seed in FROZEN_NETWORK_SEEDS]
+                         for first in SECOND_STAGES}
+        second_stage = f"trained alone, then {SECOND_STAGE_STEPS} steps with the network"
+        codec_names = {FROZEN_NETWORK_REVQOM: "ReVQom-S", FROZEN_NETWORK_BEST_TRY: "BatchNorm + 3x3 decoder"}
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
@@ -760,6 +806,10 @@ def zoo_main(argv: list[str]) -> int:
                     f"ReVQom K=4 + BatchNorm + 3x3 decoder, {BASELINE_ADAPTATION_STEPS} steps": best_try_k4,
                     f"ReVQom-S, {frozen}": frozen_revqom,
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {frozen}": frozen_best_tries,
+                    f"ReVQom K=4 + BatchNorm + 3x3 decoder, {frozen}": frozen_k4,
+                    f"control (raw), {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps": [SECOND_STAGE_CONTROL],
+                    f"ReVQom-S, {second_stage}": second_stages[FROZEN_NETWORK_REVQOM],
+                    f"ReVQom-S + BatchNorm + 3x3 decoder, {second_stage}": second_stages[FROZEN_NETWORK_BEST_TRY],
                     **{f"OpenCOOD autoencoder C/{n}, {BASELINE_ADAPTATION_STEPS} steps":
                        [autoencoder_name(n, seed) for seed in AUTOENCODER_SEEDS] for n in AUTOENCODER_SEEDED}}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
@@ -779,7 +829,12 @@ def zoo_main(argv: list[str]) -> int:
                    f"{LONGER_STEPS} steps, the codec {frozen}":
                        Recipe(frozen_revqom, [LONGER_CONTROL], tries=(FROZEN_NETWORK_BEST_TRY,)),
                    f"{LONGER_STEPS} steps, BatchNorm + 3x3 decoder {frozen}":
-                       Recipe(frozen_best_tries, [LONGER_CONTROL])}
+                       Recipe(frozen_best_tries, [LONGER_CONTROL], k4_seeds=frozen_k4),
+                   f"{LONGER_STEPS} + {SECOND_STAGE_STEPS} steps, the codec {second_stage}":
+                       Recipe(second_stages[FROZEN_NETWORK_REVQOM], [SECOND_STAGE_CONTROL],
+                              tries=(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY],)),
+                   f"{LONGER_STEPS} + {SECOND_STAGE_STEPS} steps, BatchNorm + 3x3 decoder {second_stage}":
+                       Recipe(second_stages[FROZEN_NETWORK_BEST_TRY], [SECOND_STAGE_CONTROL])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom),
                    f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "
@@ -793,7 +848,16 @@ def zoo_main(argv: list[str]) -> int:
                    f"The codec {frozen} against that control, whose network it keeps: ReVQom-S":
                    (frozen_revqom, [LONGER_CONTROL] * len(frozen_revqom)),
                    f"The codec {frozen} against that control, whose network it keeps: BatchNorm + 3x3 decoder":
-                   (frozen_best_tries, [LONGER_CONTROL] * len(frozen_best_tries))}
+                   (frozen_best_tries, [LONGER_CONTROL] * len(frozen_best_tries)),
+                   f"The codec {frozen} against that control, whose network it keeps: K=4, BatchNorm + 3x3 decoder":
+                   (frozen_k4, [LONGER_CONTROL] * len(frozen_k4)),
+                   f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}": (frozen_k4, frozen_best_tries),
+                   **{f"The codec {second_stage}, against the codec trained alone (its first stage): "
+                      f"{codec_names[first]}": (names, [seeded_name(first, seed) for seed in FROZEN_NETWORK_SEEDS])
+                      for first, names in second_stages.items()},
+                   **{f"The codec {second_stage}, against the control continued as long on raw features: "
+                      f"{codec_names[first]}": (names, [SECOND_STAGE_CONTROL] * len(names))
+                      for first, names in second_stages.items()}}
         curves = {f"OpenCOOD autoencoder, {BASELINE_ADAPTATION_STEPS} steps from the base":
                   list(AUTOENCODER_FROM_BASE.values()),
                   f"V2X-ViT, {BASELINE_ADAPTATION_STEPS} steps (raw, + ReVQom-S)": [V2XVIT_CONTROL, V2XVIT_REVQOM],
