@@ -7,7 +7,6 @@ the repository's ``zoo/``: each checkpoint is loaded strictly into the model its
 
 from __future__ import annotations
 
-import itertools
 import json
 import re
 import shutil
@@ -97,7 +96,8 @@ def test_frozen_network_codecs_start_from_the_longer_control_and_train_only_the_
             changed = {k: v for k, v in codec(entry).items() if codec(known[joint]).get(k) != v}
             assert changed == {"freeze_network": True}, entry.name
             assert {e.tag for e in entry.evaluations} == {"", "raw_messages"}
-    for seed in zoo.FROZEN_NETWORK_SEEDS:
+    assert set(zoo.FROZEN_NETWORK_K4_SEEDS) < set(zoo.FROZEN_NETWORK_SEEDS)
+    for seed in zoo.FROZEN_NETWORK_K4_SEEDS:
         k4, k64 = (known[zoo.seeded_name(name, seed)] for name in (zoo.FROZEN_NETWORK_BEST_TRY_K4, zoo.FROZEN_NETWORK_BEST_TRY))
         assert (k4.init_from, k4.seed, k4.steps) == (k64.init_from, k64.seed, k64.steps)
         assert {k: v for k, v in codec(k4).items() if codec(k64).get(k) != v} == {"codebook_size": 4}
@@ -115,17 +115,19 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
                                                               zoo.SECOND_STAGE_LR)
     assert "revqom" not in hypes(control)["model"]["args"]
     assert zoo.long_references()[control.name] == zoo.LONGER_CONTROL
-    assert set(zoo.SECOND_STAGES) == {zoo.FROZEN_NETWORK_REVQOM, zoo.FROZEN_NETWORK_BEST_TRY}
-    for first, seed in itertools.product(zoo.SECOND_STAGES, zoo.FROZEN_NETWORK_SEEDS):
-        entry = known[zoo.seeded_name(zoo.SECOND_STAGES[first], seed)]
-        stage_one = known[zoo.seeded_name(first, seed)]
-        assert (entry.init_from, entry.seed, entry.steps) == (stage_one.name, seed, zoo.SECOND_STAGE_STEPS)
-        assert hypes(entry)["optimizer"]["lr"] == zoo.SECOND_STAGE_LR == hypes(control)["optimizer"]["lr"]
-        codec, frozen = hypes(entry)["model"]["args"]["revqom"], hypes(stage_one)["model"]["args"]["revqom"]
-        assert {k: v for k, v in frozen.items() if codec.get(k) != v} == {"freeze_network": True}
-        assert not codec.get("freeze_network", False)
-        assert zoo.long_references()[entry.name] == zoo.SECOND_STAGE_CONTROL
-        assert {e.tag for e in entry.evaluations} == {"", "raw_messages"}
+    assert set(zoo.SECOND_STAGES) == {zoo.FROZEN_NETWORK_REVQOM, zoo.FROZEN_NETWORK_BEST_TRY, zoo.FROZEN_NETWORK_BEST_TRY_K4}
+    for first in zoo.SECOND_STAGES:
+        for seed in zoo.frozen_network_seeds(first):
+            entry = known[zoo.seeded_name(zoo.SECOND_STAGES[first], seed)]
+            stage_one = known[zoo.seeded_name(first, seed)]
+            assert (entry.init_from, entry.seed, entry.steps) == (stage_one.name, seed, zoo.SECOND_STAGE_STEPS)
+            assert hypes(entry)["optimizer"]["lr"] == zoo.SECOND_STAGE_LR == hypes(control)["optimizer"]["lr"]
+            codec, frozen = hypes(entry)["model"]["args"]["revqom"], hypes(stage_one)["model"]["args"]["revqom"]
+            assert {k: v for k, v in frozen.items() if codec.get(k) != v} == {"freeze_network": True}
+            assert not codec.get("freeze_network", False)
+            assert zoo.long_references()[entry.name] == zoo.SECOND_STAGE_CONTROL
+            assert entry.stem == stage_one.stem
+            assert {e.tag for e in entry.evaluations} == {e.tag for e in stage_one.evaluations}
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,

@@ -377,9 +377,11 @@ FROZEN_NETWORK_REVQOM = "cobevt_revqom_k64_frozen_network"
 FROZEN_NETWORK_BEST_TRY = "cobevt_revqom_k64_frozen_network_batchnorm_decoder3x3"
 #: the seeds of both (FROZEN_NETWORK_BEST_TRY's to hold against LONGER_BEST_TRY's three)
 FROZEN_NETWORK_SEEDS = SEEDS
-#: BEST_TRY's codec at K=4 (6 bpp) trained the same way (release 17; the same seeds): claim (c)
-#: and the K=4 goal without the joint fine-tuning (evaluated with its codes only)
+#: BEST_TRY's codec at K=4 (6 bpp) trained the same way (release 17): claim (c) and the K=4 goal
+#: without the joint fine-tuning (evaluated with its codes only); two seeds (FROZEN_NETWORK_K4_SEEDS)
+#: where a K=4 run takes about 18 minutes here
 FROZEN_NETWORK_BEST_TRY_K4 = "cobevt_revqom_k4_frozen_network_batchnorm_decoder3x3"
+FROZEN_NETWORK_K4_SEEDS = SEEDS[:2]
 
 
 def frozen_network_entry(stem_name: str, change: str, revqom: dict[str, Any], seed: int = 0,
@@ -404,17 +406,25 @@ SECOND_STAGE_STEPS = 200
 SECOND_STAGE_LR = 2e-4
 SECOND_STAGE_CONTROL = f"{LONGER_CONTROL}_then_{SECOND_STAGE_STEPS}"
 #: each frozen-network codec's second stage, by the first stage's name (seed 0)
-SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in (FROZEN_NETWORK_BEST_TRY, FROZEN_NETWORK_REVQOM)}
+SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}"
+                 for first in (FROZEN_NETWORK_BEST_TRY, FROZEN_NETWORK_REVQOM, FROZEN_NETWORK_BEST_TRY_K4)}
 
 
-def second_stage_entry(first_stage: str, change: str, revqom: dict[str, Any], seed: int) -> ZooModel:
-    """The frozen-network codec ``first_stage`` (seed ``seed``; ReVQom-S with ``revqom`` changed)
-    fine-tuned with its network (SECOND_STAGE_*)."""
-    return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), "point_pillar_cobevt_revqom_k64",
+def frozen_network_seeds(first_stage: str) -> tuple[int, ...]:
+    """The seeds the frozen-network codec ``first_stage`` (and so its second stage) is trained with."""
+    return FROZEN_NETWORK_K4_SEEDS if first_stage == FROZEN_NETWORK_BEST_TRY_K4 else FROZEN_NETWORK_SEEDS
+
+
+def second_stage_entry(first_stage: str, change: str, revqom: dict[str, Any], seed: int,
+                       hypes_stem: str = "point_pillar_cobevt_revqom_k64",
+                       evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(), RAW_MESSAGES)) -> ZooModel:
+    """The frozen-network codec ``first_stage`` (seed ``seed``; ``hypes_stem``'s codec with
+    ``revqom`` changed) fine-tuned with its network (SECOND_STAGE_*); evaluated as its first stage
+    by default."""
+    return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), hypes_stem,
                      f"CoBEVT + {change} trained alone, then {SECOND_STAGE_STEPS} steps with the network, "
                      f"seed {seed}", seed, steps=SECOND_STAGE_STEPS, base=seeded_name(first_stage, seed),
-                     lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)},
-                     evaluations=(ZooEvaluation(), RAW_MESSAGES))
+                     lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)}, evaluations=evaluations)
 
 
 def autoencoder_name(n: int, seed: int = 0) -> str:
@@ -516,7 +526,10 @@ ZOO: tuple[ZooModel, ...] = (
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},",
                            GAP_TRIES[BEST_TRY][2]["revqom"], seed, BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),))
-      for seed in FROZEN_NETWORK_SEEDS),
+      for seed in FROZEN_NETWORK_K4_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},",
+                         GAP_TRIES[BEST_TRY][2]["revqom"], seed, BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),))
+      for seed in FROZEN_NETWORK_K4_SEEDS),
 )
 
 
@@ -534,7 +547,7 @@ def long_references() -> dict[str, str]:
                 (LONGER_CONTROL, LONGER_STEPS): (LONGER_CONTROL, None),  # the frozen-network codecs
                 (LONGER_CONTROL, SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, LONGER_CONTROL),
                 **{(seeded_name(first, seed), SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, None)
-                   for first in SECOND_STAGES for seed in FROZEN_NETWORK_SEEDS},
+                   for first in SECOND_STAGES for seed in frozen_network_seeds(first)},
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
     known = zoo_by_name()
     seeded = lambda name, seed: seeded_name(name, seed) if seeded_name(name, seed) in known else name  # noqa: E731
@@ -789,12 +802,13 @@ def zoo_main(argv: list[str]) -> int:
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
         frozen_revqom = [seeded_name(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS]
         frozen_best_tries = [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS]
-        frozen_k4 = [seeded_name(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS]
+        frozen_k4 = [seeded_name(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS]
         frozen = f"trained alone against the {LONGER_STEPS}-step control's frozen network"
-        second_stages = {first: [seeded_name(SECOND_STAGES[first], seed) for seed in FROZEN_NETWORK_SEEDS]
+        second_stages = {first: [seeded_name(SECOND_STAGES[first], seed) for seed in frozen_network_seeds(first)]
                          for first in SECOND_STAGES}
         second_stage = f"trained alone, then {SECOND_STAGE_STEPS} steps with the network"
-        codec_names = {FROZEN_NETWORK_REVQOM: "ReVQom-S", FROZEN_NETWORK_BEST_TRY: "BatchNorm + 3x3 decoder"}
+        codec_names = {FROZEN_NETWORK_REVQOM: "ReVQom-S", FROZEN_NETWORK_BEST_TRY: "BatchNorm + 3x3 decoder",
+                       FROZEN_NETWORK_BEST_TRY_K4: "K=4, BatchNorm + 3x3 decoder"}
         families = {"control (raw, the same fine-tuning)": controls,
                     "ReVQom-S": [revqom_name(seed) for seed in SEEDS],
                     "ReVQom-S, the ego keeps its own features": [own_ego_name(seed) for seed in SEEDS],
@@ -810,6 +824,7 @@ def zoo_main(argv: list[str]) -> int:
                     f"control (raw), {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps": [SECOND_STAGE_CONTROL],
                     f"ReVQom-S, {second_stage}": second_stages[FROZEN_NETWORK_REVQOM],
                     f"ReVQom-S + BatchNorm + 3x3 decoder, {second_stage}": second_stages[FROZEN_NETWORK_BEST_TRY],
+                    f"ReVQom K=4 + BatchNorm + 3x3 decoder, {second_stage}": second_stages[FROZEN_NETWORK_BEST_TRY_K4],
                     **{f"OpenCOOD autoencoder C/{n}, {BASELINE_ADAPTATION_STEPS} steps":
                        [autoencoder_name(n, seed) for seed in AUTOENCODER_SEEDS] for n in AUTOENCODER_SEEDED}}
         recipes = {f"{FINE_TUNE_STEPS} fine-tuning steps": Recipe([revqom_name(seed) for seed in SEEDS], controls,
@@ -834,7 +849,8 @@ def zoo_main(argv: list[str]) -> int:
                        Recipe(second_stages[FROZEN_NETWORK_REVQOM], [SECOND_STAGE_CONTROL],
                               tries=(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY],)),
                    f"{LONGER_STEPS} + {SECOND_STAGE_STEPS} steps, BatchNorm + 3x3 decoder {second_stage}":
-                       Recipe(second_stages[FROZEN_NETWORK_BEST_TRY], [SECOND_STAGE_CONTROL])}
+                       Recipe(second_stages[FROZEN_NETWORK_BEST_TRY], [SECOND_STAGE_CONTROL],
+                              k4_seeds=second_stages[FROZEN_NETWORK_BEST_TRY_K4])}
         matched = {f"BatchNorm + 3x3 decoder against ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps":
                    (best_tries, long_revqom),
                    f"K=4 with BatchNorm + 3x3 decoder against the paper's ReVQom-S (K=64), "
@@ -851,7 +867,7 @@ def zoo_main(argv: list[str]) -> int:
                    (frozen_best_tries, [LONGER_CONTROL] * len(frozen_best_tries)),
                    f"The codec {frozen} against that control, whose network it keeps: K=4, BatchNorm + 3x3 decoder":
                    (frozen_k4, [LONGER_CONTROL] * len(frozen_k4)),
-                   f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}": (frozen_k4, frozen_best_tries),
+                   f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}": (frozen_k4, frozen_best_tries[:len(frozen_k4)]),
                    **{f"The codec {second_stage}, against the codec trained alone (its first stage): "
                       f"{codec_names[first]}": (names, [seeded_name(first, seed) for seed in FROZEN_NETWORK_SEEDS])
                       for first, names in second_stages.items()},

@@ -55,7 +55,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--hypes_yaml", help="OpenCOOD hypes file (with `compression: revqom` or not)")
     parser.add_argument("--model_dir", default="", help="resume training in this model dir")
     parser.add_argument("--out", default="", help="output dir (default logs/<name>_<timestamp>)")
-    parser.add_argument("--init_from", default="", help="initialise from a trained (uncompressed) model dir or .pth")
+    parser.add_argument("--init_from", default="",
+                        help="initialise from a trained model dir or .pth (raw, or a codec run: its codec tensors load too)")
     parser.add_argument("--epochs", type=int, help="override train_params.epoches")
     parser.add_argument("--max_batches", type=int, help="stop each epoch after this many batches (smoke runs)")
     parser.add_argument("--num_workers", type=int, default=2, help="DataLoader workers")
