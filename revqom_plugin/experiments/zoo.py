@@ -384,13 +384,27 @@ FROZEN_NETWORK_BEST_TRY_K4 = "cobevt_revqom_k4_frozen_network_batchnorm_decoder3
 FROZEN_NETWORK_K4_SEEDS = SEEDS[:2]
 
 
-def frozen_network_entry(stem_name: str, change: str, revqom: dict[str, Any], seed: int = 0,
-                         hypes_stem: str = "point_pillar_cobevt_revqom_k64",
-                         evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(), RAW_MESSAGES)) -> ZooModel:
-    """A codec (``hypes_stem``'s, ReVQom-S by default, with ``revqom`` changed) trained against
-    LONGER_CONTROL's frozen network; evaluated with its codes and by default with the
-    collaborators' maps raw (as LONGER_REVQOM)."""
-    return fine_tune(seeded_name(stem_name, seed), hypes_stem,
+#: each frozen-network codec by its first stage's name (seed 0): how labels name it, its changes
+#: to ReVQom-S's ``revqom`` block, its hypes stem and its evaluations (its second stage's too)
+FROZEN_NETWORK_CODECS: dict[str, tuple[str, dict[str, Any], str, tuple[ZooEvaluation, ...]]] = {
+    FROZEN_NETWORK_BEST_TRY: (f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
+                              "point_pillar_cobevt_revqom_k64", (ZooEvaluation(), RAW_MESSAGES)),
+    FROZEN_NETWORK_REVQOM: ("ReVQom-S", {}, "point_pillar_cobevt_revqom_k64", (ZooEvaluation(), RAW_MESSAGES)),
+    FROZEN_NETWORK_BEST_TRY_K4: (f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
+                                 BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),)),
+}
+
+
+def frozen_network_seeds(first_stage: str) -> tuple[int, ...]:
+    """The seeds the frozen-network codec ``first_stage`` (and so its second stage) is trained with."""
+    return FROZEN_NETWORK_K4_SEEDS if first_stage == FROZEN_NETWORK_BEST_TRY_K4 else FROZEN_NETWORK_SEEDS
+
+
+def frozen_network_entry(first_stage: str, seed: int) -> ZooModel:
+    """The codec ``first_stage`` of FROZEN_NETWORK_CODECS (seed ``seed``) trained against
+    LONGER_CONTROL's frozen network."""
+    change, revqom, stem, evaluations = FROZEN_NETWORK_CODECS[first_stage]
+    return fine_tune(seeded_name(first_stage, seed), stem,
                      f"CoBEVT + {change} trained alone, {LONGER_STEPS} steps, against the "
                      f"{LONGER_STEPS}-step control's frozen network, seed {seed}", seed, steps=LONGER_STEPS,
                      base=LONGER_CONTROL, model_args={"revqom": {**revqom, "freeze_network": True}},
@@ -406,22 +420,14 @@ SECOND_STAGE_STEPS = 200
 SECOND_STAGE_LR = 2e-4
 SECOND_STAGE_CONTROL = f"{LONGER_CONTROL}_then_{SECOND_STAGE_STEPS}"
 #: each frozen-network codec's second stage, by the first stage's name (seed 0)
-SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}"
-                 for first in (FROZEN_NETWORK_BEST_TRY, FROZEN_NETWORK_REVQOM, FROZEN_NETWORK_BEST_TRY_K4)}
+SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in FROZEN_NETWORK_CODECS}
 
 
-def frozen_network_seeds(first_stage: str) -> tuple[int, ...]:
-    """The seeds the frozen-network codec ``first_stage`` (and so its second stage) is trained with."""
-    return FROZEN_NETWORK_K4_SEEDS if first_stage == FROZEN_NETWORK_BEST_TRY_K4 else FROZEN_NETWORK_SEEDS
-
-
-def second_stage_entry(first_stage: str, change: str, revqom: dict[str, Any], seed: int,
-                       hypes_stem: str = "point_pillar_cobevt_revqom_k64",
-                       evaluations: tuple[ZooEvaluation, ...] = (ZooEvaluation(), RAW_MESSAGES)) -> ZooModel:
-    """The frozen-network codec ``first_stage`` (seed ``seed``; ``hypes_stem``'s codec with
-    ``revqom`` changed) fine-tuned with its network (SECOND_STAGE_*); evaluated as its first stage
-    by default."""
-    return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), hypes_stem,
+def second_stage_entry(first_stage: str, seed: int) -> ZooModel:
+    """The frozen-network codec ``first_stage`` (seed ``seed``) fine-tuned with its network
+    (SECOND_STAGE_*): the same codec, hypes and evaluations as the first stage."""
+    change, revqom, stem, evaluations = FROZEN_NETWORK_CODECS[first_stage]
+    return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), stem,
                      f"CoBEVT + {change} trained alone, then {SECOND_STAGE_STEPS} steps with the network, "
                      f"seed {seed}", seed, steps=SECOND_STAGE_STEPS, base=seeded_name(first_stage, seed),
                      lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)}, evaluations=evaluations)
@@ -515,21 +521,15 @@ ZOO: tuple[ZooModel, ...] = (
               steps=BASELINE_ADAPTATION_STEPS, base=WHERE2COMM_BASE,
               evaluations=where2comm_evaluations(WHERE2COMM_CURVE_THRESHOLDS)),
     *(long_control_entry(seed) for seed in LONG_CONTROL_SEEDS[1:]),
-    *(frozen_network_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
-    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
-                           seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS),
     fine_tune(SECOND_STAGE_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps (the second stage's control), seed 0",
               steps=SECOND_STAGE_STEPS, base=LONGER_CONTROL, lr=SECOND_STAGE_LR),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, f"ReVQom, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
-                         seed) for seed in FROZEN_NETWORK_SEEDS),
-    *(second_stage_entry(FROZEN_NETWORK_REVQOM, "ReVQom-S", {}, seed) for seed in FROZEN_NETWORK_SEEDS),
-    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},",
-                           GAP_TRIES[BEST_TRY][2]["revqom"], seed, BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),))
-      for seed in FROZEN_NETWORK_K4_SEEDS),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},",
-                         GAP_TRIES[BEST_TRY][2]["revqom"], seed, BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),))
-      for seed in FROZEN_NETWORK_K4_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS),
 )
 
 
@@ -867,9 +867,10 @@ def zoo_main(argv: list[str]) -> int:
                    (frozen_best_tries, [LONGER_CONTROL] * len(frozen_best_tries)),
                    f"The codec {frozen} against that control, whose network it keeps: K=4, BatchNorm + 3x3 decoder":
                    (frozen_k4, [LONGER_CONTROL] * len(frozen_k4)),
-                   f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}": (frozen_k4, frozen_best_tries[:len(frozen_k4)]),
+                   f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}":
+                   (frozen_k4, [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_K4_SEEDS]),
                    **{f"The codec {second_stage}, against the codec trained alone (its first stage): "
-                      f"{codec_names[first]}": (names, [seeded_name(first, seed) for seed in FROZEN_NETWORK_SEEDS])
+                      f"{codec_names[first]}": (names, [seeded_name(first, seed) for seed in frozen_network_seeds(first)])
                       for first, names in second_stages.items()},
                    **{f"The codec {second_stage}, against the control continued as long on raw features: "
                       f"{codec_names[first]}": (names, [SECOND_STAGE_CONTROL] * len(names))
