@@ -54,10 +54,10 @@ demo: $(STAMP)
 # fine-tunes of 400 decaying steps, 12-20 minutes each; 5 of 800 steps, about 30-40 minutes
 # each; V2X-ViT made the same way, one epoch about 50 minutes, its base and three fine-tunes;
 # Where2comm made the same way, one epoch about 25 minutes, its base and one fine-tune;
-# 9 codecs of 800 steps trained against a frozen network, about 11 minutes each; 7 of 200
+# 10 codecs of 800 steps trained against a frozen network, about 11-18 minutes each; 8 of 200
 # steps (the second stage and its control), about 5 minutes each;
-# zoo/*/recipe.yaml has the measured times), evaluated on the test split (119 evaluations,
-# about 2-5 minutes each) and copied into zoo/: about 26 hours on 2 cores.
+# zoo/*/recipe.yaml has the measured times), evaluated on the test split (132 evaluations,
+# about 2-5 minutes each) and copied into zoo/: about 27 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
 	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo

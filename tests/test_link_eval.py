@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from revqom_plugin.bitstream import OVERHEAD_BYTES_V2, message_size
-from revqom_plugin.codec import PLAIN_LINK, Link, ReVQomCodec
+from revqom_plugin.codec import PLAIN_LINK, Link, ReVQomCodec, feature_content
 from revqom_plugin.opencood.slots import CodecSlot
 
 K, N_Q, H, W = 16, 3, 32, 32
@@ -45,12 +45,15 @@ def forward(slot: CodecSlot, link: Link, features: torch.Tensor) -> torch.Tensor
 
 
 def test_link_validation() -> None:
-    assert Link().to_dict() == {"coding": None, "num_stages": None, "tile_loss": 0.0, "tile_size": 8, "seed": 0}
-    assert Link() == PLAIN_LINK and PLAIN_LINK.version == 1
+    assert Link().to_dict() == {"coding": None, "num_stages": None, "tile_loss": 0.0, "tile_size": 8, "seed": 0,
+                                "max_bytes": None, "fill": "stages", "priority": "codes"}
+    assert Link() == PLAIN_LINK and PLAIN_LINK.version == 1 and not PLAIN_LINK.tiled
     assert Link(coding="fixed").version == Link(num_stages=1).version == Link(tile_loss=0.1).version == 2
+    assert Link(max_bytes=500).version == 2 and Link(max_bytes=500).tiled
     for bad, match in (({"coding": "huffman"}, "coding"), ({"num_stages": 0}, "num_stages"),
                        ({"tile_loss": 1.0}, "tile_loss"), ({"tile_loss": -0.1}, "tile_loss"),
-                       ({"tile_size": 0}, "tile_size"), ({"seed": -1}, "seed")):
+                       ({"tile_size": 0}, "tile_size"), ({"seed": -1}, "seed"), ({"max_bytes": 0}, "max_bytes"),
+                       ({"fill": "pixels"}, "fill"), ({"priority": "random"}, "priority")):
         with pytest.raises(ValueError, match=match):
             Link(**bad)
 
@@ -117,6 +120,36 @@ def test_slot_tile_loss_falls_back_to_ego(slot: CodecSlot) -> None:
     assert torch.equal(own[0], features[0]) and torch.equal(own[1:].permute(0, 2, 3, 1)[~lost],
                                                             out[1:].permute(0, 2, 3, 1)[~lost])
     assert torch.equal(own[1:].permute(0, 2, 3, 1)[lost], features[0].expand_as(own[1:]).permute(0, 2, 3, 1)[lost])
+
+
+def test_slot_byte_budget_sends_the_chosen_tiles_and_the_rest_falls_back_to_ego(slot: CodecSlot) -> None:
+    features = blob_features(103)
+    forward(slot, Link(coding="fixed", tile_size=8, tile_loss=1e-9), features)  # every tile, nothing lost
+    tiles, full = (H // 8) * (W // 8), slot.last.sent_bytes[1]
+    for priority in ("codes", "features"):
+        arrived = {}
+        for fill in ("stages", "tiles"):
+            link = Link(coding="fixed", tile_size=8, max_bytes=full // 3, fill=fill, priority=priority)
+            out = forward(slot, link, features)
+            record = slot.last
+            assert all(0 < sent <= full // 3 for sent in record.sent_bytes.values())
+            assert record.packets_lost == 0 and record.packets_sent < 2 * tiles
+            valid = record.valid[1:]
+            assert bool(valid.any()) and not bool(valid.all())
+            ego = out[0].expand_as(out[1:]).permute(0, 2, 3, 1)
+            assert torch.equal(out[1:].permute(0, 2, 3, 1)[~valid], ego[~valid])  # unsent pixels: the ego's
+            arrived[fill] = int(valid.sum())
+        assert arrived["tiles"] < arrived["stages"]  # whole tiles at full depth cover fewer pixels than stage 0
+    # the sender's features rank the tiles: the blobs (the only non-empty pixels) go first
+    link = Link(coding="fixed", tile_size=8, max_bytes=full // 4, fill="tiles", priority="features")
+    forward(slot, link, features)
+    content = features[1:].abs().sum(dim=1) > 0
+    sent = slot.last.valid[1:]
+    assert int((content & sent).sum()) / int(content.sum()) > int(sent.sum()) / sent.numel()
+    with pytest.raises(ValueError, match="features must be"):
+        feature_content(features[0])
+    flat = feature_content(torch.ones(2, 16, H, W))
+    assert flat.shape == (2, H, W) and float(flat.abs().max()) == 0.0
 
 
 def test_slot_bypass_passes_raw_maps_in_eval_only(slot: CodecSlot) -> None:
@@ -231,12 +264,28 @@ def test_cli_tile_loss(model_dir: Path) -> None:
                            "--coding", "auto", "--table_frames", "1", "--tile_loss", "0.5", "--tile_size", "8",
                            "--loss_seed", "1", "--tag", "loss50"]) == 0
     summary = json.loads((model_dir / "eval_summary_loss50.json").read_text())
-    assert summary["link"] == {"coding": "auto", "num_stages": None, "tile_loss": 0.5, "tile_size": 8, "seed": 1}
+    assert summary["link"] == {"coding": "auto", "num_stages": None, "tile_loss": 0.5, "tile_size": 8, "seed": 1,
+                               "max_bytes": None, "fill": "stages", "priority": "codes"}
     assert summary["packets_sent"] == 4 * (64 // 8) ** 2  # 4 collaborator maps of 64 tiles
     assert 0 < summary["packets_lost"] < summary["packets_sent"]
     assert summary["lost_fraction"] == pytest.approx(0.5, abs=0.15)
     assert all(math.isnan(summary[k]) or 0.0 <= summary[k] <= 1.0 for k in AP_KEYS)
     assert "table_entropy_bits_per_pixel" in summary and summary["decode_ms_per_message"] > 0
+    assert summary["arrived_pixel_fraction"] == pytest.approx(1 - summary["lost_fraction"])  # equal tiles
+
+
+def test_cli_byte_budget(model_dir: Path) -> None:
+    from revqom_plugin.opencood import inference
+
+    whole = message_size(N_Q, 64, 64, K)  # one collaborator's version-1 message, for scale
+    assert inference.main(["--model_dir", str(model_dir), "--num_workers", "0", "--device", "cpu",
+                           "--max_bytes", str(whole // 4), "--tile_size", "16", "--fill", "tiles",
+                           "--priority", "features", "--tag", "budget"]) == 0
+    summary = json.loads((model_dir / "eval_summary_budget.json").read_text())
+    assert summary["link"] == {"coding": "fixed", "num_stages": None, "tile_loss": 0.0, "tile_size": 16, "seed": 0,
+                               "max_bytes": whole // 4, "fill": "tiles", "priority": "features"}
+    assert 0 < summary["bytes_per_agent_frame"] <= whole // 4 and summary["packets_lost"] == 0
+    assert 0 < summary["arrived_pixel_fraction"] < 0.3  # under a quarter of the bytes, with tile headers
 
 
 def test_evaluate_with_the_codec_bypassed(model_dir: Path) -> None:

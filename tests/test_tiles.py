@@ -165,6 +165,39 @@ def test_budget_sends_foreground_tiles_first() -> None:
     assert counts.max() >= 1 and np.array_equal(assemble_tiles(STAGE_PACKETS, CODE_SET, H, W).indices, TARGET)
 
 
+def test_tile_by_tile_fill_sends_the_most_important_tiles_at_full_depth() -> None:
+    fixed = dict(tile_size=16, coding="fixed")  # bit-packed: a tile's bytes depend on its size only
+    full = {t: len(p) for t, p in enumerate(encode_tiles(TARGET, CODE_SET, **fixed))}
+    priority = np.zeros((H, W))
+    ranked = [5, 0, 9]  # tiles chosen by the sender's own priority, not by the codes
+    for rank, t in enumerate(ranked):
+        r, c, h, w = TILES[t]
+        priority[r : r + h, c : c + w] = 10.0 - rank
+    budget = full[5] + full[0] + full[9] // 2  # two whole tiles, then only part of the third's
+    packets = encode_tiles(TARGET, CODE_SET, **fixed, max_bytes=budget, fill="tiles", priority=priority)
+    levels = tile_levels(packets)
+    assert sum(map(len, packets)) <= budget
+    assert levels[5] == levels[0] == 3 and 1 <= levels[9] < 3  # the most important tiles at full depth first
+    assert set(levels) == {5, 0, 9}  # no whole-depth room left for any other tile's first stage
+    stage_first = tile_levels(encode_tiles(TARGET, CODE_SET, **fixed, max_bytes=budget, priority=priority))
+    assert set(ranked) <= set(stage_first) and len(stage_first) > 3  # the same bytes spread over more tiles
+    assembly = assemble_tiles(packets, CODE_SET, H, W)
+    for t in (5, 0):
+        r, c, h, w = TILES[t]
+        assert np.array_equal(assembly.indices[:, r : r + h, c : c + w], TARGET[:, r : r + h, c : c + w])
+    groups = encode_tiles(TARGET, CODE_SET, **fixed, stages_per_packet=1, max_bytes=budget, fill="tiles",
+                          priority=priority)
+    assert sum(map(len, groups)) <= budget and tile_levels(groups)[5] == 3
+
+
+def test_budget_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="fill"):
+        encode_tiles(TARGET, CODE_SET, tile_size=16, max_bytes=1000, fill="pixels")
+    for bad in (np.ones((H, W + 1)), -np.ones((H, W)), np.full((H, W), np.nan)):
+        with pytest.raises(ValueError, match="priority"):
+            encode_tiles(TARGET, CODE_SET, tile_size=16, max_bytes=1000, priority=bad)
+
+
 def test_fallback_to_ego_or_zeros() -> None:
     ego = torch.randn(4, 3, 5)
     collaborators = torch.randn(2, 4, 3, 5)

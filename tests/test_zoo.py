@@ -16,6 +16,7 @@ import pytest
 
 from revqom_plugin.experiments import zoo, zoo_report
 from revqom_plugin.opencood.metrics import VISIBILITY_SUBSETS_VERSION
+from revqom_plugin.plots.rate_accuracy import point_label
 from revqom_plugin.shipped_hypes import shipped_hypes_file
 
 REPOSITORY_ZOO = Path(__file__).resolve().parents[1] / "zoo"
@@ -96,8 +97,7 @@ def test_frozen_network_codecs_start_from_the_longer_control_and_train_only_the_
             changed = {k: v for k, v in codec(entry).items() if codec(known[joint]).get(k) != v}
             assert changed == {"freeze_network": True}, entry.name
             assert {e.tag for e in entry.evaluations} == {"", "raw_messages"}
-    assert set(zoo.FROZEN_NETWORK_K4_SEEDS) < set(zoo.FROZEN_NETWORK_SEEDS)
-    for seed in zoo.FROZEN_NETWORK_K4_SEEDS:
+    for seed in zoo.FROZEN_NETWORK_SEEDS:
         k4, k64 = (known[zoo.seeded_name(name, seed)] for name in (zoo.FROZEN_NETWORK_BEST_TRY_K4, zoo.FROZEN_NETWORK_BEST_TRY))
         assert (k4.init_from, k4.seed, k4.steps) == (k64.init_from, k64.seed, k64.steps)
         assert {k: v for k, v in codec(k4).items() if codec(k64).get(k) != v} == {"codebook_size": 4}
@@ -117,7 +117,7 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
     assert zoo.long_references()[control.name] == zoo.LONGER_CONTROL
     assert set(zoo.SECOND_STAGES) == {zoo.FROZEN_NETWORK_REVQOM, zoo.FROZEN_NETWORK_BEST_TRY, zoo.FROZEN_NETWORK_BEST_TRY_K4}
     for first in zoo.SECOND_STAGES:
-        for seed in zoo.frozen_network_seeds(first):
+        for seed in zoo.FROZEN_NETWORK_SEEDS:
             entry = known[zoo.seeded_name(zoo.SECOND_STAGES[first], seed)]
             stage_one = known[zoo.seeded_name(first, seed)]
             assert (entry.init_from, entry.seed, entry.steps) == (stage_one.name, seed, zoo.SECOND_STAGE_STEPS)
@@ -791,3 +791,35 @@ def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_p
     assert messages.split(" | ")[4] == "1.000" and messages.endswith("+0.0 points [+0.0, +0.0] |")  # = control
     points = zoo_report.plot_points(found, {}, {}, {})
     assert len(points) == 2 and not any(p.get("codec_bypassed") for p in points)  # raw features are no codec rate
+
+
+def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_one_curve(tmp_path: Path) -> None:
+    frames, name = 40, zoo.BEST_TRY
+    budgets = {e.tag: e for e in zoo.zoo_by_name()[name].evaluations if e.max_bytes is not None}
+    assert set(budgets) == {f"budget{b}" for b in zoo.BUDGETS}
+    assert all(e.link().tiled and (e.link().fill, e.link().priority) == ("tiles", "features") for e in budgets.values())
+    assert "No model evaluated under a byte budget" in zoo_report.budget_table(zoo_report.load_zoo(tmp_path))
+    _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", bytes_per_agent_frame=9254.0,
+                     n_q=3, K=64, ap50_collab_only=1.0)
+    for tag, evaluation, hits in (("budget2048", budgets["budget2048"], 30), ("budget4096", budgets["budget4096"], 36)):
+        _fake_evaluation(tmp_path / name, [i < hits for i in range(frames)], codec="revqom", tag=tag, n_q=3, K=64,
+                         bytes_per_agent_frame=float(evaluation.max_bytes - 10), arrived_pixel_fraction=0.25,
+                         link=evaluation.link().to_dict())
+    stages = zoo.ZooEvaluation("stages1", num_stages=1)
+    _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", tag="stages1", n_q=3, K=64,
+                     bytes_per_agent_frame=3126.0, link=stages.link().to_dict())
+    found = zoo_report.load_zoo(tmp_path)
+    rows = [line.split(" | ") for line in zoo_report.budget_table(found).splitlines()[2:]]
+    assert [row[2] for row in rows] == ["9254", "4086", "3126", "2038"]  # the whole map first, then by bytes
+    assert rows[0][1] == "whole map, every stage" and rows[2][1] == "whole map, stages 1-1 of 3"
+    assert rows[1][1] == "4096 B budget, 8x8 tiles, whole tiles in turn, by feature content"
+    assert rows[3][4] == "25 %" and rows[0][4] == "100 %"
+    budget = found[name]["budget2048"]
+    assert rows[3][8] == zoo_report._difference(zoo_report.paired(budget, found[name][""]))
+    assert rows[3][8].startswith("-25.0 points")
+    points = zoo_report.plot_points(found, {}, {name: [name]}, {})
+    curve = [p for p in points if p.get("family") == f"{name}, under a byte budget"]
+    assert sorted(p["bytes_per_agent_frame"] for p in curve) == [2038.0, 4086.0, 9254.0]  # the stage prefix is not
+    assert not any(p.get("tag") == "stages1" or (p.get("link") or {}).get("num_stages") for p in points)
+    assert sorted(point_label(p) for p in curve) == ["ReVQom K=64, n_q=3", "ReVQom K=64, n_q=3, 2048 B budget",
+                                                     "ReVQom K=64, n_q=3, 4096 B budget"]

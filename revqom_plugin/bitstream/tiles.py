@@ -6,8 +6,10 @@ Sender:
   ``max_bytes``;
 * :func:`encode_tiles` - independently decodable packets, one per spatial tile (or per
   tile and stage group), each with its own header and CRC, so a lost packet costs only
-  its pixels; under a budget, stage 0 of every tile first (tiles with the most
-  foreground first), then stage 1, and so on.
+  its pixels; under a budget, either stage 0 of every tile first, then stage 1, and so
+  on (``fill="stages"``), or whole tiles one after another (``fill="tiles"``), in both
+  the most important tiles first (the most foreground codes, or the sender's own
+  per-pixel ``priority``).
 
 Receiver: :class:`TileAssembler` (or :func:`assemble_tiles`) takes whatever arrived, in
 any order, and returns an :class:`Assembly`: indices [n_q, H, W] (-1 where missing), the
@@ -28,6 +30,8 @@ from .framing import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS
 from .message_v2 import MessageV2, decode_message_v2, encode_message_v2
 
 CODINGS = ("fixed", "entropy", "context", "auto")
+#: how :func:`encode_tiles` fills a byte budget: stage by stage over every tile, or tile by tile
+FILLS = ("stages", "tiles")
 
 
 def _codings(coding: str, codebooks: CodebookSet) -> list[tuple[bool, bool]]:
@@ -174,13 +178,23 @@ def tile_grid(height: int, width: int, tile_size: int | tuple[int, int]) -> list
     ]
 
 
-def _priority(indices: np.ndarray, tiles: list[tuple[int, int, int, int]], codebooks: CodebookSet) -> list[int]:
-    """Tile order for a budget: most pixels whose stage-0 code is not the background code first."""
-    if codebooks.tables is not None:
-        background = int(codebooks.tables.freqs[0].argmax())
+def _priority(indices: np.ndarray, tiles: list[tuple[int, int, int, int]], codebooks: CodebookSet,
+              priority: np.ndarray | None) -> list[int]:
+    """Tile order for a budget: the largest sum of ``priority`` [H, W] first, or without it the
+    most pixels whose stage-0 code is not the background code; ties in tile order."""
+    if priority is None:
+        if codebooks.tables is not None:
+            background = int(codebooks.tables.freqs[0].argmax())
+        else:
+            background = int(np.bincount(indices[0].ravel(), minlength=codebooks.codebook_size).argmax())
+        priority = indices[0] != background
     else:
-        background = int(np.bincount(indices[0].ravel(), minlength=codebooks.codebook_size).argmax())
-    content = [int((indices[0, r : r + h, c : c + w] != background).sum()) for r, c, h, w in tiles]
+        priority = np.asarray(priority)
+        if priority.shape != indices.shape[1:] or priority.dtype.kind not in "biuf" or \
+                not np.isfinite(priority).all() or (priority < 0).any():
+            raise ValueError(f"priority must be finite, non-negative numbers of shape {indices.shape[1:]}, "
+                             f"got {priority.dtype} {priority.shape}")
+    content = [float(priority[r : r + h, c : c + w].sum()) for r, c, h, w in tiles]
     return sorted(range(len(tiles)), key=lambda t: (-content[t], t))
 
 
@@ -193,6 +207,8 @@ def encode_tiles(
     num_stages: int | None = None,
     stages_per_packet: int | None = None,
     max_bytes: int | None = None,
+    fill: str = "stages",
+    priority: np.ndarray | None = None,
     frame_id: int = 0,
     agent_id: int = 0,
 ) -> list[bytes]:
@@ -206,14 +222,21 @@ def encode_tiles(
             per tile and group of g consecutive stages (a lost packet then costs only
             those stages; the context model's ``prev`` does not cross packets).
         max_bytes: total budget of the frame's packets (headers and CRCs included).
-            Packets are added stage by stage (stage 0 of every tile first), tiles with
-            the most non-background stage-0 codes first, each only if it fits and its
-            tile's lower stages are in. The result may be empty.
+            Packets are added in the most important tiles first, each only if it fits
+            and its tile's lower stages are in. The result may be empty.
+        fill: with ``max_bytes``, ``"stages"`` adds stage 0 of every tile before any
+            stage 1 (a coarse whole map first); ``"tiles"`` gives each tile in turn as
+            many stages as fit (the most important places at full depth first).
+        priority: with ``max_bytes``, the sender's importance of each pixel [H, W]
+            (finite, >= 0; a tile's is its pixels' sum); None: the count of stage-0 codes
+            other than the background code (the tables' most frequent, else this map's).
 
     Returns:
         The packets, in tile order (row-major), then stage order.
     """
     indices, stages = _check_indices(indices, codebooks, num_stages)
+    if fill not in FILLS:
+        raise ValueError(f"fill must be one of {FILLS}, got {fill!r}")
     height, width = indices.shape[1:]
     tiles = tile_grid(height, width, tile_size)
 
@@ -230,10 +253,39 @@ def encode_tiles(
     groups = [(s, min(stages, s + group)) for s in range(0, stages, group)]
     if max_bytes is None:
         return [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
-    order = _priority(indices, tiles, codebooks)
+    order = _priority(indices, tiles, codebooks, priority)
+    if fill == "tiles":
+        return _fill_budget_tile_by_tile(packet, order, groups if stages_per_packet else [(0, stages)], max_bytes)
     if stages_per_packet is None:
         return _fill_budget_with_prefixes(packet, order, stages, max_bytes)
     return _fill_budget_with_groups(packet, order, groups, max_bytes)
+
+
+def _fill_budget_tile_by_tile(
+    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int
+) -> list[bytes]:
+    """Tile by tile in ``order``, as deep as fits ``max_bytes``: with one group (a packet
+    per tile) the largest stage prefix of the tile that fits, else its stage groups
+    while they fit; in tile, then stage order."""
+    chosen: dict[tuple[int, int], bytes] = {}
+    used = 0
+    for t in order:
+        if len(groups) == 1:
+            stop = groups[0][1]
+            fitting = (data for data in (packet(t, 0, count) for count in range(stop, 0, -1))
+                       if used + len(data) <= max_bytes)
+            data = next(fitting, None)
+            if data is not None:
+                chosen[(t, 0)] = data
+                used += len(data)
+            continue
+        for g, (start, stop) in enumerate(groups):
+            data = packet(t, start, stop)
+            if used + len(data) > max_bytes:
+                break
+            chosen[(t, g)] = data
+            used += len(data)
+    return [chosen[key] for key in sorted(chosen)]
 
 
 def _fill_budget_with_prefixes(

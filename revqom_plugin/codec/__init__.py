@@ -9,7 +9,7 @@
 
 from .diagnostics import code_usage, dead_codes, perplexity, usage_report
 from .kmeans import kmeans
-from .link import PLAIN_LINK, Link, Transmission, transmit
+from .link import PLAIN_LINK, Link, Transmission, feature_content, transmit
 from .nearest import nearest_codeword
 from .resilience import fallback_invalid
 from .revqom import NORMALIZATIONS, CodecOutput, ReVQomCodec, default_groups
@@ -18,6 +18,6 @@ from .wire import CodecWire
 
 __all__ = [
     "NORMALIZATIONS", "PLAIN_LINK", "CodecOutput", "CodecWire", "Link", "QuantizerOutput", "ReVQomCodec", "ResidualVQ", "Transmission",
-    "code_usage", "dead_codes", "default_groups", "fallback_invalid", "kmeans", "nearest_codeword", "perplexity",
-    "transmit", "usage_report",
+    "code_usage", "dead_codes", "default_groups", "fallback_invalid", "feature_content", "kmeans", "nearest_codeword",
+    "perplexity", "transmit", "usage_report",
 ]

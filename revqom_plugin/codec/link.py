@@ -1,11 +1,12 @@
-"""A frame's feature maps over a simulated link: stage prefix, entropy coding, tile loss.
+"""A frame's feature maps over a simulated link: stage prefix, entropy coding, byte budget,
+tile loss.
 
 Every agent of a frame encodes its map; the ego's own map never crosses the link (it is
 decoded locally, or kept raw with ``keep_own``), every collaborator's codes are
 serialized as the :class:`Link` says, lost packets are dropped, and the receiver parses
-what arrived and decodes it, with the pixels of lost tiles taking the ego's features
-(:func:`~.resilience.fallback_invalid`). :func:`transmit` returns what the receiver
-holds and what the link carried (:class:`Transmission`).
+what arrived and decodes it, with the pixels of lost (or, under a budget, unsent) tiles
+taking the ego's features (:func:`~.resilience.fallback_invalid`). :func:`transmit`
+returns what the receiver holds and what the link carried (:class:`Transmission`).
 """
 
 from __future__ import annotations
@@ -17,10 +18,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..bitstream.tiles import CODINGS
+from ..bitstream.tiles import CODINGS, FILLS
 from ..errors import UsageError
 from .resilience import fallback_invalid
 from .wire import CodecWire
+
+
+#: the tile orders :class:`Link` offers under a byte budget
+PRIORITIES = ("codes", "features")
 
 
 @dataclass(frozen=True)
@@ -34,8 +39,16 @@ class Link:
         num_stages: stage prefix each collaborator sends (None: all n_q; version 2).
         tile_loss: probability that each tile packet of a collaborator is lost, in [0, 1);
             0 sends one whole-map message per agent, > 0 one packet per tile (version 2).
-        tile_size: tile edge in feature-map pixels when ``tile_loss > 0``.
+        tile_size: tile edge in feature-map pixels when tiled (``tile_loss > 0`` or
+            ``max_bytes``).
         seed: loss pattern seed; frame ``f`` draws from ``default_rng([seed, f])``.
+        max_bytes: each collaborator's budget per frame in bytes (every packet, headers
+            and CRCs included), sent as tile packets (version 2); None: no budget.
+        fill: how the budget is spent (``"stages"`` or ``"tiles"``, see
+            :func:`~revqom_plugin.bitstream.encode_tiles`).
+        priority: which tiles go first under the budget: ``"codes"``, those with the most
+            stage-0 codes other than the background code; ``"features"``, those whose
+            features differ most from the map's typical pixel (:func:`feature_content`).
     """
 
     coding: str | None = None
@@ -43,6 +56,9 @@ class Link:
     tile_loss: float = 0.0
     tile_size: int = 8
     seed: int = 0
+    max_bytes: int | None = None
+    fill: str = "stages"
+    priority: str = "codes"
 
     def __post_init__(self) -> None:
         if self.coding is not None and self.coding not in CODINGS:
@@ -55,11 +71,22 @@ class Link:
             raise UsageError(f"tile_size must be >= 1, got {self.tile_size}")
         if self.seed < 0:
             raise UsageError(f"seed must be >= 0, got {self.seed}")
+        if self.max_bytes is not None and self.max_bytes < 1:
+            raise UsageError(f"max_bytes must be >= 1 (or None for no budget), got {self.max_bytes}")
+        if self.fill not in FILLS:
+            raise UsageError(f"fill must be one of {FILLS}, got {self.fill!r}")
+        if self.priority not in PRIORITIES:
+            raise UsageError(f"priority must be one of {PRIORITIES}, got {self.priority!r}")
+
+    @property
+    def tiled(self) -> bool:
+        """Whether collaborators send one packet per tile (tile loss or a byte budget)."""
+        return self.tile_loss > 0 or self.max_bytes is not None
 
     @property
     def version(self) -> int:
         """Message format version used on this link."""
-        return 1 if self.coding is None and self.num_stages is None and self.tile_loss == 0 else 2
+        return 1 if self.coding is None and self.num_stages is None and not self.tiled else 2
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -67,6 +94,17 @@ class Link:
 
 #: the plain link: version-1 fixed-rate messages, nothing lost
 PLAIN_LINK = Link()
+
+
+def feature_content(features: torch.Tensor) -> torch.Tensor:
+    """How far each pixel's feature vector lies from its map's typical pixel: [N, C, H, W]
+    -> [N, H, W], the L2 distance to the per-channel median over the map's pixels (large
+    on structure and objects, near 0 on empty ground a map mostly holds)."""
+    if features.dim() != 4:
+        raise ValueError(f"features must be [N, C, H, W], got {tuple(features.shape)}")
+    flat = features.flatten(2).float()
+    typical = flat.median(dim=2, keepdim=True).values
+    return (flat - typical).norm(dim=1).reshape(features.shape[0], *features.shape[2:])
 
 
 @dataclass
@@ -84,7 +122,7 @@ class Transmission:
         encode_seconds: every map encoded plus the senders' serialization.
         decode_seconds: parsing the senders' bytes, decoding, loss fallback.
         valid: [N, H, W] bool, the pixels that arrived (ego rows all True); None
-            without tile loss.
+            when not tiled (no tile loss, no budget).
     """
 
     features: torch.Tensor
@@ -137,7 +175,9 @@ def transmit(wire: CodecWire, features: torch.Tensor, link: Link = PLAIN_LINK, *
     senders = [row for row, ego in enumerate(owner) if row != ego]
     start = time.perf_counter()
     indices = codec.encode(features)
-    packets = _serialize(wire, indices, senders, link, frame_id)
+    priority = feature_content(features[senders]) if link.max_bytes is not None and link.priority == "features" \
+        and senders else None
+    packets = _serialize(wire, indices, senders, link, frame_id, priority)
     encoded = time.perf_counter()
     kept = _drop_lost(packets, link, frame_id)
     restored, valid = _receive(wire, indices, senders, kept, link)
@@ -156,14 +196,18 @@ def transmit(wire: CodecWire, features: torch.Tensor, link: Link = PLAIN_LINK, *
 
 
 def _serialize(wire: CodecWire, indices: torch.Tensor, senders: list[int], link: Link,
-               frame_id: int) -> list[list[bytes]]:
-    """Each sender's packets: one whole-map message, or one packet per tile with tile loss."""
+               frame_id: int, priority: torch.Tensor | None = None) -> list[list[bytes]]:
+    """Each sender's packets: one whole-map message, or one packet per tile (tile loss or a
+    budget; ``priority`` [len(senders), H, W] orders the tiles under the budget)."""
     if not senders:
         return []
     codes = indices[senders]
-    if link.tile_loss > 0:
-        return wire.tiles_from_indices(codes, tile_size=link.tile_size, coding=link.coding or "fixed",
-                                       num_stages=link.num_stages, frame_id=frame_id, agent_ids=senders)
+    if link.tiled:
+        options: dict[str, object] = dict(tile_size=link.tile_size, coding=link.coding or "fixed",
+                                          num_stages=link.num_stages)
+        if link.max_bytes is not None:
+            options.update(max_bytes=link.max_bytes, fill=link.fill)
+        return wire.tiles_from_indices(codes, frame_id=frame_id, agent_ids=senders, priority=priority, **options)
     if link.version == 1:
         return [[m] for m in wire.messages_from_indices(codes)]
     messages = wire.messages_from_indices(codes, coding=link.coding or "fixed", num_stages=link.num_stages,
@@ -182,10 +226,10 @@ def _drop_lost(packets: list[list[bytes]], link: Link, frame_id: int) -> list[li
 def _receive(wire: CodecWire, indices: torch.Tensor, senders: list[int], arrived: list[list[bytes]],
              link: Link) -> tuple[torch.Tensor, torch.Tensor | None]:
     """[N, C, H, W] decoded maps (ego rows from their own codes, senders from what arrived)
-    and, with tile loss, the [N, H, W] mask of pixels that arrived."""
+    and, when tiled, the [N, H, W] mask of pixels that arrived."""
     n, n_q, height, width = indices.shape
     own = indices.cpu().numpy()
-    if link.tile_loss == 0:
+    if not link.tiled:
         parsed = {row: wire.parse(p[0]).indices for row, p in zip(senders, arrived)}
         return wire.decode_received([parsed.get(row, own[row]) for row in range(n)]), None
     padded = own.copy()

@@ -130,16 +130,22 @@ class CodecWire:
             for agent, agent_id in zip(array, _agent_ids(agent_ids, len(array)))
         ]
 
-    def tiles_from_indices(self, indices: torch.Tensor, *, frame_id: int = 0,
-                           agent_ids: Sequence[int] | None = None, **options: object) -> list[list[bytes]]:
-        """Tiled packets per agent of [N, n_q, H, W] codes (see
-        :func:`~revqom_plugin.bitstream.encode_tiles` for ``tile_size``, ``coding``,
-        ``num_stages``, ``stages_per_packet``, ``max_bytes``)."""
+    def tiles_from_indices(self, indices: torch.Tensor, *, frame_id: int = 0, agent_ids: Sequence[int] | None = None,
+                           priority: torch.Tensor | None = None, **options: object) -> list[list[bytes]]:
+        """Tiled packets per agent of [N, n_q, H, W] codes; ``priority`` [N, H, W] is each
+        agent's pixel importance under a budget (see
+        :func:`~revqom_plugin.bitstream.encode_tiles` for it and ``tile_size``, ``coding``,
+        ``num_stages``, ``stages_per_packet``, ``max_bytes``, ``fill``)."""
         array = indices.cpu().numpy()
+        if priority is not None and tuple(priority.shape) != (array.shape[0], *array.shape[2:]):
+            raise ValueError(f"priority must be [N, H, W] = [{array.shape[0]}, {array.shape[2]}, {array.shape[3]}], "
+                             f"got {tuple(priority.shape)}")
+        maps = [None] * len(array) if priority is None else list(priority.detach().cpu().numpy())
         code_set = self.codebook_set()
         return [
-            encode_tiles(agent, code_set, frame_id=frame_id, agent_id=agent_id, **options)  # type: ignore[arg-type]
-            for agent, agent_id in zip(array, _agent_ids(agent_ids, len(array)))
+            encode_tiles(agent, code_set, frame_id=frame_id, agent_id=agent_id, priority=agent_priority,
+                         **options)  # type: ignore[arg-type]
+            for agent, agent_id, agent_priority in zip(array, _agent_ids(agent_ids, len(array)), maps)
         ]
 
     @torch.no_grad()

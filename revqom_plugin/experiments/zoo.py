@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cli import run_tool
+from ..codec import PLAIN_LINK, Link
 from ..errors import UsageError
 from ..formats.yaml_files import load_yaml_file, save_yaml_file
 from ..opencood.hypes import load_hypes, save_hypes
@@ -71,7 +72,9 @@ class ZooEvaluation:
     the message coding (entropy-coded ones fit their tables on training frames),
     ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets raw
     features through the codec (``"all"`` maps or the ``"collaborators"``' only; a diagnostic,
-    see ``inference.evaluate``)."""
+    see ``inference.evaluate``); ``num_stages`` (a whole-map stage prefix) and ``max_bytes``,
+    ``fill``, ``priority`` (each collaborator's byte budget per frame, in 8x8 tiles) set the
+    :class:`~revqom_plugin.codec.Link` the collaborators' messages go through."""
 
     tag: str = ""
     comm_thre: float | None = None
@@ -79,6 +82,20 @@ class ZooEvaluation:
     coding: str = "fixed"
     table_frames: int = 0
     bypass_codec: str | None = None
+    num_stages: int | None = None
+    max_bytes: int | None = None
+    fill: str = "tiles"
+    priority: str = "features"
+
+    def link(self) -> Link:
+        """The link of this evaluation: the plain one (version-1 messages) unless it asks for
+        another coding, a stage prefix or a budget."""
+        if self.coding == "fixed" and self.num_stages is None and self.max_bytes is None:
+            return PLAIN_LINK
+        if self.max_bytes is None:
+            return Link(coding=self.coding, num_stages=self.num_stages)
+        return Link(coding=self.coding, num_stages=self.num_stages, max_bytes=self.max_bytes, fill=self.fill,
+                    priority=self.priority)
 
 
 @dataclass(frozen=True)
@@ -137,6 +154,29 @@ ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
 #: cars in the messages, or in what fine-tuning through the codec made of the rest of the model?
 BYPASS = ZooEvaluation("bypass", bypass_codec="all")
 RAW_MESSAGES = ZooEvaluation("raw_messages", bypass_codec="collaborators")
+#: each collaborator's byte budget per frame (release 18; its whole map is 9 254 bytes at 18 bpp):
+#: the 8x8 tiles whose features differ most from the map's typical pixel, each with all its stages
+#: while they fit (one tile: 190 bytes with its 46-byte header), the others filled in with the
+#: ego's features; ``budget<bytes>``
+BUDGETS = (4096, 2048, 1024)
+BUDGET_TAG = "budget"
+
+
+def budget_evaluation(max_bytes: int, fill: str = "tiles", priority: str = "features") -> ZooEvaluation:
+    """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` where
+    they are not the default's whole tiles by feature content)."""
+    tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == "tiles" else f"_{fill}") + \
+        ("" if priority == "features" else f"_{priority}")
+    return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority)
+
+
+#: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
+#: training) and on the best two-stage model (seed 0), with, on the latter, the other fill and
+#: the other priority at 2 048 bytes, nothing sent (a budget of 1 byte: every collaborator pixel
+#: the ego's, the model's floor) and the whole-map stage prefix of one stage (3 126 bytes)
+BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
+BUDGET_VARIANTS = (budget_evaluation(2048, fill="stages"), budget_evaluation(2048, priority="codes"),
+                   budget_evaluation(1), ZooEvaluation("stages1", num_stages=1))
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
@@ -375,13 +415,11 @@ WHERE2COMM_COUNTERPARTS = {WHERE2COMM_RAW: "cobevt_raw", WHERE2COMM_BASE: FINE_T
 #: only the codec's training (its initialisation and the batch order); ``_seed<i>`` as elsewhere
 FROZEN_NETWORK_REVQOM = "cobevt_revqom_k64_frozen_network"
 FROZEN_NETWORK_BEST_TRY = "cobevt_revqom_k64_frozen_network_batchnorm_decoder3x3"
-#: the seeds of both (FROZEN_NETWORK_BEST_TRY's to hold against LONGER_BEST_TRY's three)
+#: the seeds of every frozen-network codec (FROZEN_NETWORK_BEST_TRY's to hold against LONGER_BEST_TRY's three)
 FROZEN_NETWORK_SEEDS = SEEDS
 #: BEST_TRY's codec at K=4 (6 bpp) trained the same way (release 17): claim (c) and the K=4 goal
-#: without the joint fine-tuning (evaluated with its codes only); two seeds (FROZEN_NETWORK_K4_SEEDS)
-#: where a K=4 run takes about 18 minutes here
+#: without the joint fine-tuning (evaluated with its codes only), over FROZEN_NETWORK_SEEDS too
 FROZEN_NETWORK_BEST_TRY_K4 = "cobevt_revqom_k4_frozen_network_batchnorm_decoder3x3"
-FROZEN_NETWORK_K4_SEEDS = SEEDS[:2]
 
 
 #: each frozen-network codec by its first stage's name (seed 0): how labels name it, its changes
@@ -393,11 +431,6 @@ FROZEN_NETWORK_CODECS: dict[str, tuple[str, dict[str, Any], str, tuple[ZooEvalua
     FROZEN_NETWORK_BEST_TRY_K4: (f"ReVQom K=4, {GAP_TRIES[BEST_TRY][1]},", GAP_TRIES[BEST_TRY][2]["revqom"],
                                  BEST_TRY_K_SWEEP["k4"][1], (ZooEvaluation(),)),
 }
-
-
-def frozen_network_seeds(first_stage: str) -> tuple[int, ...]:
-    """The seeds the frozen-network codec ``first_stage`` (and so its second stage) is trained with."""
-    return FROZEN_NETWORK_K4_SEEDS if first_stage == FROZEN_NETWORK_BEST_TRY_K4 else FROZEN_NETWORK_SEEDS
 
 
 def frozen_network_entry(first_stage: str, seed: int) -> ZooModel:
@@ -423,14 +456,14 @@ SECOND_STAGE_CONTROL = f"{LONGER_CONTROL}_then_{SECOND_STAGE_STEPS}"
 SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in FROZEN_NETWORK_CODECS}
 
 
-def second_stage_entry(first_stage: str, seed: int) -> ZooModel:
+def second_stage_entry(first_stage: str, seed: int, more: tuple[ZooEvaluation, ...] = ()) -> ZooModel:
     """The frozen-network codec ``first_stage`` (seed ``seed``) fine-tuned with its network
-    (SECOND_STAGE_*): the same codec, hypes and evaluations as the first stage."""
+    (SECOND_STAGE_*): the same codec, hypes and evaluations as the first stage (and ``more``)."""
     change, revqom, stem, evaluations = FROZEN_NETWORK_CODECS[first_stage]
     return fine_tune(seeded_name(SECOND_STAGES[first_stage], seed), stem,
                      f"CoBEVT + {change} trained alone, then {SECOND_STAGE_STEPS} steps with the network, "
                      f"seed {seed}", seed, steps=SECOND_STAGE_STEPS, base=seeded_name(first_stage, seed),
-                     lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)}, evaluations=evaluations)
+                     lr=SECOND_STAGE_LR, model_args={"revqom": dict(revqom)}, evaluations=evaluations + more)
 
 
 def autoencoder_name(n: int, seed: int = 0) -> str:
@@ -478,7 +511,8 @@ ZOO: tuple[ZooModel, ...] = (
     own_ego_entry(0, LONG_OWN_EGO, BASELINE_ADAPTATION_STEPS),
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
-    *(setting_entry(name, stem, change, args, (ZooEvaluation(), ENTROPY) if name == BEST_TRY else (ZooEvaluation(),))
+    *(setting_entry(name, stem, change, args,
+                    (ZooEvaluation(), ENTROPY, *BUDGET_EVALUATIONS) if name == BEST_TRY else (ZooEvaluation(),))
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
@@ -526,10 +560,11 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(SECOND_STAGE_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps (the second stage's control), seed 0",
               steps=SECOND_STAGE_STEPS, base=LONGER_CONTROL, lr=SECOND_STAGE_LR),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, BUDGET_EVALUATIONS + BUDGET_VARIANTS if seed == 0 else ())
+      for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
-    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS),
+    *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
 )
 
 
@@ -547,7 +582,7 @@ def long_references() -> dict[str, str]:
                 (LONGER_CONTROL, LONGER_STEPS): (LONGER_CONTROL, None),  # the frozen-network codecs
                 (LONGER_CONTROL, SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, LONGER_CONTROL),
                 **{(seeded_name(first, seed), SECOND_STAGE_STEPS): (SECOND_STAGE_CONTROL, None)
-                   for first in SECOND_STAGES for seed in frozen_network_seeds(first)},
+                   for first in SECOND_STAGES for seed in FROZEN_NETWORK_SEEDS},
                 (V2XVIT_BASE, BASELINE_ADAPTATION_STEPS): (V2XVIT_CONTROL, None)}
     known = zoo_by_name()
     seeded = lambda name, seed: seeded_name(name, seed) if seeded_name(name, seed) in known else name  # noqa: E731
@@ -631,7 +666,6 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
     """Every evaluation of every entry on ``data/test`` (cached by summary; redone when made on
     other data, at another score threshold or with other visibility subsets), or those whose
     tag is in ``tags`` (``""`` the plain one); the summaries, labelled."""
-    from ..codec import PLAIN_LINK, Link
     from ..opencood import inference
     from ..opencood.metrics import VISIBILITY_SUBSETS_VERSION
 
@@ -646,7 +680,7 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
                 summary.get("visibility_subsets_version") != VISIBILITY_SUBSETS_VERSION
             if stale or max_frames is not None:
                 print(f"[zoo] evaluating {entry.name} {evaluation.tag or ''}".rstrip())
-                link = PLAIN_LINK if evaluation.coding == "fixed" else Link(coding=evaluation.coding)
+                link = evaluation.link()
                 summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
                                              num_workers=num_workers, device_name=device, link=link,
                                              table_frames=evaluation.table_frames, tag=evaluation.tag,
@@ -800,11 +834,11 @@ def zoo_main(argv: list[str]) -> int:
         best_tries = [best_try_name(seed) for seed in SEEDS]
         longer_best_tries = [best_try_name(seed, LONGER_STEPS) for seed in LONGER_BEST_TRY_SEEDS]
         best_try_k4 = [best_try_k4_name(seed) for seed in BEST_TRY_K4_SEEDS]
-        frozen_revqom = [seeded_name(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS]
-        frozen_best_tries = [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_SEEDS]
-        frozen_k4 = [seeded_name(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_K4_SEEDS]
+        first_stages = {first: [seeded_name(first, seed) for seed in FROZEN_NETWORK_SEEDS] for first in SECOND_STAGES}
+        frozen_revqom, frozen_best_tries, frozen_k4 = (first_stages[first] for first in (
+            FROZEN_NETWORK_REVQOM, FROZEN_NETWORK_BEST_TRY, FROZEN_NETWORK_BEST_TRY_K4))
         frozen = f"trained alone against the {LONGER_STEPS}-step control's frozen network"
-        second_stages = {first: [seeded_name(SECOND_STAGES[first], seed) for seed in frozen_network_seeds(first)]
+        second_stages = {first: [seeded_name(SECOND_STAGES[first], seed) for seed in FROZEN_NETWORK_SEEDS]
                          for first in SECOND_STAGES}
         second_stage = f"trained alone, then {SECOND_STAGE_STEPS} steps with the network"
         codec_names = {FROZEN_NETWORK_REVQOM: "ReVQom-S", FROZEN_NETWORK_BEST_TRY: "BatchNorm + 3x3 decoder",
@@ -868,9 +902,9 @@ def zoo_main(argv: list[str]) -> int:
                    f"The codec {frozen} against that control, whose network it keeps: K=4, BatchNorm + 3x3 decoder":
                    (frozen_k4, [LONGER_CONTROL] * len(frozen_k4)),
                    f"K=4 against K=64, both BatchNorm + 3x3 decoder {frozen}":
-                   (frozen_k4, [seeded_name(FROZEN_NETWORK_BEST_TRY, seed) for seed in FROZEN_NETWORK_K4_SEEDS]),
+                   (frozen_k4, frozen_best_tries),
                    **{f"The codec {second_stage}, against the codec trained alone (its first stage): "
-                      f"{codec_names[first]}": (names, [seeded_name(first, seed) for seed in frozen_network_seeds(first)])
+                      f"{codec_names[first]}": (names, first_stages[first])
                       for first, names in second_stages.items()},
                    **{f"The codec {second_stage}, against the control continued as long on raw features: "
                       f"{codec_names[first]}": (names, [SECOND_STAGE_CONTROL] * len(names))

@@ -41,6 +41,9 @@ RAW_MESSAGES_TAG = "raw_messages"
 UNPLOTTED_TAGS = ("entropy", BYPASS_TAG, RAW_MESSAGES_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
+#: the link a budget curve of the plot is drawn for (``experiments.zoo.budget_evaluation``'s default):
+#: whole tiles, those whose features differ most from the map's typical pixel first
+BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features"}
 
 
 @dataclass
@@ -653,6 +656,60 @@ def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _link_of(summary: dict[str, Any]) -> dict[str, Any]:
+    return summary.get("link") or {}
+
+
+def sends_less(summary: dict[str, Any]) -> bool:
+    """Whether the evaluation's link sends less than the whole map: a byte budget or a stage prefix."""
+    link = _link_of(summary)
+    return link.get("max_bytes") is not None or link.get("num_stages") is not None
+
+
+def on_budget_curve(summary: dict[str, Any]) -> bool:
+    """Whether the evaluation is a point of its model's budget curve (:data:`BUDGET_CURVE_LINK`, something sent)."""
+    link = _link_of(summary)
+    return link.get("max_bytes") is not None and all(link.get(k) == v for k, v in BUDGET_CURVE_LINK.items()) \
+        and bool(summary.get("bytes_per_agent_frame"))
+
+
+def what_is_sent(summary: dict[str, Any]) -> str:
+    """The link of an evaluation in words: the whole map, a stage prefix, or a budget and how it is spent."""
+    link = _link_of(summary)
+    if link.get("max_bytes") is not None:
+        fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
+        order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
+        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles, {fill}, {order}"
+    if link.get("num_stages") is not None:
+        return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}"
+    return "whole map, every stage"
+
+
+def budget_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
+    """Each model evaluated with less than its whole map sent (a byte budget per collaborator
+    and frame, the unsent pixels taking the ego's features; or a stage prefix), against
+    itself with the whole map, paired, on all objects and on the collaboration-only cars."""
+    lines = ["| model | what each collaborator sends | bytes/agent/frame | bpp | pixels arrived | AP@0.5 [95 %] | "
+             "AP@0.7 | AP@0.5 collab-only | - whole map | - whole map, collab-only |", "|" + "---|" * 10]
+    for name, evaluations in zoo.items():
+        whole = evaluations.get("")
+        less = [e for tag, e in evaluations.items() if tag and sends_less(e.summary)]
+        if whole is None or not less:
+            continue
+        for evaluation in [whole, *sorted(less, key=lambda e: -e.summary.get("bytes_per_agent_frame", 0))]:
+            s = evaluation.summary
+            arrived = s.get("arrived_pixel_fraction", 1.0)
+            differences = ["", ""] if evaluation is whole else \
+                [_difference(paired(evaluation, whole)), _subset_difference(evaluation, whole, COLLAB_ONLY)]
+            lines.append(f"| {name} | {what_is_sent(s)} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
+                         f"{format_value(s.get('bits_per_pixel'), '.2f')} | {100 * arrived:.0f} % | "
+                         f"{_interval(s, 'ap50')} | {format_value(s.get('ap70'), '.3f')} | "
+                         f"{format_value(s.get('ap50_collab_only'), '.3f')} | " + " | ".join(differences) + " |")
+    if len(lines) == 2:
+        return "No model evaluated under a byte budget or a stage prefix in the zoo.\n"
+    return "\n".join(lines) + "\n"
+
+
 def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
     """Which post-processing confidence threshold the evaluations used, naming any that differ."""
     used: dict[Any, list[str]] = {}
@@ -698,7 +755,9 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
-    are joined by codec. The models named in ``left_off`` (superseded ones) are not drawn."""
+    are joined by codec. A model's budget evaluations (:func:`on_budget_curve`) and its whole map
+    are a curve of their own; its other evaluations that send less (another budget's fill or
+    priority, a stage prefix) are left out, as are the models named in ``left_off`` (superseded ones)."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
@@ -706,10 +765,15 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
     unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
     for name, evaluations in zoo.items():
+        label = labels.get(name, name)
+        budget_curve = [e.summary for e in evaluations.values() if on_budget_curve(e.summary)]
+        if budget_curve and "" in evaluations and name not in unplotted:
+            family = {"family": f"{label}, under a byte budget", "method": f"{label}, under a byte budget"}
+            points += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
         for tag, evaluation in evaluations.items():
-            if tag in UNPLOTTED_TAGS or name in unplotted or (name in in_families and not tag and name not in curves):
+            if tag in UNPLOTTED_TAGS or name in unplotted or (name in in_families and not tag and name not in curves) \
+                    or sends_less(evaluation.summary):
                 continue
-            label = labels.get(name, name)
             if name in curves and (not tag or evaluation.summary.get("codec") == "where2comm"):
                 family = {"family": curves[name], "method": curves[name]}
             else:
@@ -760,6 +824,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
               for line in (f"## ReVQom-S against Where2comm's curve{f', {label}' if label else ''}", "",
                            where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}
                                                  if recipes else None, model, reference))),
+            "## Less than the whole map: a byte budget or a stage prefix", "", budget_table(zoo),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))

@@ -3,6 +3,7 @@
     revqom-infer --model_dir DIR [--epoch N|best] [--max_frames N] [--dataset_dir DIR]
     revqom-infer --model_dir DIR --coding entropy --table_frames 20 [--num_stages S]
                  [--tile_loss P --tile_size T --loss_seed N] --tag NAME
+    revqom-infer --model_dir DIR --max_bytes 3000 [--fill tiles] [--priority features] --tag NAME
     revqom-infer --model_dir DIR --frame_seed 1 --tag seed1
     revqom-infer --model_dir DIR --save_vis DIR/vis [--vis_frames 10] --save_npy
     revqom-infer --model_dir WHERE2COMM_DIR --comm_thre 0.1 --tag thre0.1
@@ -15,7 +16,8 @@ points a full pillar keeps) is seeded by ``--frame_seed`` and the frame index.
 (:mod:`.visualize`); ``--comm_thre`` sets Where2comm's communication threshold
 (``where2comm_fusion.communication.threshold``, the knob of its rate) for this evaluation.
 The link options send the collaborators' messages through a
-:class:`~revqom_plugin.codec.Link` (stage prefix, entropy coding, tile packet loss).
+:class:`~revqom_plugin.codec.Link` (stage prefix, entropy coding, a byte budget per
+collaborator and frame, tile packet loss).
 AP is OpenCOOD's matching with detections sorted globally by score (``ap30`` ...);
 OpenCOOD's frame-ordered variant is alongside (``ap30_per_frame`` ...). On data whose
 yamls carry ``num_lidar_hits_per_agent`` (the synthetic data) AP is also split into
@@ -43,6 +45,7 @@ from tqdm import tqdm
 
 from ..cli import run_tool
 from ..codec import PLAIN_LINK, Link
+from ..codec.link import FILLS, PRIORITIES
 from ..errors import UsageError, UserError
 from .batch import resolve_device, to_device
 from .builder import build_model
@@ -100,7 +103,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                       help="version-2 message coding (all but fixed need --table_frames)")
     wire.add_argument("--num_stages", type=int, help="stage prefix each collaborator sends (default: all)")
     wire.add_argument("--tile_loss", type=float, help="probability of losing each tile packet, in [0, 1)")
-    wire.add_argument("--tile_size", type=int, default=8, help="tile edge in feature-map pixels (with --tile_loss)")
+    wire.add_argument("--tile_size", type=int, default=8,
+                      help="tile edge in feature-map pixels (with --tile_loss or --max_bytes)")
+    wire.add_argument("--max_bytes", type=int,
+                      help="each collaborator's byte budget per frame (tile packets, headers included); the "
+                           "receiver fills unsent tiles with the ego's features")
+    wire.add_argument("--fill", choices=FILLS, default="stages",
+                      help="with --max_bytes: stage 0 of every tile first ('stages'), or whole tiles in turn ('tiles')")
+    wire.add_argument("--priority", choices=PRIORITIES, default="codes",
+                      help="with --max_bytes: tiles with the most non-background codes first ('codes'), or those "
+                           "whose features differ most from the map's typical pixel ('features')")
     wire.add_argument("--loss_seed", type=int, default=0, help="seed of the loss pattern")
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
@@ -138,11 +150,12 @@ def _epoch_choice(text: str) -> int | str:
 
 def link_from_args(args: argparse.Namespace) -> Link:
     """The link the options ask for: the plain link (version-1 messages) unless one of
-    ``--coding`` (other than fixed), ``--num_stages`` or ``--tile_loss`` is given."""
-    if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None:
+    ``--coding`` (other than fixed), ``--num_stages``, ``--tile_loss`` or ``--max_bytes`` is given."""
+    if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None and args.max_bytes is None:
         return PLAIN_LINK
     return Link(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
-                tile_size=args.tile_size, seed=args.loss_seed)
+                tile_size=args.tile_size, seed=args.loss_seed, max_bytes=args.max_bytes, fill=args.fill,
+                priority=args.priority)
 
 
 def method_description(hypes: dict, settings: ReVQomSettings | None) -> dict[str, Any]:

@@ -49,6 +49,8 @@ class CommunicationMeter:
     packets_lost: int = 0
     encode_seconds: float = 0.0
     decode_seconds: float = 0.0
+    tiled_pixels: float = 0.0
+    arrived_pixels: float = 0.0
 
     def add_frame(self, records: list[SlotRecord]) -> None:
         """One frame's slot records (``slot.records`` of the model's codec slots and raw
@@ -62,6 +64,9 @@ class CommunicationMeter:
         self.pixels += len(senders) * first.height * first.width
         if not senders:
             return
+        if first.valid is not None:
+            self.tiled_pixels += len(senders) * first.height * first.width
+            self.arrived_pixels += float(first.valid[senders].sum())
         for record in records:
             self._add_bits(record)
         self._add_codes([record for record in records if record.indices is not None])
@@ -135,7 +140,9 @@ class CommunicationMeter:
         (first codec slot): the share of the senders' pixels on each stage's most used code,
         and how many of the K codes each stage used.
         With ``link``: its fields, ``packets_sent``, ``packets_lost``, ``lost_fraction``
-        and ms per sender message to encode and to decode.
+        and ms per sender message to encode and to decode; a tiled link (tile loss or a
+        budget) adds ``arrived_pixel_fraction``, the share of the senders' pixels (first
+        slot) that reached the receiver.
         """
         out: dict[str, Any] = {}
         if self.pixels and self.histograms:
@@ -162,4 +169,6 @@ class CommunicationMeter:
                 encode_ms_per_message=1000.0 * self.encode_seconds / messages,
                 decode_ms_per_message=1000.0 * self.decode_seconds / messages,
             )
+            if self.tiled_pixels:
+                out["arrived_pixel_fraction"] = self.arrived_pixels / self.tiled_pixels
         return out

@@ -28,8 +28,10 @@ def point_label(summary: dict[str, Any]) -> str:
     codec = summary.get("codec")
     family = FAMILIES.get(codec, (summary.get("method", "?"), "x"))[0]
     if codec == "revqom":
-        stages = (summary.get("link") or {}).get("num_stages") or summary.get("n_q")
-        return f"{family} K={summary.get('K')}, n_q={stages}"
+        link = summary.get("link") or {}
+        stages = link.get("num_stages") or summary.get("n_q")
+        budget = f", {link['max_bytes']} B budget" if link.get("max_bytes") is not None else ""
+        return f"{family} K={summary.get('K')}, n_q={stages}{budget}"
     if codec == "where2comm" and summary.get("comm_thre") is not None:
         return f"{family} threshold {summary['comm_thre']:g}"
     if codec == "autoencoder" and summary.get("compression_N"):
