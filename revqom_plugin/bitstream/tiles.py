@@ -255,29 +255,29 @@ def encode_tiles(
         return [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
     order = _priority(indices, tiles, codebooks, priority)
     if fill == "tiles":
-        return _fill_budget_tile_by_tile(packet, order, groups if stages_per_packet else [(0, stages)], max_bytes)
+        return _fill_budget_tile_by_tile(packet, order, groups, max_bytes, prefixes=stages_per_packet is None)
     if stages_per_packet is None:
         return _fill_budget_with_prefixes(packet, order, stages, max_bytes)
     return _fill_budget_with_groups(packet, order, groups, max_bytes)
 
 
 def _fill_budget_tile_by_tile(
-    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int
+    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int,
+    prefixes: bool
 ) -> list[bytes]:
-    """Tile by tile in ``order``, as deep as fits ``max_bytes``: with one group (a packet
-    per tile) the largest stage prefix of the tile that fits, else its stage groups
-    while they fit; in tile, then stage order."""
+    """Tile by tile in ``order``, as deep as fits ``max_bytes``: with ``prefixes`` (one packet
+    per tile, ``groups`` the one group of all stages) the largest stage prefix of the tile
+    that fits, else the tile's stage ``groups`` while they fit; in tile, then stage order."""
     chosen: dict[tuple[int, int], bytes] = {}
     used = 0
     for t in order:
-        if len(groups) == 1:
-            stop = groups[0][1]
-            fitting = (data for data in (packet(t, 0, count) for count in range(stop, 0, -1))
-                       if used + len(data) <= max_bytes)
-            data = next(fitting, None)
-            if data is not None:
-                chosen[(t, 0)] = data
-                used += len(data)
+        if prefixes:
+            for count in range(groups[0][1], 0, -1):
+                data = packet(t, 0, count)
+                if used + len(data) <= max_bytes:
+                    chosen[(t, 0)] = data
+                    used += len(data)
+                    break
             continue
         for g, (start, stop) in enumerate(groups):
             data = packet(t, start, stop)
