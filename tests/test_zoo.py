@@ -817,6 +817,17 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     budget = found[name]["budget2048"]
     assert rows[3][8] == zoo_report._difference(zoo_report.paired(budget, found[name][""]))
     assert rows[3][8].startswith("-25.0 points")
+    for threshold, sent, hits in ((0.2, 5603.0, 20), (0.25, 1073.0, 10), (0.03, 305086.0, 39)):
+        _fake_evaluation(tmp_path / "where2comm_long", [i < hits for i in range(frames)], codec="where2comm",
+                         tag=f"thre{threshold:g}", comm_thre=threshold, bytes_per_agent_frame=sent)
+    found = zoo_report.load_zoo(tmp_path)
+    rows = [line.split(" | ") for line in zoo_report.budget_table(found, "where2comm_long").splitlines()[2:]
+            if line.startswith(f"| {name}")]
+    cheapest = {row[2]: row[10] for row in rows}  # Where2comm's best point within each row's bytes
+    assert cheapest == {"9254": "0.500 at threshold 0.2 (5603 bytes)", "4086": "0.250 at threshold 0.25 (1073 bytes)",
+                        "3126": "0.250 at threshold 0.25 (1073 bytes)", "2038": "0.250 at threshold 0.25 (1073 bytes)"}
+    assert rows[3][11].rstrip(" |") == zoo_report._difference(
+        zoo_report.paired(found[name]["budget2048"], found["where2comm_long"]["thre0.25"]))
     points = zoo_report.plot_points(found, {}, {name: [name]}, {})
     curve = [p for p in points if p.get("family") == f"{name}, under a byte budget"]
     assert sorted(p["bytes_per_agent_frame"] for p in curve) == [2038.0, 4086.0, 9254.0]  # the stage prefix is not

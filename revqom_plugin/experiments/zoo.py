@@ -917,7 +917,7 @@ def zoo_main(argv: list[str]) -> int:
                              WHERE2COMM_CURVE: (WHERE2COMM_LONG, WHERE2COMM_COUNTERPARTS[WHERE2COMM_LONG])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
-                            left_off_plot=WHERE2COMM_OFF_PLOT)
+                            left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG)
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -685,12 +685,16 @@ def what_is_sent(summary: dict[str, Any]) -> str:
     return "whole map, every stage"
 
 
-def budget_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
+def budget_table(zoo: dict[str, dict[str, Evaluation]], curve_model: str | None = None) -> str:
     """Each model evaluated with less than its whole map sent (a byte budget per collaborator
     and frame, the unsent pixels taking the ego's features; or a stage prefix), against
-    itself with the whole map, paired, on all objects and on the collaboration-only cars."""
+    itself with the whole map, paired, on all objects and on the collaboration-only cars;
+    with ``curve_model`` (a Where2comm model), each row also against that curve's best point
+    that sends at most the row's bytes (equal bytes), paired."""
+    curve = [e for e in zoo.get(curve_model or "", {}).values() if e.summary.get("codec") == "where2comm"]
     lines = ["| model | what each collaborator sends | bytes/agent/frame | bpp | pixels arrived | AP@0.5 [95 %] | "
-             "AP@0.7 | AP@0.5 collab-only | - whole map | - whole map, collab-only |", "|" + "---|" * 10]
+             "AP@0.7 | AP@0.5 collab-only | - whole map | - whole map, collab-only |"
+             + (" Where2comm's best at <= these bytes | - it |" if curve else ""), "|" + "---|" * (12 if curve else 10)]
     for name, evaluations in zoo.items():
         whole = evaluations.get("")
         less = [e for tag, e in evaluations.items() if tag and sends_less(e.summary)]
@@ -698,13 +702,18 @@ def budget_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
             continue
         for evaluation in [whole, *sorted(less, key=lambda e: -e.summary.get("bytes_per_agent_frame", 0))]:
             s = evaluation.summary
+            sent = s.get("bytes_per_agent_frame") or 0.0
             arrived = s.get("arrived_pixel_fraction", 1.0)
-            differences = ["", ""] if evaluation is whole else \
+            cells = [name, what_is_sent(s), format_value(sent, ".0f"), format_value(s.get("bits_per_pixel"), ".2f"),
+                     f"{100 * arrived:.0f} %", _interval(s, "ap50"), format_value(s.get("ap70"), ".3f"),
+                     format_value(s.get("ap50_collab_only"), ".3f")]
+            cells += ["", ""] if evaluation is whole else \
                 [_difference(paired(evaluation, whole)), _subset_difference(evaluation, whole, COLLAB_ONLY)]
-            lines.append(f"| {name} | {what_is_sent(s)} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
-                         f"{format_value(s.get('bits_per_pixel'), '.2f')} | {100 * arrived:.0f} % | "
-                         f"{_interval(s, 'ap50')} | {format_value(s.get('ap70'), '.3f')} | "
-                         f"{format_value(s.get('ap50_collab_only'), '.3f')} | " + " | ".join(differences) + " |")
+            within = [e for e in curve if (e.summary.get("bytes_per_agent_frame") or 0.0) <= sent]
+            if curve:
+                cheap = max(within, key=lambda e: e.summary.get("ap50") or 0.0) if within else None
+                cells += [_point(cheap), _difference(paired(evaluation, cheap))] if cheap else ["-", "-"]
+            lines.append("| " + " | ".join(cells) + " |")
     if len(lines) == 2:
         return "No model evaluated under a byte budget or a stage prefix in the zoo.\n"
     return "\n".join(lines) + "\n"
@@ -788,7 +797,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None,
                  curves_of_models: dict[str, Sequence[str]] | None = None,
                  where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
-                 left_off_plot: Sequence[str] = ()) -> Path:
+                 left_off_plot: Sequence[str] = (), budget_curve: str | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
@@ -796,7 +805,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     the change's models by seed, the reference's by seed) as in :func:`matched_seeds_table`,
     ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
-    :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`. A recipe's K sweep
+    :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`,
+    ``budget_curve`` as ``curve_model`` of :func:`budget_table`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
@@ -824,7 +834,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
               for line in (f"## ReVQom-S against Where2comm's curve{f', {label}' if label else ''}", "",
                            where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}
                                                  if recipes else None, model, reference))),
-            "## Less than the whole map: a byte budget or a stage prefix", "", budget_table(zoo),
+            "## Less than the whole map: a byte budget or a stage prefix", "", budget_table(zoo, budget_curve),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
