@@ -171,12 +171,11 @@ def budget_evaluation(max_bytes: int, fill: str = "tiles", priority: str = "feat
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
-#: training) and on the best two-stage model (seed 0), with, on the latter, the other fill and
-#: the other priority at 2 048 bytes, nothing sent (a budget of 1 byte: every collaborator pixel
-#: the ego's, the model's floor) and the whole-map stage prefix of one stage (3 126 bytes)
+#: training) and on the best two-stage model (seed 0), with, on the latter, the other fill at
+#: 2 048 bytes and nothing sent (a budget of 1 byte: every collaborator pixel the ego's, the
+#: model's floor)
 BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
-BUDGET_VARIANTS = (budget_evaluation(2048, fill="stages"), budget_evaluation(2048, priority="codes"),
-                   budget_evaluation(1), ZooEvaluation("stages1", num_stages=1))
+BUDGET_VARIANTS = (budget_evaluation(2048, fill="stages"), budget_evaluation(1))
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
