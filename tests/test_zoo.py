@@ -127,7 +127,10 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert not codec.get("freeze_network", False)
             assert zoo.long_references()[entry.name] == zoo.SECOND_STAGE_CONTROL
             assert entry.stem == stage_one.stem
-            assert {e.tag for e in entry.evaluations} == {e.tag for e in stage_one.evaluations}
+            extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
+            assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
+            budgets = {e.tag for e in zoo.BUDGET_EVALUATIONS + zoo.BUDGET_VARIANTS}
+            assert extra == (budgets if (first, seed) == (zoo.FROZEN_NETWORK_BEST_TRY, 0) else set())
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
