@@ -765,8 +765,9 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
     are joined by codec. A model's budget evaluations (:func:`on_budget_curve`) and its whole map
-    are a curve of their own; its other evaluations that send less (another budget's fill or
-    priority, a stage prefix) are left out, as are the models named in ``left_off`` (superseded ones)."""
+    are a curve of their own (a try's too: the curve is drawn for one model); its other
+    evaluations that send less (another budget's fill or priority, a stage prefix) are left
+    out, as are the models named in ``left_off`` (superseded ones)."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
@@ -776,7 +777,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     for name, evaluations in zoo.items():
         label = labels.get(name, name)
         budget_curve = [e.summary for e in evaluations.values() if on_budget_curve(e.summary)]
-        if budget_curve and "" in evaluations and name not in unplotted:
+        if budget_curve and "" in evaluations and name not in left_off:  # a try's budget curve too
             family = {"family": f"{label}, under a byte budget", "method": f"{label}, under a byte budget"}
             points += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
         for tag, evaluation in evaluations.items():
