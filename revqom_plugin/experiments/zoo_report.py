@@ -774,12 +774,13 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
     curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
     unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
+    budget_curves = []  # drawn last, so that they take the last colours and leave the others' as they were
     for name, evaluations in zoo.items():
         label = labels.get(name, name)
         budget_curve = [e.summary for e in evaluations.values() if on_budget_curve(e.summary)]
         if budget_curve and "" in evaluations and name not in left_off:  # a try's budget curve too
             family = {"family": f"{label}, under a byte budget", "method": f"{label}, under a byte budget"}
-            points += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
+            budget_curves += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
         for tag, evaluation in evaluations.items():
             if tag in UNPLOTTED_TAGS or name in unplotted or (name in in_families and not tag and name not in curves) \
                     or sends_less(evaluation.summary):
@@ -789,7 +790,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
             else:
                 family = {"family": label} if evaluation.summary.get("codec") == "revqom" else {}
             points.append({**evaluation.summary, "method": label, **family})
-    return points
+    return points + budget_curves
 
 
 def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Sequence[str] = (),
