@@ -92,10 +92,8 @@ class ZooEvaluation:
         another coding, a stage prefix or a budget."""
         if self.coding == "fixed" and self.num_stages is None and self.max_bytes is None:
             return PLAIN_LINK
-        if self.max_bytes is None:
-            return Link(coding=self.coding, num_stages=self.num_stages)
-        return Link(coding=self.coding, num_stages=self.num_stages, max_bytes=self.max_bytes, fill=self.fill,
-                    priority=self.priority)
+        budget = {} if self.max_bytes is None else dict(max_bytes=self.max_bytes, fill=self.fill, priority=self.priority)
+        return Link(coding=self.coding, num_stages=self.num_stages, **budget)
 
 
 @dataclass(frozen=True)

@@ -595,15 +595,20 @@ def where2comm_comparison(zoo: dict[str, dict[str, Evaluation]],
         differences = [paired(seed, best) for seed in seeds]  # against the best point only (each costs seconds)
         lines += ["", f"ReVQom-S{f', {label},' if label else ''} minus that point: {_by_seed(differences)}"
                   + f". With {share:.4f} of its bytes: {_where2comm_verdict(differences, share, best_bytes)}."]
-        within = [e for e in curve if (e.summary.get("bytes_per_agent_frame") or 0.0)
-                  <= seeds[0].summary["bytes_per_agent_frame"]]
-        if within:
-            cheap = max(within, key=lambda e: e.summary.get("ap50") or 0.0)
+        cheap = best_within(curve, seeds[0].summary["bytes_per_agent_frame"])
+        if cheap is not None:
             differences = [paired(seed, cheap) for seed in seeds]
             lines += ["", f"At equal bytes (at most ReVQom-S's {seeds[0].summary['bytes_per_agent_frame']:.0f}) "
                           f"Where2comm's best is {_point(cheap)}; ReVQom-S minus it: {_by_seed(differences)}: "
                           f"{_side_verdict(differences)}."]
     return "\n".join(lines) + "\n"
+
+
+def best_within(curve: Sequence[Evaluation], max_bytes: float) -> Evaluation | None:
+    """The point of a Where2comm ``curve`` with the best AP@0.5 among those sending at most
+    ``max_bytes`` per agent and frame (equal bytes); None if every point sends more."""
+    within = [e for e in curve if (e.summary.get("bytes_per_agent_frame") or 0.0) <= max_bytes]
+    return max(within, key=lambda e: e.summary.get("ap50") or 0.0) if within else None
 
 
 def _point(evaluation: Evaluation) -> str:
@@ -709,9 +714,8 @@ def budget_table(zoo: dict[str, dict[str, Evaluation]], curve_model: str | None 
                      format_value(s.get("ap50_collab_only"), ".3f")]
             cells += ["", ""] if evaluation is whole else \
                 [_difference(paired(evaluation, whole)), _subset_difference(evaluation, whole, COLLAB_ONLY)]
-            within = [e for e in curve if (e.summary.get("bytes_per_agent_frame") or 0.0) <= sent]
             if curve:
-                cheap = max(within, key=lambda e: e.summary.get("ap50") or 0.0) if within else None
+                cheap = best_within(curve, sent)
                 cells += [_point(cheap), _difference(paired(evaluation, cheap))] if cheap else ["-", "-"]
             lines.append("| " + " | ".join(cells) + " |")
     if len(lines) == 2:
