@@ -832,7 +832,10 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     assert rows[3][11].rstrip(" |") == zoo_report._difference(
         zoo_report.paired(found[name]["budget2048"], found["where2comm_long"]["thre0.25"]))
     tried = zoo_report.Recipe([zoo.LONG_REVQOM], [zoo.LONG_CONTROL], tries=(name,))  # as the zoo's recipes hold it
-    points = zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried})
+    assert not [p for p in zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried})
+                if p.get("max_bytes") or (p.get("link") or {}).get("max_bytes")]  # no curve link: no budget drawn
+    points = zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried},
+                                    budget_curve_link=zoo.BUDGET_CURVE_LINK)
     curve = [p for p in points if p.get("family") == f"{name}, under a byte budget"]
     assert sorted(p["bytes_per_agent_frame"] for p in curve) == [2038.0, 4086.0, 9254.0]  # the stage prefix is not
     assert not any(p.get("tag") == "stages1" or (p.get("link") or {}).get("num_stages") for p in points)

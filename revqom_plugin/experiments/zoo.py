@@ -158,13 +158,17 @@ RAW_MESSAGES = ZooEvaluation("raw_messages", bypass_codec="collaborators")
 #: ego's features; ``budget<bytes>``
 BUDGETS = (4096, 2048, 1024)
 BUDGET_TAG = "budget"
+#: a budget evaluation's default link, the one the plot draws a budget curve for: whole tiles,
+#: those whose features differ most from the map's typical pixel first
+BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features"}
 
 
-def budget_evaluation(max_bytes: int, fill: str = "tiles", priority: str = "features") -> ZooEvaluation:
+def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
+                      priority: str = BUDGET_CURVE_LINK["priority"]) -> ZooEvaluation:
     """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` where
-    they are not the default's whole tiles by feature content)."""
-    tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == "tiles" else f"_{fill}") + \
-        ("" if priority == "features" else f"_{priority}")
+    they are not :data:`BUDGET_CURVE_LINK`'s)."""
+    tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == BUDGET_CURVE_LINK["fill"] else f"_{fill}") + \
+        ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}")
     return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority)
 
 
@@ -914,7 +918,8 @@ def zoo_main(argv: list[str]) -> int:
                              WHERE2COMM_CURVE: (WHERE2COMM_LONG, WHERE2COMM_COUNTERPARTS[WHERE2COMM_LONG])}
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
-                            left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG)
+                            left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
+                            budget_curve_link=BUDGET_CURVE_LINK)
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -41,9 +41,6 @@ RAW_MESSAGES_TAG = "raw_messages"
 UNPLOTTED_TAGS = ("entropy", BYPASS_TAG, RAW_MESSAGES_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
-#: the link a budget curve of the plot is drawn for (``experiments.zoo.budget_evaluation``'s default):
-#: whole tiles, those whose features differ most from the map's typical pixel first
-BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features"}
 
 
 @dataclass
@@ -671,10 +668,11 @@ def sends_less(summary: dict[str, Any]) -> bool:
     return link.get("max_bytes") is not None or link.get("num_stages") is not None
 
 
-def on_budget_curve(summary: dict[str, Any]) -> bool:
-    """Whether the evaluation is a point of its model's budget curve (:data:`BUDGET_CURVE_LINK`, something sent)."""
+def on_budget_curve(summary: dict[str, Any], curve_link: Mapping[str, Any]) -> bool:
+    """Whether the evaluation is a point of its model's budget curve: a byte budget whose link has
+    ``curve_link``'s fields (say its fill and priority) and something sent."""
     link = _link_of(summary)
-    return link.get("max_bytes") is not None and all(link.get(k) == v for k, v in BUDGET_CURVE_LINK.items()) \
+    return link.get("max_bytes") is not None and all(link.get(k) == v for k, v in curve_link.items()) \
         and bool(summary.get("bytes_per_agent_frame"))
 
 
@@ -761,15 +759,16 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
 def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
                 recipes: dict[str, Recipe],
                 curves_of_models: dict[str, Sequence[str]] | None = None,
-                left_off: Sequence[str] = ()) -> list[dict[str, Any]]:
+                left_off: Sequence[str] = (),
+                budget_curve_link: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
     """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
     and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
     such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
-    are joined by codec. A model's budget evaluations (:func:`on_budget_curve`) and its whole map
-    are a curve of their own (a try's too: the curve is drawn for one model); its other
+    are joined by codec. A model's budget evaluations with ``budget_curve_link``'s fields
+    (:func:`on_budget_curve`; none without it) and its whole map are a curve of their own (a try's too: the curve is drawn for one model); its other
     evaluations that send less (another budget's fill or priority, a stage prefix) are left
     out, as are the models named in ``left_off`` (superseded ones)."""
     points = seed_family_points(zoo, families)
@@ -781,7 +780,8 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     budget_curves = []  # drawn last, so that they take the last colours and leave the others' as they were
     for name, evaluations in zoo.items():
         label = labels.get(name, name)
-        budget_curve = [e.summary for e in evaluations.values() if on_budget_curve(e.summary)]
+        budget_curve = [e.summary for e in evaluations.values()
+                        if budget_curve_link is not None and on_budget_curve(e.summary, budget_curve_link)]
         if budget_curve and "" in evaluations and name not in left_off:  # a try's budget curve too
             family = {"family": f"{label}, under a byte budget", "method": f"{label}, under a byte budget"}
             budget_curves += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
@@ -803,7 +803,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  matched: dict[str, tuple[Sequence[str], Sequence[str]]] | None = None,
                  curves_of_models: dict[str, Sequence[str]] | None = None,
                  where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
-                 left_off_plot: Sequence[str] = (), budget_curve: str | None = None) -> Path:
+                 left_off_plot: Sequence[str] = (), budget_curve: str | None = None,
+                 budget_curve_link: Mapping[str, Any] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
@@ -812,12 +813,14 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
     :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`,
-    ``budget_curve`` as ``curve_model`` of :func:`budget_table`. A recipe's K sweep
+    ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_link`` as in
+    :func:`plot_points`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
-    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models, left_off_plot),
+    rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models, left_off_plot,
+                                   budget_curve_link),
                        out / "rate_accuracy.png",
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
