@@ -129,8 +129,9 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in zoo.BUDGET_EVALUATIONS + zoo.BUDGET_VARIANTS}
-            assert extra == (budgets if (first, seed) == (zoo.FROZEN_NETWORK_BEST_TRY, 0) else set())
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, zoo.STAGES_FILL_2048)} | \
+                ({zoo.NOTHING_SENT.tag} if seed == 0 else set())
+            assert extra == (budgets if first == zoo.FROZEN_NETWORK_BEST_TRY else set())
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
@@ -841,3 +842,35 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     assert not any(p.get("tag") == "stages1" or (p.get("link") or {}).get("num_stages") for p in points)
     assert sorted(point_label(p) for p in curve) == ["ReVQom K=64, n_q=3", "ReVQom K=64, n_q=3, 2048 B budget",
                                                      "ReVQom K=64, n_q=3, 4096 B budget"]
+
+
+def test_budget_seeds_table_pairs_each_seed_with_its_own_whole_map_and_holds_the_fills_against_each_other(
+        tmp_path: Path) -> None:
+    frames = 40
+    seeds = [zoo.seeded_name(zoo.SECOND_STAGES[zoo.FROZEN_NETWORK_BEST_TRY], seed) for seed in (0, 1)]
+    tiles, stages = zoo.budget_evaluation(2048), zoo.STAGES_FILL_2048
+    assert "Fewer than two seeds" in zoo_report.budget_seeds_table(zoo_report.load_zoo(tmp_path), seeds)
+    for name, tile_hits, stage_hits in ((seeds[0], 24, 36), (seeds[1], 20, 32)):
+        _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", bytes_per_agent_frame=9254.0, n_q=3, K=64)
+        for evaluation, hits in ((tiles, tile_hits), (stages, stage_hits)):
+            _fake_evaluation(tmp_path / name, [i < hits for i in range(frames)], codec="revqom", tag=evaluation.tag,
+                             n_q=3, K=64, bytes_per_agent_frame=2040.0, link=evaluation.link().to_dict())
+    _fake_evaluation(tmp_path / seeds[0], [True] * frames, codec="revqom", tag=zoo.NOTHING_SENT.tag, n_q=3, K=64,
+                     bytes_per_agent_frame=0.0, link=zoo.NOTHING_SENT.link().to_dict())  # one seed only: no row
+    found = zoo_report.load_zoo(tmp_path)
+    table = zoo_report.budget_seeds_table(found, seeds, [(stages.tag, tiles.tag)])
+    rows = [line.split(" | ") for line in table.splitlines() if line.startswith("| 2048 B")]
+    assert [row[0] for row in rows] == ["| 2048 B budget, 8x8 tiles, whole tiles in turn, by feature content",
+                                        "| 2048 B budget, 8x8 tiles, stage 0 of every tile first, by feature content"]
+    whole_tiles = rows[0]
+    assert whole_tiles[1:3] == ["2", "2040"]
+    assert whole_tiles[3] == "0.550 +- 0.071"  # AP@0.5 0.6 and 0.5
+    by_seed = [zoo_report.paired(found[name][tiles.tag], found[name][""]) for name in seeds]
+    assert whole_tiles[4] == zoo_report._by_seed(by_seed)
+    assert whole_tiles[5].rstrip(" |") == "mean -45.0 points, seed std 7.1 points"
+    fills = [line.split(" | ") for line in table.splitlines() if line.startswith("| 0.")]
+    assert [row[0] for row in fills] == ["| 0.5", "| 0.7"]
+    stages_over_tiles = [zoo_report.paired(found[name][stages.tag], found[name][tiles.tag]) for name in seeds]
+    assert fills[0][1] == zoo_report._by_seed(stages_over_tiles)
+    assert [d[0] for d in stages_over_tiles] == pytest.approx([0.3, 0.3])
+    assert fills[0][3].rstrip(" |") == "higher on every seed"  # 12 more frames hit on each seed, none fewer

@@ -173,11 +173,20 @@ def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
-#: training) and on the best two-stage model (seed 0), with, on the latter, the other fill at
-#: 2 048 bytes and nothing sent (a budget of 1 byte: every collaborator pixel the ego's, the
-#: model's floor)
+#: training) and on every seed of the best two-stage model
 BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
-BUDGET_VARIANTS = (budget_evaluation(2048, fill="stages"), budget_evaluation(1))
+#: the other fill at 2 048 bytes (stage 0 of every tile first), on every seed of the best
+#: two-stage model: does it beat whole tiles over seeds?
+STAGES_FILL_2048 = budget_evaluation(2048, fill="stages")
+#: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
+#: seed 0 of the best two-stage model
+NOTHING_SENT = budget_evaluation(1)
+
+
+def second_stage_budgets(seed: int) -> tuple[ZooEvaluation, ...]:
+    """The budget evaluations of the best two-stage model's ``seed``: :data:`BUDGET_EVALUATIONS` and
+    :data:`STAGES_FILL_2048` on every seed, :data:`NOTHING_SENT` on seed 0 (release 18's)."""
+    return (*BUDGET_EVALUATIONS, STAGES_FILL_2048, *((NOTHING_SENT,) if seed == 0 else ()))
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
@@ -561,8 +570,7 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(SECOND_STAGE_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps (the second stage's control), seed 0",
               steps=SECOND_STAGE_STEPS, base=LONGER_CONTROL, lr=SECOND_STAGE_LR),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, BUDGET_EVALUATIONS + BUDGET_VARIANTS if seed == 0 else ())
-      for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, second_stage_budgets(seed)) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
@@ -919,7 +927,9 @@ def zoo_main(argv: list[str]) -> int:
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
-                            budget_curve_link=BUDGET_CURVE_LINK)
+                            budget_curve_link=BUDGET_CURVE_LINK,
+                            budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
+                                second_stages[FROZEN_NETWORK_BEST_TRY], [(STAGES_FILL_2048.tag, "budget2048")])})
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -721,6 +721,42 @@ def budget_table(zoo: dict[str, dict[str, Evaluation]], curve_model: str | None 
     return "\n".join(lines) + "\n"
 
 
+def budget_seeds_table(zoo: dict[str, dict[str, Evaluation]], seeds: Sequence[str],
+                       against: Sequence[tuple[str, str]] = ()) -> str:
+    """One recipe's links that send less than the whole map, over its fine-tuning seeds
+    (``seeds[i]`` is seed i): each tag that every seed was evaluated with, its mean bytes and
+    AP@0.5 and each seed's paired difference to that seed's whole map, with their mean and seed
+    std; then each pair ``(a, b)`` of ``against``, tag a held against tag b seed by seed (paired,
+    the same model), at AP@0.5 and AP@0.7."""
+    found = [zoo[name] for name in seeds if "" in zoo.get(name, {})]
+    if len(found) < 2:
+        return "Fewer than two seeds of this recipe were evaluated with less than the whole map.\n"
+    tags = [tag for tag, e in found[0].items() if tag and sends_less(e.summary) and all(tag in f for f in found)]
+    tags.sort(key=lambda tag: -(found[0][tag].summary.get("bytes_per_agent_frame") or 0.0))
+    lines = ["| what each collaborator sends | seeds | bytes/agent/frame, mean | AP@0.5, mean +- seed std | "
+             "- whole map, by seed | - whole map, over seeds |", "|---|---|---|---|---|---|"]
+    for tag in tags:
+        evaluations = [f[tag] for f in found]
+        differences = [paired(f[tag], f[""]) for f in found]
+        ap50 = [e.summary["ap50"] for e in evaluations]
+        sent = statistics.mean(e.summary.get("bytes_per_agent_frame") or 0.0 for e in evaluations)
+        lines.append(f"| {what_is_sent(evaluations[0].summary)} | {len(found)} | {sent:.0f} | "
+                     f"{statistics.mean(ap50):.3f} +- {statistics.stdev(ap50):.3f} | {_by_seed(differences)} | "
+                     f"{_mean_and_seed_std(differences)} |")
+    for a, b in against:
+        pairs = [(f[a], f[b]) for f in found if a in f and b in f]
+        if len(pairs) < 2:
+            continue
+        lines += ["", f"{what_is_sent(pairs[0][0].summary)} against {what_is_sent(pairs[0][1].summary)}, "
+                      f"seed by seed:", "", "| IoU | by seed | over seeds | outcome |", "|---|---|---|---|"]
+        for iou in (0.5, 0.7):
+            differences = [paired(x, y, iou=iou) for x, y in pairs]
+            outcome = ("higher on every seed" if all(d[1] > 0 for d in differences) else
+                       "lower on every seed" if all(d[2] < 0 for d in differences) else "not separable")
+            lines.append(f"| {iou:g} | {_by_seed(differences)} | {_mean_and_seed_std(differences)} | {outcome} |")
+    return "\n".join(lines) + "\n"
+
+
 def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
     """Which post-processing confidence threshold the evaluations used, naming any that differ."""
     used: dict[Any, list[str]] = {}
@@ -804,7 +840,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  curves_of_models: dict[str, Sequence[str]] | None = None,
                  where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
                  left_off_plot: Sequence[str] = (), budget_curve: str | None = None,
-                 budget_curve_link: Mapping[str, Any] | None = None) -> Path:
+                 budget_curve_link: Mapping[str, Any] | None = None,
+                 budget_seeds: dict[str, tuple[Sequence[str], Sequence[tuple[str, str]]]] | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
@@ -814,7 +851,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
     :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`,
     ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_link`` as in
-    :func:`plot_points`. A recipe's K sweep
+    :func:`plot_points`, ``budget_seeds`` (label -> a recipe's models by seed and the tags to hold
+    against each other) as in :func:`budget_seeds_table`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
@@ -844,6 +882,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                            where2comm_comparison(zoo, {name: recipe.seeds for name, recipe in recipes.items()}
                                                  if recipes else None, model, reference))),
             "## Less than the whole map: a byte budget or a stage prefix", "", budget_table(zoo, budget_curve),
+            *(line for label, (seeds, against) in (budget_seeds or {}).items()
+              for line in (f"## Byte budgets over seeds, {label}", "", budget_seeds_table(zoo, seeds, against))),
             "## Entropy coding", "", entropy_table(zoo)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
