@@ -130,7 +130,7 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
             budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, zoo.STAGES_FILL_2048)} | \
-                ({zoo.NOTHING_SENT.tag} if seed == 0 else set())
+                ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES)} if seed == 0 else set())
             assert extra == (budgets if first == zoo.FROZEN_NETWORK_BEST_TRY else set())
 
 
@@ -801,7 +801,14 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     frames, name = 40, zoo.BEST_TRY
     budgets = {e.tag: e for e in zoo.zoo_by_name()[name].evaluations if e.max_bytes is not None}
     assert set(budgets) == {f"budget{b}" for b in zoo.BUDGETS}
-    assert all(e.link().tiled and (e.link().fill, e.link().priority) == ("tiles", "features") for e in budgets.values())
+    assert all(e.link().tiled and (e.link().fill, e.link().priority, e.link().tile_size) == ("tiles", "features", 8)
+               for e in budgets.values())
+    large = zoo.budget_evaluation(2048, tile_size=16)
+    assert (large.tag, large.link().tile_size, large.link().fill) == ("budget2048_tile16", 16, "tiles")
+    assert not zoo_report.on_budget_curve({"link": large.link().to_dict(), "bytes_per_agent_frame": 1866.0},
+                                          zoo.BUDGET_CURVE_LINK)  # another tile size: not on the 8x8 curve
+    assert zoo_report.on_budget_curve({"link": budgets["budget2048"].link().to_dict(), "bytes_per_agent_frame": 2042.0},
+                                      zoo.BUDGET_CURVE_LINK)
     assert "No model evaluated under a byte budget" in zoo_report.budget_table(zoo_report.load_zoo(tmp_path))
     _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", bytes_per_agent_frame=9254.0,
                      n_q=3, K=64, ap50_collab_only=1.0)

@@ -65,6 +65,11 @@ BASE_DECAY_STEPS = 300
 EVALUATION_SCORE_THRESHOLD = 0.05
 
 
+#: a budget evaluation's default link, the one the plot draws a budget curve for: whole 8x8
+#: tiles, those whose features differ most from the map's typical pixel first
+BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features", "tile_size": 8}
+
+
 @dataclass(frozen=True)
 class ZooEvaluation:
     """One evaluation of a zoo model on the test split: ``tag`` names its files
@@ -73,7 +78,8 @@ class ZooEvaluation:
     ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets raw
     features through the codec (``"all"`` maps or the ``"collaborators"``' only; a diagnostic,
     see ``inference.evaluate``); ``num_stages`` (a whole-map stage prefix) and ``max_bytes``,
-    ``fill``, ``priority`` (each collaborator's byte budget per frame, in 8x8 tiles) set the
+    ``fill``, ``priority``, ``tile_size`` (each collaborator's byte budget per frame, how it is
+    spent, which tiles first and their edge in map pixels) set the
     :class:`~revqom_plugin.codec.Link` the collaborators' messages go through."""
 
     tag: str = ""
@@ -84,15 +90,17 @@ class ZooEvaluation:
     bypass_codec: str | None = None
     num_stages: int | None = None
     max_bytes: int | None = None
-    fill: str = "tiles"
-    priority: str = "features"
+    fill: str = BUDGET_CURVE_LINK["fill"]
+    priority: str = BUDGET_CURVE_LINK["priority"]
+    tile_size: int = BUDGET_CURVE_LINK["tile_size"]
 
     def link(self) -> Link:
         """The link of this evaluation: the plain one (version-1 messages) unless it asks for
         another coding, a stage prefix or a budget."""
         if self.coding == "fixed" and self.num_stages is None and self.max_bytes is None:
             return PLAIN_LINK
-        budget = {} if self.max_bytes is None else dict(max_bytes=self.max_bytes, fill=self.fill, priority=self.priority)
+        budget = {} if self.max_bytes is None else dict(max_bytes=self.max_bytes, fill=self.fill, priority=self.priority,
+                                                        tile_size=self.tile_size)
         return Link(coding=self.coding, num_stages=self.num_stages, **budget)
 
 
@@ -158,18 +166,17 @@ RAW_MESSAGES = ZooEvaluation("raw_messages", bypass_codec="collaborators")
 #: ego's features; ``budget<bytes>``
 BUDGETS = (4096, 2048, 1024)
 BUDGET_TAG = "budget"
-#: a budget evaluation's default link, the one the plot draws a budget curve for: whole tiles,
-#: those whose features differ most from the map's typical pixel first
-BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features"}
 
 
 def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
-                      priority: str = BUDGET_CURVE_LINK["priority"]) -> ZooEvaluation:
-    """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` where
-    they are not :data:`BUDGET_CURVE_LINK`'s)."""
+                      priority: str = BUDGET_CURVE_LINK["priority"],
+                      tile_size: int = BUDGET_CURVE_LINK["tile_size"]) -> ZooEvaluation:
+    """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` /
+    ``_tile<edge>`` where they are not :data:`BUDGET_CURVE_LINK`'s)."""
     tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == BUDGET_CURVE_LINK["fill"] else f"_{fill}") + \
-        ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}")
-    return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority)
+        ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}") + \
+        ("" if tile_size == BUDGET_CURVE_LINK["tile_size"] else f"_tile{tile_size}")
+    return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size)
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
@@ -181,12 +188,16 @@ STAGES_FILL_2048 = budget_evaluation(2048, fill="stages")
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
 #: seed 0 of the best two-stage model
 NOTHING_SENT = budget_evaluation(1)
+#: 16x16 tiles at 4 and 2 kB, whole tiles (a 622-byte packet, 46 bytes of it header and CRC,
+#: against 190 and 46 for 8x8): is a coarser choice of tiles worth the header it saves? On seed 0
+LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 
 def second_stage_budgets(seed: int) -> tuple[ZooEvaluation, ...]:
     """The budget evaluations of the best two-stage model's ``seed``: :data:`BUDGET_EVALUATIONS` and
-    :data:`STAGES_FILL_2048` on every seed, :data:`NOTHING_SENT` on seed 0 (release 18's)."""
-    return (*BUDGET_EVALUATIONS, STAGES_FILL_2048, *((NOTHING_SENT,) if seed == 0 else ()))
+    :data:`STAGES_FILL_2048` on every seed, :data:`NOTHING_SENT` (release 18's) and
+    :data:`LARGE_TILES` on seed 0."""
+    return (*BUDGET_EVALUATIONS, STAGES_FILL_2048, *((NOTHING_SENT, *LARGE_TILES) if seed == 0 else ()))
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
