@@ -199,6 +199,7 @@ def second_stage_budgets(seed: int) -> tuple[ZooEvaluation, ...]:
     :data:`LARGE_TILES` on seed 0."""
     return (*BUDGET_EVALUATIONS, STAGES_FILL_2048, *((NOTHING_SENT, *LARGE_TILES) if seed == 0 else ()))
 
+
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
 #: on 2 CPU cores; the hypes file's 3 epochs are for users with a GPU)
 RAW_EPOCHS = 1
@@ -940,7 +941,7 @@ def zoo_main(argv: list[str]) -> int:
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
                             budget_curve_link=BUDGET_CURVE_LINK,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
-                                second_stages[FROZEN_NETWORK_BEST_TRY], [(STAGES_FILL_2048.tag, "budget2048")])})
+                                second_stages[FROZEN_NETWORK_BEST_TRY], [(STAGES_FILL_2048.tag, budget_evaluation(2048).tag)])})
         print(f"[zoo] wrote {path}")
     return 0
 
