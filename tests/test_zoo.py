@@ -881,3 +881,31 @@ def test_budget_seeds_table_pairs_each_seed_with_its_own_whole_map_and_holds_the
     assert fills[0][1] == zoo_report._by_seed(stages_over_tiles)
     assert [d[0] for d in stages_over_tiles] == pytest.approx([0.3, 0.3])
     assert fills[0][3].rstrip(" |") == "higher on every seed"  # 12 more frames hit on each seed, none fewer
+
+
+def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> None:
+    frames = 40
+    seeds = [f"two_stage_seed{seed}" for seed in range(3)]
+    budgets = {b: zoo.budget_evaluation(b) for b in (4096, 2048)}
+    for seed, name in enumerate(seeds):
+        _fake_evaluation(tmp_path / name, [i < 36 - seed for i in range(frames)], codec="revqom", n_q=3, K=64,
+                         bytes_per_agent_frame=9254.0)
+        for max_bytes, evaluation in budgets.items():
+            if seed == 2 and max_bytes == 2048:
+                continue  # seed 2 lacks one budget: that budget's point is left off, the others keep three seeds
+            _fake_evaluation(tmp_path / name, [i < max_bytes // 128 - seed for i in range(frames)], codec="revqom",
+                             tag=evaluation.tag, n_q=3, K=64, bytes_per_agent_frame=float(max_bytes - 12),
+                             link=evaluation.link().to_dict())
+    other_tiles = zoo.budget_evaluation(2048, tile_size=16)
+    _fake_evaluation(tmp_path / seeds[0], [True] * frames, codec="revqom", tag=other_tiles.tag, n_q=3, K=64,
+                     bytes_per_agent_frame=1866.0, link=other_tiles.link().to_dict())
+    found = zoo_report.load_zoo(tmp_path)
+    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.BUDGET_CURVE_LINK)
+    curve = [p for p in points if p["family"] == "two-stage, under a byte budget"]
+    assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4084.0]  # 2 kB: not on every seed; 16x16: off
+    assert curve[0]["ap50"] == pytest.approx((36 + 35 + 34) / 3 / frames)
+    assert curve[1]["ap50"] == pytest.approx((32 + 31 + 30) / 3 / frames)
+    assert curve[1]["ap50_std"] == pytest.approx(1 / frames)
+    assert curve[1]["method"] == "two-stage, under a byte budget, mean of 3 seeds +- 1 std"
+    assert [p["family"] for p in points].count("two-stage") == 1  # the family's own point, once
+    assert not zoo_report.budget_curve_points(found, ["missing"], "none", zoo.BUDGET_CURVE_LINK)

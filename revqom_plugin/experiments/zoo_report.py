@@ -774,22 +774,41 @@ def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str
     (``ap50``, ``ap70``) with the standard deviation (``ap50_std``, ``ap70_std``; absent
     for one seed), at the first seed's bytes, as a family of its own."""
     plain = plain_evaluations(zoo)
-    points = []
-    for label, names in families.items():
-        found = [plain[n].summary for n in names if n in plain]
-        if not found:
-            continue
-        point = {**found[0], "family": label,
-                 "method": f"{label}, mean of {len(found)} seed{'s' if len(found) > 1 else ''}"
-                           + (" +- 1 std" if len(found) > 1 else "")}
-        for key in ("ap50", "ap70"):
-            values = [s[key] for s in found if s.get(key) is not None]
-            if not values:
-                continue
+    found = {label: [plain[n].summary for n in names if n in plain] for label, names in families.items()}
+    return [mean_point(summaries, label) for label, summaries in found.items() if summaries]
+
+
+def mean_point(summaries: Sequence[dict[str, Any]], family: str) -> dict[str, Any]:
+    """One rate-accuracy point for the evaluations of one thing over fine-tuning seeds: the
+    mean AP (``ap50``, ``ap70``) with the standard deviation (``ap50_std``, ``ap70_std``; None
+    for one seed), at the first's bytes and link, as ``family``."""
+    point = {**summaries[0], "family": family,
+             "method": f"{family}, mean of {len(summaries)} seed{'s' if len(summaries) > 1 else ''}"
+                       + (" +- 1 std" if len(summaries) > 1 else "")}
+    for key in ("ap50", "ap70"):
+        values = [s[key] for s in summaries if s.get(key) is not None]
+        if values:
             point[key] = statistics.mean(values)
             point[f"{key}_std"] = statistics.stdev(values) if len(values) > 1 else None
-        points.append(point)
-    return points
+    return point
+
+
+def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str], label: str,
+                        curve_link: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The budget curve of one model, or of a family of fine-tuning seeds (``names``): its whole
+    map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), each the mean
+    over the seeds evaluated with every budget of the curve (:func:`mean_point`); [] where no
+    seed has one."""
+    def budget_tags(name: str) -> set[str]:
+        return {tag for tag, e in zoo.get(name, {}).items() if on_budget_curve(e.summary, curve_link)}
+
+    seeds = [name for name in names if budget_tags(name) and "" in zoo[name]]
+    if not seeds:
+        return []
+    tags = sorted(set.intersection(*(budget_tags(name) for name in seeds)),
+                  key=lambda tag: -(zoo[seeds[0]][tag].summary.get("bytes_per_agent_frame") or 0.0))
+    return [mean_point([zoo[name][tag].summary for name in seeds], f"{label}, under a byte budget")
+            for tag in ("", *tags)]
 
 
 def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
@@ -804,23 +823,28 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
     are joined by codec. A model's budget evaluations with ``budget_curve_link``'s fields
-    (:func:`on_budget_curve`; none without it) and its whole map are a curve of their own (a try's too: the curve is drawn for one model); its other
-    evaluations that send less (another budget's fill or priority, a stage prefix) are left
-    out, as are the models named in ``left_off`` (superseded ones)."""
+    and its whole map are a curve of their own (:func:`budget_curve_points`; none without
+    ``budget_curve_link``), over the seeds of its family where it has one (a try's too); its
+    other evaluations that send less (another budget's fill, priority or tile size, a stage
+    prefix) are left out, as are the models named in ``left_off`` (superseded ones)."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
     curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
     unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
-    budget_curves = []  # drawn last, so that they take the last colours and leave the others' as they were
+    budget_curves: list[dict[str, Any]] = []  # drawn last, so that they take the last colours and leave the others'
+    family_of = {name: label for label, names in families.items() for name in names}
+    curved: set[str] = set()  # families and models whose budget curve is drawn
     for name, evaluations in zoo.items():
         label = labels.get(name, name)
-        budget_curve = [e.summary for e in evaluations.values()
-                        if budget_curve_link is not None and on_budget_curve(e.summary, budget_curve_link)]
-        if budget_curve and "" in evaluations and name not in left_off:  # a try's budget curve too
-            family = {"family": f"{label}, under a byte budget", "method": f"{label}, under a byte budget"}
-            budget_curves += [{**summary, **family} for summary in (evaluations[""].summary, *budget_curve)]
+        family_label = family_of.get(name, label)
+        if budget_curve_link is not None and name not in left_off and family_label not in curved:
+            seeds = families[family_of[name]] if name in family_of else [name]
+            found = budget_curve_points(zoo, seeds, family_label, budget_curve_link)
+            if found:
+                curved.add(family_label)
+                budget_curves += found
         for tag, evaluation in evaluations.items():
             if tag in UNPLOTTED_TAGS or name in unplotted or (name in in_families and not tag and name not in curves) \
                     or sends_less(evaluation.summary):
