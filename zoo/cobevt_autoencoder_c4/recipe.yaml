@@ -1,5 +1,5 @@
 name: cobevt_autoencoder_c4
-label: CoBEVT + OpenCOOD autoencoder (C/4)
+label: CoBEVT + OpenCOOD autoencoder (C/4), from the one-epoch model (release 3)
 hypes: hypes_yaml/synthetic/point_pillar_cobevt.yaml
 model_args:
   compression: 4
@@ -7,6 +7,8 @@ init_from: cobevt_raw
 epochs: 1
 steps_per_epoch: 400
 seed: 0
+lr: 0.001
+lr_scheduler: null
 data: data/synthetic_zoo (revqom-make-data --preset zoo)
 command: revqom-train --hypes_yaml runs/zoo/hypes/cobevt_autoencoder_c4.yaml --out
   runs/zoo/cobevt_autoencoder_c4 --epochs 1 --seed 0 --num_workers 1 --max_batches
