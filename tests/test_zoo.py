@@ -129,7 +129,7 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, zoo.STAGES_FILL_2048)} | \
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL)} | \
                 ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES)} if seed == 0 else set())
             assert extra == (budgets if first == zoo.FROZEN_NETWORK_BEST_TRY else set())
 
@@ -855,7 +855,8 @@ def test_budget_seeds_table_pairs_each_seed_with_its_own_whole_map_and_holds_the
         tmp_path: Path) -> None:
     frames = 40
     seeds = [zoo.seeded_name(zoo.SECOND_STAGES[zoo.FROZEN_NETWORK_BEST_TRY], seed) for seed in (0, 1)]
-    tiles, stages = zoo.budget_evaluation(2048), zoo.STAGES_FILL_2048
+    tiles, stages = zoo.budget_evaluation(2048), zoo.budget_evaluation(2048, fill="stages")
+    assert stages in zoo.STAGES_FILL
     assert "Fewer than two seeds" in zoo_report.budget_seeds_table(zoo_report.load_zoo(tmp_path), seeds)
     for name, tile_hits, stage_hits in ((seeds[0], 24, 36), (seeds[1], 20, 32)):
         _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", bytes_per_agent_frame=9254.0, n_q=3, K=64)

@@ -182,9 +182,9 @@ def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
 #: training) and on every seed of the best two-stage model
 BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
-#: the other fill at 2 048 bytes (stage 0 of every tile first), on every seed of the best
+#: the other fill (stage 0 of every tile first) at 4 and 2 kB, on every seed of the best
 #: two-stage model: does it beat whole tiles over seeds?
-STAGES_FILL_2048 = budget_evaluation(2048, fill="stages")
+STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS[:2])
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
 #: seed 0 of the best two-stage model
 NOTHING_SENT = budget_evaluation(1)
@@ -195,9 +195,9 @@ LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 def second_stage_budgets(seed: int) -> tuple[ZooEvaluation, ...]:
     """The budget evaluations of the best two-stage model's ``seed``: :data:`BUDGET_EVALUATIONS` and
-    :data:`STAGES_FILL_2048` on every seed, :data:`NOTHING_SENT` (release 18's) and
+    :data:`STAGES_FILL` on every seed, :data:`NOTHING_SENT` (release 18's) and
     :data:`LARGE_TILES` on seed 0."""
-    return (*BUDGET_EVALUATIONS, STAGES_FILL_2048, *((NOTHING_SENT, *LARGE_TILES) if seed == 0 else ()))
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *((NOTHING_SENT, *LARGE_TILES) if seed == 0 else ()))
 
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -941,7 +941,8 @@ def zoo_main(argv: list[str]) -> int:
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
                             budget_curve_link=BUDGET_CURVE_LINK,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
-                                second_stages[FROZEN_NETWORK_BEST_TRY], [(STAGES_FILL_2048.tag, budget_evaluation(2048).tag)])})
+                                second_stages[FROZEN_NETWORK_BEST_TRY],
+                                [(stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL])})
         print(f"[zoo] wrote {path}")
     return 0
 
