@@ -415,11 +415,18 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
     for seed, a, b in pairs:
         lines.append(f"| {seed} | {_interval(a.summary, 'ap50')} | {b.summary['ap50']:.3f} | "
                      + " | ".join(_subset_differences(a, b)) + f" | {_strict_difference(a, b)} |")
-    outcome = ("better on every seed" if all(d[1] > 0 for d in differences) else
-               "worse on every seed" if all(d[2] < 0 for d in differences) else "not separable on every seed")
+    outcome = _every_seed(differences, "better on every seed", "worse on every seed", "not separable on every seed")
     mean = statistics.mean(d[0] for d in differences)
     return "\n".join(lines) + (f"\n\nMean difference over {len(pairs)} seed{'s' if len(pairs) > 1 else ''}: "
                                f"{mean * 100:+.1f} points; {outcome}.\n")
+
+
+def _every_seed(differences: list[tuple[float, float, float]], above: str, below: str, neither: str) -> str:
+    """``above`` when every seed's paired interval lies above 0, ``below`` when every one lies
+    below 0, else ``neither``."""
+    if all(d[1] > 0 for d in differences):
+        return above
+    return below if all(d[2] < 0 for d in differences) else neither
 
 
 def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], label: str) -> tuple[str, str, str]:
@@ -751,8 +758,7 @@ def budget_seeds_table(zoo: dict[str, dict[str, Evaluation]], seeds: Sequence[st
                       f"seed by seed:", "", "| IoU | by seed | over seeds | outcome |", "|---|---|---|---|"]
         for iou in (0.5, 0.7):
             differences = [paired(x, y, iou=iou) for x, y in pairs]
-            outcome = ("higher on every seed" if all(d[1] > 0 for d in differences) else
-                       "lower on every seed" if all(d[2] < 0 for d in differences) else "not separable")
+            outcome = _every_seed(differences, "higher on every seed", "lower on every seed", "not separable")
             lines.append(f"| {iou:g} | {_by_seed(differences)} | {_mean_and_seed_std(differences)} | {outcome} |")
     return "\n".join(lines) + "\n"
 
@@ -770,9 +776,8 @@ def score_threshold_line(zoo: dict[str, dict[str, Evaluation]]) -> str:
 
 
 def seed_family_points(zoo: dict[str, dict[str, Evaluation]], families: dict[str, Sequence[str]]) -> list[dict]:
-    """One rate-accuracy point per family of fine-tuning seeds: the mean AP over its seeds
-    (``ap50``, ``ap70``) with the standard deviation (``ap50_std``, ``ap70_std``; absent
-    for one seed), at the first seed's bytes, as a family of its own."""
+    """One rate-accuracy point per family of fine-tuning seeds: the mean over the seeds' plain
+    evaluations (:func:`mean_point`), as a family of its own."""
     plain = plain_evaluations(zoo)
     found = {label: [plain[n].summary for n in names if n in plain] for label, names in families.items()}
     return [mean_point(summaries, label) for label, summaries in found.items() if summaries]
@@ -799,13 +804,12 @@ def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[s
     map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), each the mean
     over the seeds evaluated with every budget of the curve (:func:`mean_point`); [] where no
     seed has one."""
-    def budget_tags(name: str) -> set[str]:
-        return {tag for tag, e in zoo.get(name, {}).items() if on_budget_curve(e.summary, curve_link)}
-
-    seeds = [name for name in names if budget_tags(name) and "" in zoo[name]]
+    tags_of = {name: {tag for tag, e in zoo[name].items() if on_budget_curve(e.summary, curve_link)}
+               for name in names if "" in zoo.get(name, {})}
+    seeds = [name for name, tags in tags_of.items() if tags]
     if not seeds:
         return []
-    tags = sorted(set.intersection(*(budget_tags(name) for name in seeds)),
+    tags = sorted(set.intersection(*(tags_of[name] for name in seeds)),
                   key=lambda tag: -(zoo[seeds[0]][tag].summary.get("bytes_per_agent_frame") or 0.0))
     return [mean_point([zoo[name][tag].summary for name in seeds], f"{label}, under a byte budget")
             for tag in ("", *tags)]
