@@ -331,6 +331,16 @@ SETTINGS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
 }
 #: role -> zoo name of the SETTINGS models
 LONG_SETTINGS = {role: name for role, (name, *_) in SETTINGS.items()}
+#: the SETTINGS of claims (d)-(f) whose one-seed verdicts rest on a few points (K = 256 and 1024,
+#: alpha 0.99, n_q = 2 and 4, C_rr = 4), trained with SETTING_SEEDS[1:] too (``_seed<i>``), each seed
+#: held against ReVQom-S of its own seed: do those verdicts hold over seeds?
+SEEDED_SETTINGS = ("k256", "k1024", "alpha_099", "nq2", "nq4", "crr4")
+SETTING_SEEDS = SEEDS[:2]
+
+
+def seeded_settings() -> dict[str, list[str]]:
+    """Role -> zoo names of that SEEDED_SETTINGS model by fine-tuning seed (SETTING_SEEDS)."""
+    return {role: [seeded_name(LONG_SETTINGS[role], seed) for seed in SETTING_SEEDS] for role in SEEDED_SETTINGS}
 #: changes to ReVQom-S that are not in the paper, tried to close its gap to raw features
 #: (BASELINE_ADAPTATION_STEPS, seed 0 each; the report compares each with LONG_REVQOM):
 #: zoo name -> (hypes stem, the change in words, model_args)
@@ -586,6 +596,8 @@ ZOO: tuple[ZooModel, ...] = (
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(setting_entry(seeded_name(name, seed), stem, setting, args, seed=seed)
+      for role in SEEDED_SETTINGS for name, stem, setting, args in (SETTINGS[role],) for seed in SETTING_SEEDS[1:]),
 )
 
 
