@@ -271,6 +271,63 @@ def test_setting_claims_count_a_difference_only_beyond_its_interval_and_the_seed
     assert "No K sweep" in zoo_report.settings_table(found, zoo_report.Recipe([], []), {})
 
 
+def test_seeded_settings_are_held_against_revqom_s_of_their_seed_and_count_only_on_every_seed(
+        tmp_path: Path) -> None:
+    frames = 80
+    hits = lambda count: [i < count for i in range(frames)]  # noqa: E731 - a hit on the first count frames
+    seeded = zoo.seeded_settings()
+    assert set(seeded) == set(zoo.SEEDED_SETTINGS) and all(len(names) == len(zoo.SETTING_SEEDS) for names in seeded.values())
+    known = zoo.zoo_by_name()
+    for role, names in seeded.items():
+        assert names[0] == zoo.LONG_SETTINGS[role]
+        for seed, name in zip(zoo.SETTING_SEEDS, names):  # one recipe, only the seed differs
+            entry, first = known[name], known[names[0]]
+            assert (entry.seed, entry.stem, entry.model_args, entry.init_from, entry.steps) == (
+                seed, first.stem, first.model_args, first.init_from, first.steps)
+            assert zoo.long_references()[name] == zoo.long_control_name(seed)
+    _fake_evaluation(tmp_path / zoo.long_control_name(0), [True] * frames)
+    _fake_evaluation(tmp_path / zoo.long_control_name(1), hits(70))
+    for seed, share in zip(zoo.SEEDS, (50, 48, 46)):  # seed spread: 5 points
+        _fake_evaluation(tmp_path / zoo.long_revqom_name(seed), hits(share), codec="revqom")
+    shares = {"alpha_099": (30, 47),  # seed 0 25 points below ReVQom-S, seed 1 1.25: not on every seed
+              "nq2": (20, 20),  # far below n_q = 3 on both seeds
+              "nq4": (50, 48),  # equal to n_q = 3 on both
+              "crr4": (70, 40),  # above C_rr 8 on seed 0, below it on seed 1
+              "k256": (60, 60), "k1024": (30, 60)}  # K=256 above K=1024 on seed 0 only
+    for role, by_seed in shares.items():
+        for name, share in zip(seeded[role], by_seed):
+            _fake_evaluation(tmp_path / name, hits(share), codec="revqom")
+    _fake_evaluation(tmp_path / zoo.LONG_SETTINGS["crr16"], hits(30), codec="revqom")  # one seed, 25 points below
+    recipe = zoo_report.Recipe([zoo.long_revqom_name(s) for s in zoo.SEEDS],
+                               [zoo.long_control_name(s) for s in zoo.SEEDS], **zoo.LONG_SETTINGS,
+                               seeded_settings=seeded)
+    found = zoo_report.load_zoo(tmp_path)
+    table = zoo_report.claims_table(found, [zoo.LONG_CONTROL], {"long": recipe})
+    rows = {line.split(" | ")[1]: line.split(" | ")[-1].rstrip(" |") for line in table.splitlines()
+            if line.startswith("| (")}
+    alpha = next(numbers for numbers in rows if numbers.startswith("alpha 0.8 - alpha 0.99"))
+    assert alpha.startswith("alpha 0.8 - alpha 0.99: seed 0 +25.0 points") and "; seed 1 +1.2 points" in alpha
+    assert "mean +13.1 points" in alpha and "over seeds, each seed against ReVQom-S of its seed" in alpha
+    assert rows[alpha] == "not separable (as in the formula)"  # seed 0 alone would confirm it
+    stages = {verdict for numbers, verdict in rows.items() if numbers.startswith(("n_q", "C_rr"))}
+    assert stages == {"confirmed (n_q)", "confirmed (C_rr)"}  # n_q 2 below on both seeds, n_q 4 level on both
+    crr = next(numbers for numbers in rows if numbers.startswith("C_rr"))
+    assert crr.startswith("C_rr 8 - C_rr 16: +25.0 points") and "C_rr 8 - C_rr 4: seed 0 -25.0 points" in crr
+    assert "seed spread of ReVQom-S 5.0 points; over seeds" in crr  # one difference of one seed, one over two
+    k1024 = next(numbers for numbers in rows if numbers.startswith("K=256 - K=1024"))
+    assert "seed 0 +37.5 points" in k1024 and "seed 1 +0.0 points" in k1024 and rows[k1024] == "not separable"
+
+    lines = zoo_report.settings_table(found, recipe, {}).splitlines()
+    order = [line.split(" | ")[0].lstrip("| ") for line in lines[2:]]
+    assert order[order.index(zoo.LONG_SETTINGS["k256"]) + 1] == seeded["k256"][1]  # seed 1 right after seed 0
+    later = next(line for line in lines if line.startswith(f"| {seeded['k256'][1]} |")).split(" | ")
+    assert later[-2].startswith("+15.0 points") and later[-1].startswith("-12.5 points")  # its seed's ReVQom-S, control
+    points = zoo_report.plot_points(found, {}, {}, {"long": recipe})
+    assert {point["method"] for point in points}.isdisjoint(recipe.later_seeds())
+    sweep = [point for point in points if point["method"] == "ReVQom K sweep, long"]
+    assert len(sweep) == 3  # seed 0's K = 64, 256 and 1024
+
+
 def test_plot_joins_a_sweep_but_not_single_revqom_models_of_different_recipes(tmp_path: Path) -> None:
     for name in ("cobevt_revqom_k4", zoo.LONGER_REVQOM, zoo.LONG_REVQOM, zoo.LONG_SETTINGS["k256"]):
         _fake_evaluation(tmp_path / name, [True] * 10, codec="revqom")

@@ -898,7 +898,8 @@ def zoo_main(argv: list[str]) -> int:
                                                                   "no_collaboration", k4="cobevt_revqom_k4"),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps": Recipe(long_revqom, long_controls,
                                                                             LONG_NO_COLLABORATION, **LONG_SETTINGS,
-                                                                            tries=tuple(GAP_TRIES)),
+                                                                            tries=tuple(GAP_TRIES),
+                                                                            seeded_settings=seeded_settings()),
                    f"{BASELINE_ADAPTATION_STEPS} fine-tuning steps, BatchNorm + 3x3 decoder (not in the paper)":
                        Recipe(best_tries, long_controls, k4_seeds=best_try_k4,
                               **{role: name for role, (name, *_) in BEST_TRY_K_SWEEP.items()}),

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -28,6 +28,10 @@ from .compare import format_value
 REVQOM_S_TOLERANCE = 0.02
 LOW_RATE_TOLERANCE = 0.08  # claim (c): K = 4 and K = 16 (6 and 12 bpp)
 SEED_STD_LIMIT = 0.015
+#: a paired AP difference: (value, low, high) of its 95 % interval, as fractions
+Difference = tuple[float, float, float]
+#: what :func:`_every_seed` tells (words, a verdict ...)
+Outcome = TypeVar("Outcome")
 #: the ReVQom-S fine-tuning seeds of the zoo
 REVQOM_S_SEEDS = ("cobevt_revqom_k64_seed0", "cobevt_revqom_k64_seed1", "cobevt_revqom_k64_seed2")
 #: ReVQom-S whose ego keeps its own features, the same seeds
@@ -146,7 +150,7 @@ def visibility_table(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, st
     return "\n".join(lines) + "\n"
 
 
-def paired(a: Evaluation, b: Evaluation, subset: str = "all", iou: float = 0.5) -> tuple[float, float, float]:
+def paired(a: Evaluation, b: Evaluation, subset: str = "all", iou: float = 0.5) -> Difference:
     """AP@``iou``(a) - AP@``iou``(b) (default AP@0.5) on the same test frames, with its paired 95 % interval
     (:func:`~revqom_plugin.opencood.metrics.paired_bootstrap_difference`, each side's draws kept).
 
@@ -158,7 +162,7 @@ def paired(a: Evaluation, b: Evaluation, subset: str = "all", iou: float = 0.5) 
     return paired_interval(a.draws(subset, iou), b.draws(subset, iou))
 
 
-def _difference(value: tuple[float, float, float]) -> str:
+def _difference(value: Difference) -> str:
     return f"{value[0] * 100:+.1f} points [{value[1] * 100:+.1f}, {value[2] * 100:+.1f}]"
 
 
@@ -176,7 +180,9 @@ class Recipe:
     same seed, so the same data order). C_rr is the channel reduction ratio (C_r = C / C_rr).
     ``tries``: changes to ReVQom-S that are not in the paper, tried to close its gap to raw
     features (one seed each, held against ``seeds[0]`` like the ablations). ``k4_seeds``: K=4
-    trained with every fine-tuning seed (by seed; claim (c) then pairs each with the control)."""
+    trained with every fine-tuning seed (by seed; claim (c) then pairs each with the control).
+    ``seeded_settings``: role (a field above, e.g. ``"k256"``) -> that setting's models by
+    fine-tuning seed, seed 0's first (its field's model); seed i is held against ``seeds[i]``."""
 
     seeds: Sequence[str]
     controls: Sequence[str]
@@ -193,6 +199,7 @@ class Recipe:
     crr16: str | None = None
     tries: Sequence[str] = ()
     k4_seeds: Sequence[str] = ()
+    seeded_settings: Mapping[str, Sequence[str]] = field(default_factory=dict)
 
     def k_sweep(self) -> list[str]:
         """ReVQom at K = 4, 16, 64 (``seeds[0]``), 256, 1024, those the recipe has."""
@@ -202,6 +209,15 @@ class Recipe:
         """The one-setting changes from ReVQom-S the recipe has: alpha 0.99 and 0.01, n_q = 2
         and 4, C_rr = 4 and 16."""
         return [n for n in (self.alpha_099, self.alpha_001, self.nq2, self.nq4, self.crr4, self.crr16) if n]
+
+    def setting_seeds(self, role: str) -> list[str | None]:
+        """The models of setting ``role`` by fine-tuning seed: ``seeded_settings[role]``, else
+        the role's one model (seed 0)."""
+        return list(self.seeded_settings.get(role) or [getattr(self, role)])
+
+    def later_seeds(self) -> list[str]:
+        """The settings' models of fine-tuning seeds other than 0."""
+        return [name for names in self.seeded_settings.values() for name in names[1:]]
 
 
 class AlphaReading(NamedTuple):
@@ -234,7 +250,7 @@ Separation = int
 VERDICTS = {1: "confirmed", -1: "refuted", 0: "not separable"}
 
 
-def separation(difference: tuple[float, float, float], seed_spread: float) -> Separation:
+def separation(difference: Difference, seed_spread: float) -> Separation:
     """Whether a paired AP difference (value, low, high) counts: it must exclude 0 from its
     interval and exceed ``seed_spread`` (what fine-tuning seeds alone move a model by)."""
     value, low, high = difference
@@ -318,58 +334,97 @@ def _low_rate_claim(models: list[Evaluation], controls: list[Evaluation], settin
 
 
 def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) -> list[tuple[str, str, str]]:
-    """Claims (d)-(f) for one recipe: each setting's model against ReVQom-S of the same seed."""
+    """Claims (d)-(f) for one recipe: each setting's model against ReVQom-S of the same seed, by
+    fine-tuning seed where the setting has several (:meth:`Recipe.setting_seeds`). A one-seed
+    difference counts beyond its interval and the recipe's seed spread (:func:`separation`);
+    one over seeds when every seed's paired interval lies on the same side of 0."""
     if not recipe.seeds or recipe.seeds[0] not in plain:
         return []
-    reference, spread = plain[recipe.seeds[0]], seed_spread(plain, recipe.seeds)
+    references = [plain.get(name) for name in recipe.seeds]
+    spread = seed_spread(plain, recipe.seeds)
     suffix = f", {label}" if label else ""
-    noise = (f"seed spread of ReVQom-S {spread * 100:.1f} points" if spread
-             else "seed spread not measured (one seed)")
+    models = lambda role: [plain.get(name) for name in recipe.setting_seeds(role)]  # noqa: E731 - by seed
+
+    def noise(*differences: list[tuple[int, Difference]]) -> str:
+        """How the row's differences are counted: one seed's against the spread, several by seed."""
+        words = []
+        if any(len(d) == 1 for d in differences):
+            words.append(f"seed spread of ReVQom-S {spread * 100:.1f} points" if spread
+                         else "seed spread not measured (one seed)")
+        if any(len(d) > 1 for d in differences):
+            words.append("over seeds, each seed against ReVQom-S of its seed")
+        return "; ".join(words)
+
     rows = []
-    for name, reading in ((recipe.alpha_099, ALPHA_AS_NEW_WEIGHT), (recipe.alpha_001, ALPHA_AS_DECAY)):
-        if name in plain:
-            difference = paired(reference, plain[name])
+    for role, reading in (("alpha_099", ALPHA_AS_NEW_WEIGHT), ("alpha_001", ALPHA_AS_DECAY)):
+        difference = _seed_pairs(references, models(role))
+        if difference:
             rows.append((f"{CLAIM_ALPHA}{suffix}",
-                         f"{reading.difference}: {_difference(difference)}; {noise}{reading.reading}",
-                         f"{VERDICTS[separation(difference, spread)]} ({reading.short})"))
+                         f"{_seed_differences(reading.difference, difference)}; {noise(difference)}{reading.reading}",
+                         f"{VERDICTS[_counts(difference, spread)]} ({reading.short})"))
     for setting, smaller, larger, words, reading in (
-            ("n_q", recipe.nq2, recipe.nq4, ("n_q 3 - n_q 2", "n_q 3 - n_q 4"), ""),
-            ("C_rr", recipe.crr16, recipe.crr4, ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"), CRR_READING)):
-        if smaller in plain and larger in plain:
+            ("n_q", "nq2", "nq4", ("n_q 3 - n_q 2", "n_q 3 - n_q 4"), ""),
+            ("C_rr", "crr16", "crr4", ("C_rr 8 - C_rr 16", "C_rr 8 - C_rr 4"), CRR_READING)):
+        below, above = _seed_pairs(references, models(smaller)), _seed_pairs(references, models(larger))
+        if below and above:
             # ReVQom-S must beat the leaner setting and the richer one must not beat it
-            below, above = (paired(reference, plain[n]) for n in (smaller, larger))
-            beats_below, beats_above = separation(below, spread), separation(above, spread)
+            beats_below, beats_above = _counts(below, spread), _counts(above, spread)
             verdict = "refuted" if -1 in (beats_below, beats_above) else (
                 "confirmed" if beats_below == 1 else "not separable")
-            rows.append((f"{CLAIM_STAGES}{suffix}", f"{words[0]}: {_difference(below)}; {words[1]}: "
-                         f"{_difference(above)}; {noise}{reading}",
+            rows.append((f"{CLAIM_STAGES}{suffix}", f"{_seed_differences(words[0], below)}; "
+                         f"{_seed_differences(words[1], above)}; {noise(below, above)}{reading}",
                          f"{verdict} ({setting})"))
-    if recipe.k256 in plain and recipe.k1024 in plain:
-        difference = paired(plain[recipe.k256], plain[recipe.k1024])
-        rows.append((f"{CLAIM_K1024}{suffix}",
-                     f"K=256 - K=1024: {_difference(difference)}; {noise}",
-                     VERDICTS[separation(difference, spread)]))
+    difference = _seed_pairs(models("k256"), models("k1024"))
+    if difference:
+        rows.append((f"{CLAIM_K1024}{suffix}", f"{_seed_differences('K=256 - K=1024', difference)}; "
+                     f"{noise(difference)}", VERDICTS[_counts(difference, spread)]))
     return rows
+
+
+def _seed_pairs(first: Sequence[Evaluation | None], second: Sequence[Evaluation | None]) -> list[tuple[int, Difference]]:
+    """(seed, ``first[seed]`` - ``second[seed]``) for each seed where the zoo has both."""
+    return [(seed, paired(a, b)) for seed, (a, b) in enumerate(zip(first, second)) if a and b]
+
+
+def _seed_differences(words: str, differences: list[tuple[int, Difference]]) -> str:
+    """``words: difference`` for one seed, else each seed's with the mean and the seed std."""
+    if len(differences) == 1:
+        return f"{words}: {_difference(differences[0][1])}"
+    return (f"{words}: " + "; ".join(f"seed {seed} {_difference(d)}" for seed, d in differences)
+            + f"; {_mean_and_seed_std([d for _, d in differences])}")
+
+
+def _counts(differences: list[tuple[int, Difference]], spread: float) -> Separation:
+    """Whether a claim's difference counts: one seed's beyond its interval and ``spread``
+    (:func:`separation`), several seeds' when every seed's interval lies on one side of 0."""
+    if len(differences) == 1:
+        return separation(differences[0][1], spread)
+    return _every_seed([d for _, d in differences], 1, -1, 0)
 
 
 def settings_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: dict[str, str]) -> str:
     """The K sweep and the ablations of one recipe: bits, bytes, AP with intervals, and each
-    model paired with ReVQom-S of the same seed and with the recipe's control of seed 0."""
+    model paired with ReVQom-S of the same seed and with the recipe's control of that seed (of
+    seed 0 where the zoo has no other); a seeded setting's other seeds follow its seed 0."""
     plain = plain_evaluations(zoo)
-    names = [n for n in recipe.k_sweep() + recipe.ablations() if n in plain]
+    by_seed = {names[0]: names for names in recipe.seeded_settings.values()}
+    rows = [(seed, name) for first in recipe.k_sweep() + recipe.ablations()
+            for seed, name in enumerate(by_seed.get(first, [first])) if name in plain]
     reference = plain.get(recipe.seeds[0]) if recipe.seeds else None
     control = next((plain[n] for n in recipe.controls if n in plain), None)
-    if not names or reference is None:
+    if not rows or reference is None:
         return "No K sweep or ablation in the zoo.\n"
     lines = ["| model | bpp | bytes/agent/frame | AP@0.5 [95 %] | AP@0.7 [95 %] | - ReVQom-S (K=64, n_q=3), same seed | "
-             "- control |", "|---|---|---|---|---|---|---|"]
-    for name in names:
+             "- control, same seed |", "|---|---|---|---|---|---|---|"]
+    for seed, name in rows:
         s = plain[name].summary
-        against = "-" if name == reference.name else _difference(paired(plain[name], reference))
+        own_reference = seed_reference(plain, recipe.seeds, seed, reference)
+        own_control = seed_reference(plain, recipe.controls, seed, control) if control else None
+        against = "-" if name == own_reference.name else _difference(paired(plain[name], own_reference))
         lines.append(f"| {labels.get(name, name)} | {format_value(s.get('bits_per_pixel'), '.1f')} | "
                      f"{format_value(s.get('bytes_per_agent_frame'), '.0f')} | {_interval(s, 'ap50')} | "
                      f"{_interval(s, 'ap70')} | {against} | "
-                     f"{_difference(paired(plain[name], control)) if control else '-'} |")
+                     f"{_difference(paired(plain[name], own_control)) if own_control else '-'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -421,7 +476,7 @@ def matched_seeds_table(zoo: dict[str, dict[str, Evaluation]], changed: Sequence
                                f"{mean * 100:+.1f} points; {outcome}.\n")
 
 
-def _every_seed(differences: list[tuple[float, float, float]], above: str, below: str, neither: str) -> str:
+def _every_seed(differences: list[Difference], above: Outcome, below: Outcome, neither: Outcome) -> Outcome:
     """``above`` when every seed's paired interval lies above 0, ``below`` when every one lies
     below 0, else ``neither``."""
     if all(d[1] > 0 for d in differences):
@@ -444,7 +499,7 @@ def _revqom_s_claim(seeds: list[Evaluation], seed_controls: list[Evaluation], la
             + f"; {_mean_and_seed_std(differences)}", verdict)
 
 
-def _mean_and_seed_std(differences: list[tuple[float, float, float]]) -> str:
+def _mean_and_seed_std(differences: list[Difference]) -> str:
     """The mean of paired differences (one per fine-tuning seed) and their standard deviation, in points."""
     mean = statistics.mean(d[0] for d in differences)
     std = (f"{statistics.stdev(d[0] for d in differences) * 100:.1f} points" if len(differences) > 1
@@ -622,11 +677,11 @@ def _point(evaluation: Evaluation) -> str:
             f"({format_value(s.get('bytes_per_agent_frame') or 0.0, '.0f')} bytes)")
 
 
-def _by_seed(differences: list[tuple[float, float, float]]) -> str:
+def _by_seed(differences: list[Difference]) -> str:
     return "; ".join(f"seed {i}: {_difference(d)}" for i, d in enumerate(differences))
 
 
-def _where2comm_verdict(differences: list[tuple[float, float, float]], share: float, best_bytes: float) -> str:
+def _where2comm_verdict(differences: list[Difference], share: float, best_bytes: float) -> str:
     if not best_bytes:
         return "missed: Where2comm's best point sends nothing"
     if share > WHERE2COMM_BYTES_SHARE:
@@ -634,7 +689,7 @@ def _where2comm_verdict(differences: list[tuple[float, float, float]], share: fl
     return _side_verdict(differences)
 
 
-def _side_verdict(differences: list[tuple[float, float, float]]) -> str:
+def _side_verdict(differences: list[Difference]) -> str:
     """Whether every seed's paired difference is above 0 (its whole interval), within the
     2-point tolerance, below 0, or none of these."""
     if all(d[1] > 0 for d in differences):
@@ -830,13 +885,15 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     and its whole map are a curve of their own (:func:`budget_curve_points`; none without
     ``budget_curve_link``), over the seeds of its family where it has one (a try's too); its
     other evaluations that send less (another budget's fill, priority or tile size, a stage
-    prefix) are left out, as are the models named in ``left_off`` (superseded ones)."""
+    prefix) are left out, as are the settings' later seeds (the sweep is seed 0's) and the
+    models named in ``left_off`` (superseded ones)."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
               if len(recipe.k_sweep()) > 2 for name in recipe.k_sweep()}
     curves.update({name: label for label, names in (curves_of_models or {}).items() for name in names})
-    unplotted = {name for recipe in recipes.values() for name in (*recipe.ablations(), *recipe.tries)} | set(left_off)
+    unplotted = {name for recipe in recipes.values()
+                 for name in (*recipe.ablations(), *recipe.tries, *recipe.later_seeds())} | set(left_off)
     budget_curves: list[dict[str, Any]] = []  # drawn last, so that they take the last colours and leave the others'
     family_of = {name: label for label, names in families.items() for name in names}
     curved: set[str] = set()  # families and models whose budget curve is drawn
