@@ -130,7 +130,7 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
             budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL)} | \
-                ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES)} if seed == 0 else set())
+                ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag} if seed == 0 else set())
             assert extra == (budgets if first == zoo.FROZEN_NETWORK_BEST_TRY else set())
 
 

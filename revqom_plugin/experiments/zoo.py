@@ -182,9 +182,9 @@ def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
 #: training) and on every seed of the best two-stage model
 BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
-#: the other fill (stage 0 of every tile first) at 4 and 2 kB, on every seed of the best
+#: the other fill (stage 0 of every tile first) at every budget, on every seed of the best
 #: two-stage model: does it beat whole tiles over seeds?
-STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS[:2])
+STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS)
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
 #: seed 0 of the best two-stage model
 NOTHING_SENT = budget_evaluation(1)
@@ -193,11 +193,12 @@ NOTHING_SENT = budget_evaluation(1)
 LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 
-def second_stage_budgets(seed: int) -> tuple[ZooEvaluation, ...]:
-    """The budget evaluations of the best two-stage model's ``seed``: :data:`BUDGET_EVALUATIONS` and
-    :data:`STAGES_FILL` on every seed, :data:`NOTHING_SENT` (release 18's) and
-    :data:`LARGE_TILES` on seed 0."""
-    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *((NOTHING_SENT, *LARGE_TILES) if seed == 0 else ()))
+def best_second_stage_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
+    """The best two-stage model's evaluations beyond its first stage's, for ``seed``:
+    :data:`BUDGET_EVALUATIONS` and :data:`STAGES_FILL` on every seed; on seed 0
+    :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES` and :data:`ENTROPY` (the
+    entropy-coded rate of the zoo's best-converged codec)."""
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *((NOTHING_SENT, *LARGE_TILES, ENTROPY) if seed == 0 else ()))
 
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -341,6 +342,8 @@ SETTING_SEEDS = SEEDS[:2]
 def seeded_settings() -> dict[str, list[str]]:
     """Role -> zoo names of that SEEDED_SETTINGS model by fine-tuning seed (SETTING_SEEDS)."""
     return {role: [seeded_name(LONG_SETTINGS[role], seed) for seed in SETTING_SEEDS] for role in SEEDED_SETTINGS}
+
+
 #: changes to ReVQom-S that are not in the paper, tried to close its gap to raw features
 #: (BASELINE_ADAPTATION_STEPS, seed 0 each; the report compares each with LONG_REVQOM):
 #: zoo name -> (hypes stem, the change in words, model_args)
@@ -592,7 +595,7 @@ ZOO: tuple[ZooModel, ...] = (
     fine_tune(SECOND_STAGE_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} + {SECOND_STAGE_STEPS} steps (the second stage's control), seed 0",
               steps=SECOND_STAGE_STEPS, base=LONGER_CONTROL, lr=SECOND_STAGE_LR),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, second_stage_budgets(seed)) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, best_second_stage_evaluations(seed)) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
