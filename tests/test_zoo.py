@@ -307,13 +307,13 @@ def test_seeded_settings_are_held_against_revqom_s_of_their_seed_and_count_only_
             if line.startswith("| (")}
     alpha = next(numbers for numbers in rows if numbers.startswith("alpha 0.8 - alpha 0.99"))
     assert alpha.startswith("alpha 0.8 - alpha 0.99: seed 0 +25.0 points") and "; seed 1 +1.2 points" in alpha
-    assert "mean +13.1 points" in alpha and "over seeds, each seed against ReVQom-S of its seed" in alpha
+    assert "mean +13.1 points" in alpha and "over seeds, each difference between models of one seed" in alpha
     assert rows[alpha] == "not separable (as in the formula)"  # seed 0 alone would confirm it
     stages = {verdict for numbers, verdict in rows.items() if numbers.startswith(("n_q", "C_rr"))}
     assert stages == {"confirmed (n_q)", "confirmed (C_rr)"}  # n_q 2 below on both seeds, n_q 4 level on both
     crr = next(numbers for numbers in rows if numbers.startswith("C_rr"))
     assert crr.startswith("C_rr 8 - C_rr 16: +25.0 points") and "C_rr 8 - C_rr 4: seed 0 -25.0 points" in crr
-    assert "seed spread of ReVQom-S 5.0 points; over seeds" in crr  # one difference of one seed, one over two
+    assert "seed spread of ReVQom-S 5.0 points; over seeds, each difference" in crr  # one difference of one seed, one over two
     k1024 = next(numbers for numbers in rows if numbers.startswith("K=256 - K=1024"))
     assert "seed 0 +37.5 points" in k1024 and "seed 1 +0.0 points" in k1024 and rows[k1024] == "not separable"
 

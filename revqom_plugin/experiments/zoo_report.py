@@ -352,7 +352,7 @@ def _setting_claims(plain: dict[str, Evaluation], recipe: Recipe, label: str) ->
             words.append(f"seed spread of ReVQom-S {spread * 100:.1f} points" if spread
                          else "seed spread not measured (one seed)")
         if any(len(d) > 1 for d in differences):
-            words.append("over seeds, each seed against ReVQom-S of its seed")
+            words.append("over seeds, each difference between models of one seed")
         return "; ".join(words)
 
     rows = []
