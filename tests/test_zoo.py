@@ -322,6 +322,9 @@ def test_seeded_settings_are_held_against_revqom_s_of_their_seed_and_count_only_
     assert order[order.index(zoo.LONG_SETTINGS["k256"]) + 1] == seeded["k256"][1]  # seed 1 right after seed 0
     later = next(line for line in lines if line.startswith(f"| {seeded['k256'][1]} |")).split(" | ")
     assert later[-2].startswith("+15.0 points") and later[-1].startswith("-12.5 points")  # its seed's ReVQom-S, control
+    revqom_s = [line.split(" | ") for line in lines if line.startswith(f"| {zoo.long_revqom_name(1)} |")]
+    assert len(revqom_s) == 1 and revqom_s[0][-2] == "-" and revqom_s[0][-1].startswith("-27.5 points")  # 48 - 70
+    assert zoo.long_revqom_name(2) not in order  # no setting has a third seed
     points = zoo_report.plot_points(found, {}, {}, {"long": recipe})
     assert {point["method"] for point in points}.isdisjoint(recipe.later_seeds())
     sweep = [point for point in points if point["method"] == "ReVQom K sweep, long"]

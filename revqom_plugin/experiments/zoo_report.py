@@ -405,9 +405,12 @@ def _counts(differences: list[tuple[int, Difference]], spread: float) -> Separat
 def settings_table(zoo: dict[str, dict[str, Evaluation]], recipe: Recipe, labels: dict[str, str]) -> str:
     """The K sweep and the ablations of one recipe: bits, bytes, AP with intervals, and each
     model paired with ReVQom-S of the same seed and with the recipe's control of that seed (of
-    seed 0 where the zoo has no other); a seeded setting's other seeds follow its seed 0."""
+    seed 0 where the zoo has no other); a seeded setting's other seeds follow its seed 0, and
+    ReVQom-S's as many seeds as any setting has."""
     plain = plain_evaluations(zoo)
     by_seed = {names[0]: names for names in recipe.seeded_settings.values()}
+    if recipe.seeds and by_seed:
+        by_seed[recipe.seeds[0]] = recipe.seeds[:max(len(names) for names in by_seed.values())]
     rows = [(seed, name) for first in recipe.k_sweep() + recipe.ablations()
             for seed, name in enumerate(by_seed.get(first, [first])) if name in plain]
     reference = plain.get(recipe.seeds[0]) if recipe.seeds else None
