@@ -600,7 +600,7 @@ ZOO: tuple[ZooModel, ...] = (
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(setting_entry(seeded_name(name, seed), stem, setting, args, seed=seed)
-      for role in SEEDED_SETTINGS for name, stem, setting, args in (SETTINGS[role],) for seed in SETTING_SEEDS[1:]),
+      for name, stem, setting, args in (SETTINGS[role] for role in SEEDED_SETTINGS) for seed in SETTING_SEEDS[1:]),
 )
 
 
