@@ -129,9 +129,11 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL)} | \
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL)} | \
+                {zoo.CONTEXT.tag} | \
                 ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag} if seed == 0 else set())
-            assert extra == (budgets if first == zoo.FROZEN_NETWORK_BEST_TRY else set())
+            k4_context = {zoo.CONTEXT.tag} if seed == 0 else set()
+            assert extra == {zoo.FROZEN_NETWORK_BEST_TRY: budgets, zoo.FROZEN_NETWORK_BEST_TRY_K4: k4_context}.get(first, set())
 
 
 def _fake_evaluation(folder: Path, hits: list[bool], codec: str = "none", tag: str = "", ego_visible: bool = False,
@@ -475,7 +477,7 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
     assert [e.tag for e in known[zoo.best_try_name(1)].evaluations] == [""]  # 400 steps: plain only
     assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
     assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
-    assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}
+    assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy", "context"}
     for name in (zoo.LONGER_REVQOM, zoo.LONGER_BEST_TRY):  # the 800-step codecs are also measured bypassed
         assert {e.tag: e.bypass_codec for e in known[name].evaluations if e.bypass_codec} == {
             zoo_report.BYPASS_TAG: "all", zoo_report.RAW_MESSAGES_TAG: "collaborators"}
@@ -767,7 +769,7 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
     assert references[zoo.V2XVIT_REVQOM] == zoo.V2XVIT_CONTROL
     for name, cobevt in zoo.V2XVIT_COUNTERPARTS.items():  # raw V2X-ViT against CoBEVT trained the same way
         assert references[name] == cobevt and steps(known[name]) == steps(known[cobevt])
-    assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy"}
+    assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy", "context"}
     best = known[zoo.V2XVIT_BEST_TRY]  # the best codec's change, on V2X-ViT's ReVQom-S
     assert steps(best) == steps(known[zoo.V2XVIT_REVQOM]) and best.init_from == zoo.V2XVIT_BASE
     assert references[best.name] == zoo.V2XVIT_CONTROL
@@ -860,6 +862,14 @@ def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_p
 def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_one_curve(tmp_path: Path) -> None:
     frames, name = 40, zoo.BEST_TRY
     budgets = {e.tag: e for e in zoo.zoo_by_name()[name].evaluations if e.max_bytes is not None}
+    assert set(budgets) == {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL)}
+    coded = budgets.pop("budget2048_stages_context")
+    assert (coded.link().coding, coded.link().fill, coded.table_frames) == ("context", "stages", zoo.ENTROPY_TABLE_FRAMES)
+    assert not zoo_report.on_budget_curve({"link": zoo.budget_evaluation(2048, coding="context").link().to_dict(),
+                                           "bytes_per_agent_frame": 2040.0}, zoo.BUDGET_CURVE_LINK)  # coded: not on it
+    assert zoo_report.what_is_sent({"link": coded.link().to_dict()}) == \
+        "2048 B budget, 8x8 tiles, context-coded, stage 0 of every tile first, by feature content"
+    budgets = {tag: e for tag, e in budgets.items() if e.fill == "tiles"}
     assert set(budgets) == {f"budget{b}" for b in zoo.BUDGETS}
     assert all(e.link().tiled and (e.link().fill, e.link().priority, e.link().tile_size) == ("tiles", "features", 8)
                for e in budgets.values())

@@ -66,8 +66,8 @@ EVALUATION_SCORE_THRESHOLD = 0.05
 
 
 #: a budget evaluation's default link, the one the plot draws a budget curve for: whole 8x8
-#: tiles, those whose features differ most from the map's typical pixel first
-BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features", "tile_size": 8}
+#: tiles, those whose features differ most from the map's typical pixel first, fixed-rate packets
+BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features", "tile_size": 8, "coding": "fixed"}
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,14 @@ def where2comm_evaluations(thresholds: tuple[float, ...]) -> tuple[ZooEvaluation
 #: their first losses were 2000-5000 and 740 against 1.3 for ReVQom-S, and after 100 steps both
 #: detected nothing. LONG_REVQOM and LONG_CONTROL get as many, so that they compare at equal length
 BASELINE_ADAPTATION_STEPS = 400
-ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=40)
+#: training frames the entropy tables of an entropy-coded evaluation are fitted on
+ENTROPY_TABLE_FRAMES = 40
+ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=ENTROPY_TABLE_FRAMES)
+#: the context model (each code's row chosen by the previous stage's code at its pixel and the
+#: code above it, docs/bitstream.md; release 21): what the order-0 coding leaves on the table
+CONTEXT = ZooEvaluation("context", coding="context", table_frames=ENTROPY_TABLE_FRAMES)
+#: the lossless codings every entropy-coded model is measured with
+ENTROPY_CODINGS = (ENTROPY, CONTEXT)
 #: the fine-tuned model with its codec bypassed (every map raw), and with the collaborators' maps
 #: raw (each ego's coded as trained: a lossless link): is what it loses on the collaboration-only
 #: cars in the messages, or in what fine-tuning through the codec made of the rest of the model?
@@ -170,13 +177,16 @@ BUDGET_TAG = "budget"
 
 def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
                       priority: str = BUDGET_CURVE_LINK["priority"],
-                      tile_size: int = BUDGET_CURVE_LINK["tile_size"]) -> ZooEvaluation:
+                      tile_size: int = BUDGET_CURVE_LINK["tile_size"], coding: str = "fixed") -> ZooEvaluation:
     """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` /
-    ``_tile<edge>`` where they are not :data:`BUDGET_CURVE_LINK`'s)."""
+    ``_tile<edge>`` where they are not :data:`BUDGET_CURVE_LINK`'s, ``_<coding>`` where the tile
+    packets are entropy-coded, their tables fitted on ENTROPY_TABLE_FRAMES training frames)."""
     tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == BUDGET_CURVE_LINK["fill"] else f"_{fill}") + \
         ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}") + \
-        ("" if tile_size == BUDGET_CURVE_LINK["tile_size"] else f"_tile{tile_size}")
-    return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size)
+        ("" if tile_size == BUDGET_CURVE_LINK["tile_size"] else f"_tile{tile_size}") + \
+        ("" if coding == "fixed" else f"_{coding}")
+    return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size, coding=coding,
+                         table_frames=0 if coding == "fixed" else ENTROPY_TABLE_FRAMES)
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
@@ -185,6 +195,9 @@ BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
 #: the other fill (stage 0 of every tile first) at every budget, on every seed of the best
 #: two-stage model: does it beat whole tiles over seeds?
 STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS)
+#: the stages fill with context-coded tile packets (release 21), on the same models: how many
+#: more pixels the budget carries when the codes are coded losslessly with the context model
+CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context") for b in BUDGETS)
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
 #: seed 0 of the best two-stage model
 NOTHING_SENT = budget_evaluation(1)
@@ -195,10 +208,11 @@ LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 def best_second_stage_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
     """The best two-stage model's evaluations beyond its first stage's, for ``seed``:
-    :data:`BUDGET_EVALUATIONS` and :data:`STAGES_FILL` on every seed; on seed 0
-    :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES` and :data:`ENTROPY` (the
-    entropy-coded rate of the zoo's best-converged codec)."""
-    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *((NOTHING_SENT, *LARGE_TILES, ENTROPY) if seed == 0 else ()))
+    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`CONTEXT_STAGES_FILL` and
+    :data:`CONTEXT` (the context-coded rate of the zoo's best-converged codec) on every seed;
+    on seed 0 :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES` and :data:`ENTROPY`."""
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL, CONTEXT,
+            *((NOTHING_SENT, *LARGE_TILES, ENTROPY) if seed == 0 else ()))
 
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -253,7 +267,7 @@ def revqom_entry(seed: int, steps: int = FINE_TUNE_STEPS) -> ZooModel:
     else:
         name, label = long_revqom_name(seed), f"CoBEVT + ReVQom-S, {steps} fine-tuning steps, seed {seed}"
     return fine_tune(name, "point_pillar_cobevt_revqom_k64", label, seed, steps=steps,
-                     evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
+                     evaluations=(ZooEvaluation(), *ENTROPY_CODINGS) if seed == 0 else (ZooEvaluation(),))
 
 
 #: ReVQom-S fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS; seed 0's name,
@@ -381,7 +395,8 @@ def best_try_evaluations(steps: int, seed: int) -> tuple[ZooEvaluation, ...]:
     """BEST_TRY's evaluations: plain; at LONGER_STEPS also bypassed both ways, and seed 0 entropy-coded."""
     if steps != LONGER_STEPS:
         return (ZooEvaluation(),)
-    return (ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES) if seed == 0 else (ZooEvaluation(), BYPASS, RAW_MESSAGES)
+    return (ZooEvaluation(), *ENTROPY_CODINGS, BYPASS, RAW_MESSAGES) if seed == 0 else \
+        (ZooEvaluation(), BYPASS, RAW_MESSAGES)
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
@@ -547,11 +562,12 @@ ZOO: tuple[ZooModel, ...] = (
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
     *(setting_entry(name, stem, change, args,
-                    (ZooEvaluation(), ENTROPY, *BUDGET_EVALUATIONS) if name == BEST_TRY else (ZooEvaluation(),))
+                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL)
+                    if name == BEST_TRY else (ZooEvaluation(),))
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
-              evaluations=(ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES)),
+              evaluations=(ZooEvaluation(), *ENTROPY_CODINGS, BYPASS, RAW_MESSAGES)),
     fine_tune(LONGER_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} fine-tuning steps (control), seed 0", steps=LONGER_STEPS),
     fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",
@@ -577,7 +593,7 @@ ZOO: tuple[ZooModel, ...] = (
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE),
     fine_tune(V2XVIT_REVQOM, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
-              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), ENTROPY)),
+              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), *ENTROPY_CODINGS)),
     fine_tune(V2XVIT_BEST_TRY, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {GAP_TRIES[BEST_TRY][1]}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, model_args=GAP_TRIES[BEST_TRY][2]),
@@ -598,7 +614,8 @@ ZOO: tuple[ZooModel, ...] = (
     *(second_stage_entry(FROZEN_NETWORK_BEST_TRY, seed, best_second_stage_evaluations(seed)) for seed in FROZEN_NETWORK_SEEDS),
     *(second_stage_entry(FROZEN_NETWORK_REVQOM, seed) for seed in FROZEN_NETWORK_SEEDS),
     *(frozen_network_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
-    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed) for seed in FROZEN_NETWORK_SEEDS),
+    *(second_stage_entry(FROZEN_NETWORK_BEST_TRY_K4, seed, (CONTEXT,) if seed == 0 else ())
+      for seed in FROZEN_NETWORK_SEEDS),
     *(setting_entry(seeded_name(name, seed), stem, setting, args, seed=seed)
       for name, stem, setting, args in (SETTINGS[role] for role in SEEDED_SETTINGS) for seed in SETTING_SEEDS[1:]),
 )
@@ -958,7 +975,9 @@ def zoo_main(argv: list[str]) -> int:
                             budget_curve_link=BUDGET_CURVE_LINK,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
-                                [(stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL])})
+                                [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),
+                                 *((coded.tag, budget_evaluation(coded.max_bytes, fill="stages").tag)
+                                   for coded in CONTEXT_STAGES_FILL)])})
         print(f"[zoo] wrote {path}")
     return 0
 

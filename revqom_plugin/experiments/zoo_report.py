@@ -42,7 +42,7 @@ BYPASS_TAG = "bypass"
 RAW_MESSAGES_TAG = "raw_messages"
 #: evaluations the rate-accuracy plot leaves out: entropy-coded ones (the plain one stands for
 #: the model) and those with the codec bypassed (raw features: not a rate of the codec)
-UNPLOTTED_TAGS = ("entropy", BYPASS_TAG, RAW_MESSAGES_TAG)
+UNPLOTTED_TAGS = ("entropy", "context", BYPASS_TAG, RAW_MESSAGES_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
 
@@ -704,17 +704,25 @@ def _side_verdict(differences: list[Difference]) -> str:
     return "not separable"
 
 
+#: the lossless codings of the entropy table: evaluation tag -> how the table names it
+ENTROPY_CODING_NAMES = {"": "fixed rate", "entropy": "order-0 ANS", "context": "context ANS"}
+
+
 def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
-    """Fixed-rate against entropy-coded ReVQom-S, with each stage's most frequent code's share."""
-    lines = ["| model | coding | bpp (with header) | index entropy bpp | top code share per stage | AP@0.5 |",
-             "|---|---|---|---|---|---|"]
+    """Each entropy-coded model at the fixed rate and with every lossless coding it was measured
+    with (:data:`ENTROPY_CODING_NAMES`), with each stage's most frequent code's share."""
+    lines = ["| model | coding | bytes/agent/frame | bpp (with header) | index entropy bpp | "
+             "top code share per stage | AP@0.5 |", "|---|---|---|---|---|---|---|"]
+    coded = [tag for tag in ENTROPY_CODING_NAMES if tag]
     for name, evaluations in zoo.items():
-        if "entropy" not in evaluations:
+        if not any(tag in evaluations for tag in coded):
             continue
-        for tag in ("", "entropy"):
-            s = evaluations[tag].summary if tag in evaluations else {}
+        for tag, coding in ENTROPY_CODING_NAMES.items():
+            if tag not in evaluations:
+                continue
+            s = evaluations[tag].summary
             shares = ", ".join(f"{100 * v:.0f} %" for v in s.get("top_code_share_per_stage", []))
-            lines.append(f"| {name} | {'order-0 ANS' if tag else 'fixed rate'} | "
+            lines.append(f"| {name} | {coding} | {format_value(s.get('bytes_per_agent_frame'), '.0f')} | "
                          f"{format_value(s.get('bits_per_pixel'), '.2f')} | "
                          f"{format_value(s.get('index_entropy_bits_per_pixel'), '.2f')} | {shares or '-'} | "
                          f"{format_value(s.get('ap50'), '.3f')} |")
@@ -747,7 +755,9 @@ def what_is_sent(summary: dict[str, Any]) -> str:
     if link.get("max_bytes") is not None:
         fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
         order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
-        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles, {fill}, {order}"
+        coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
+        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles{coded}, {fill}, " \
+            f"{order}"
     if link.get("num_stages") is not None:
         return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}"
     return "whole map, every stage"
