@@ -129,7 +129,8 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL)} | \
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL,
+                                       *zoo.CONTEXT_PREFIXES)} | \
                 {zoo.CONTEXT.tag} | \
                 ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag} if seed == 0 else set())
             k4_context = {zoo.CONTEXT.tag} if seed == 0 else set()
@@ -893,6 +894,10 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     rows = [line.split(" | ") for line in zoo_report.budget_table(found).splitlines()[2:]]
     assert [row[2] for row in rows] == ["9254", "4086", "3126", "2038"]  # the whole map first, then by bytes
     assert rows[0][1] == "whole map, every stage" and rows[2][1] == "whole map, stages 1-1 of 3"
+    prefix = zoo.CONTEXT_PREFIXES[1]
+    assert (prefix.tag, prefix.link().num_stages, prefix.link().coding) == ("stages2_context", 2, "context")
+    assert zoo_report.what_is_sent({"link": prefix.link().to_dict(), "n_q": 3}) == \
+        "whole map, stages 1-2 of 3, context-coded"
     assert rows[1][1] == "4096 B budget, 8x8 tiles, whole tiles in turn, by feature content"
     assert rows[3][4] == "25 %" and rows[0][4] == "100 %"
     budget = found[name]["budget2048"]

@@ -198,6 +198,10 @@ STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS)
 #: the stages fill with context-coded tile packets (release 21), on the same models: how many
 #: more pixels the budget carries when the codes are coded losslessly with the context model
 CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context") for b in BUDGETS)
+#: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
+#: (one 38-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``
+CONTEXT_PREFIXES = tuple(ZooEvaluation(f"stages{n}_context", coding="context", num_stages=n,
+                                       table_frames=ENTROPY_TABLE_FRAMES) for n in (1, 2))
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
 #: seed 0 of the best two-stage model
 NOTHING_SENT = budget_evaluation(1)
@@ -208,10 +212,11 @@ LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 def best_second_stage_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
     """The best two-stage model's evaluations beyond its first stage's, for ``seed``:
-    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`CONTEXT_STAGES_FILL` and
-    :data:`CONTEXT` (the context-coded rate of the zoo's best-converged codec) on every seed;
-    on seed 0 :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES` and :data:`ENTROPY`."""
-    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL, CONTEXT,
+    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`CONTEXT_STAGES_FILL`,
+    :data:`CONTEXT_PREFIXES` and :data:`CONTEXT` (the context-coded rate of the zoo's
+    best-converged codec) on every seed; on seed 0 :data:`NOTHING_SENT` (release 18's),
+    :data:`LARGE_TILES` and :data:`ENTROPY`."""
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL, *CONTEXT_PREFIXES, CONTEXT,
             *((NOTHING_SENT, *LARGE_TILES, ENTROPY) if seed == 0 else ()))
 
 

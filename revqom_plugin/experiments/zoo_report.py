@@ -752,14 +752,14 @@ def on_budget_curve(summary: dict[str, Any], curve_link: Mapping[str, Any]) -> b
 def what_is_sent(summary: dict[str, Any]) -> str:
     """The link of an evaluation in words: the whole map, a stage prefix, or a budget and how it is spent."""
     link = _link_of(summary)
+    coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
     if link.get("max_bytes") is not None:
         fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
         order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
-        coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
         return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles{coded}, {fill}, " \
             f"{order}"
     if link.get("num_stages") is not None:
-        return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}"
+        return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}{coded}"
     return "whole map, every stage"
 
 
