@@ -1,11 +1,11 @@
 """One long fuzz run over every decoder: 100 000 mutated messages (``-m slow -s``).
 
-Version 1, version 2 (fixed-rate, order-0, context model, whole maps and tiles) and random
-bytes behind the magic, each decoded with the codebook set that made it, with a registry
+Version 1, version 2 (fixed-rate, order-0, context model, whole maps and tiles), tile
+bundles (version 3) and random bytes behind the magic, each decoded with the codebook set that made it, with a registry
 (lookup by fingerprint or tile prefix) and without codebooks, all at the default limits,
 and offered to a :class:`TileAssembler`. Contract: only ``MessageError`` subclasses escape
-the decoders, the assembler never raises, and a message that decodes re-encodes to the
-same bytes. The run prints how each decode ended and the slowest single decode.
+the decoders, the assembler never raises, and a message (not a bundle) that decodes
+re-encodes to the same bytes. The run prints how each decode ended and the slowest single decode.
 """
 
 import gc
@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from test_bitstream import mutations as v1_mutations
+from support.byte_mutations import refix_crc
 from test_fuzz_v2 import SETS, mutated_messages
 
 from revqom_plugin.bitstream import (
@@ -28,8 +29,12 @@ from revqom_plugin.bitstream import (
     Message,
     MessageError,
     TileAssembler,
+    bundle_packets,
+    decode_bundle,
     decode_message,
     encode_message,
+    encode_tiles,
+    is_bundle,
 )
 
 CASES = 100_000
@@ -43,11 +48,26 @@ V1_VALID = [
 ]
 
 
+BUNDLES = [bundle_packets(encode_tiles(np.random.default_rng(3).integers(0, 16, size=(2, 12, 10)), SETS[0],
+                                      tile_size=4, coding=coding), 4, 400)[0] for coding in ("fixed", "context")]
+
+
+@st.composite
+def mutated_bundles(draw: st.DrawFn) -> tuple[bytes, CodebookSet]:
+    """A valid bundle with one to four bytes changed, the CRC recomputed or not."""
+    data = bytearray(draw(st.sampled_from(BUNDLES)))
+    for _ in range(draw(st.integers(1, 4))):
+        data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    return (bytes(refix_crc(data)) if draw(st.booleans()) else bytes(data)), SETS[0]
+
+
 def fuzz_cases() -> st.SearchStrategy[tuple[bytes, CodebookSet]]:
     """(message bytes, the codebook set it was made with) of every kind."""
     return st.one_of(
         v1_mutations(V1_VALID).map(lambda data: (data, PLAIN)),
         mutated_messages(),
+        mutated_bundles(),
+        st.binary(max_size=300).map(lambda tail: (MAGIC + b"\x03" + tail, SETS[0])),
         st.binary(max_size=300).map(lambda tail: (MAGIC + b"\x01" + tail, PLAIN)),
         st.binary(max_size=300).map(lambda tail: (MAGIC + b"\x02" + tail, SETS[0])),
     )
@@ -92,9 +112,11 @@ class DecodeLog:
 
 def check_every_decoder(log: DecodeLog, data: bytes, code_set: CodebookSet) -> None:
     log.cases += 1
+    bundle = is_bundle(data)
+    decode = decode_bundle if bundle else decode_message
     for what, codebooks in (("own set", code_set), ("registry", REGISTRY), ("no codebooks", None)):
-        message = log.timed(what, data, lambda: decode_message(data, codebooks=codebooks))
-        if message is not None:
+        message = log.timed(what, data, lambda: decode(data, codebooks=codebooks))
+        if message is not None and not bundle:
             reference = REGISTRY.resolve(message.fingerprint) if codebooks is REGISTRY else codebooks
             assert encode_message(message, reference) == data
     assembler = TileAssembler(REGISTRY, 12, 10)

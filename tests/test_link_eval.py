@@ -46,7 +46,7 @@ def forward(slot: CodecSlot, link: Link, features: torch.Tensor) -> torch.Tensor
 
 def test_link_validation() -> None:
     assert Link().to_dict() == {"coding": None, "num_stages": None, "tile_loss": 0.0, "tile_size": 8, "seed": 0,
-                                "max_bytes": None, "fill": "stages", "priority": "codes"}
+                                "max_bytes": None, "fill": "stages", "priority": "codes", "bundle_bytes": None}
     assert Link() == PLAIN_LINK and PLAIN_LINK.version == 1 and not PLAIN_LINK.tiled
     assert Link(coding="fixed").version == Link(num_stages=1).version == Link(tile_loss=0.1).version == 2
     assert Link(max_bytes=500).version == 2 and Link(max_bytes=500).tiled
@@ -265,7 +265,7 @@ def test_cli_tile_loss(model_dir: Path) -> None:
                            "--loss_seed", "1", "--tag", "loss50"]) == 0
     summary = json.loads((model_dir / "eval_summary_loss50.json").read_text())
     assert summary["link"] == {"coding": "auto", "num_stages": None, "tile_loss": 0.5, "tile_size": 8, "seed": 1,
-                               "max_bytes": None, "fill": "stages", "priority": "codes"}
+                               "max_bytes": None, "fill": "stages", "priority": "codes", "bundle_bytes": None}
     assert summary["packets_sent"] == 4 * (64 // 8) ** 2  # 4 collaborator maps of 64 tiles
     assert 0 < summary["packets_lost"] < summary["packets_sent"]
     assert summary["lost_fraction"] == pytest.approx(0.5, abs=0.15)
@@ -283,9 +283,18 @@ def test_cli_byte_budget(model_dir: Path) -> None:
                            "--priority", "features", "--tag", "budget"]) == 0
     summary = json.loads((model_dir / "eval_summary_budget.json").read_text())
     assert summary["link"] == {"coding": "fixed", "num_stages": None, "tile_loss": 0.0, "tile_size": 16, "seed": 0,
-                               "max_bytes": whole // 4, "fill": "tiles", "priority": "features"}
+                               "max_bytes": whole // 4, "fill": "tiles", "priority": "features", "bundle_bytes": None}
     assert 0 < summary["bytes_per_agent_frame"] <= whole // 4 and summary["packets_lost"] == 0
     assert 0 < summary["arrived_pixel_fraction"] < 0.3  # under a quarter of the bytes, with tile headers
+    assert inference.main(["--model_dir", str(model_dir), "--num_workers", "0", "--device", "cpu",
+                           "--max_bytes", str(whole // 4), "--tile_size", "16", "--fill", "tiles",
+                           "--priority", "features", "--bundle_bytes", "1400", "--tag", "bundled"]) == 0
+    bundled = json.loads((model_dir / "eval_summary_bundled.json").read_text())
+    assert bundled["link"] == {**summary["link"], "bundle_bytes": 1400}
+    assert 0 < bundled["bytes_per_agent_frame"] <= whole // 4 and bundled["packets_sent"] < summary["packets_sent"]
+    assert bundled["arrived_pixel_fraction"] >= summary["arrived_pixel_fraction"]  # the headers saved buy tiles
+    assert inference.main(["--model_dir", str(model_dir), "--num_workers", "0", "--device", "cpu",
+                           "--bundle_bytes", "1400"]) == 2  # bundles need tiles
 
 
 def test_evaluate_with_the_codec_bypassed(model_dir: Path) -> None:

@@ -129,10 +129,10 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL,
-                                       *zoo.CONTEXT_PREFIXES)} | \
-                {zoo.CONTEXT.tag} | \
-                ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag} if seed == 0 else set())
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.BUNDLED_CONTEXT_STAGES_FILL)} | \
+                {zoo.CONTEXT.tag} | ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag,
+                                     *(e.tag for e in (*zoo.CONTEXT_STAGES_FILL, *zoo.CONTEXT_PREFIXES))}
+                                    if seed == 0 else set())
             k4_context = {zoo.CONTEXT.tag} if seed == 0 else set()
             assert extra == {zoo.FROZEN_NETWORK_BEST_TRY: budgets, zoo.FROZEN_NETWORK_BEST_TRY_K4: k4_context}.get(first, set())
 
@@ -770,7 +770,7 @@ def test_v2xvit_is_made_as_cobevt_is_and_its_revqom_s_is_paired_with_its_own_con
     assert references[zoo.V2XVIT_REVQOM] == zoo.V2XVIT_CONTROL
     for name, cobevt in zoo.V2XVIT_COUNTERPARTS.items():  # raw V2X-ViT against CoBEVT trained the same way
         assert references[name] == cobevt and steps(known[name]) == steps(known[cobevt])
-    assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy", "context"}
+    assert {e.tag for e in known[zoo.V2XVIT_REVQOM].evaluations} == {"", "entropy"}
     best = known[zoo.V2XVIT_BEST_TRY]  # the best codec's change, on V2X-ViT's ReVQom-S
     assert steps(best) == steps(known[zoo.V2XVIT_REVQOM]) and best.init_from == zoo.V2XVIT_BASE
     assert references[best.name] == zoo.V2XVIT_CONTROL
@@ -863,12 +863,15 @@ def test_bypass_table_pairs_the_bypassed_model_with_itself_and_its_control(tmp_p
 def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_one_curve(tmp_path: Path) -> None:
     frames, name = 40, zoo.BEST_TRY
     budgets = {e.tag: e for e in zoo.zoo_by_name()[name].evaluations if e.max_bytes is not None}
-    assert set(budgets) == {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.CONTEXT_STAGES_FILL)}
-    coded = budgets.pop("budget2048_stages_context")
-    assert (coded.link().coding, coded.link().fill, coded.table_frames) == ("context", "stages", zoo.ENTROPY_TABLE_FRAMES)
+    assert set(budgets) == {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.BUNDLED_CONTEXT_STAGES_FILL)}
+    coded = budgets.pop(f"budget2048_stages_context_bundle{zoo.BUNDLE_BYTES}")
+    assert (coded.link().coding, coded.link().fill, coded.link().bundle_bytes, coded.table_frames) == \
+        ("context", "stages", zoo.BUNDLE_BYTES, zoo.ENTROPY_TABLE_FRAMES)
     assert not zoo_report.on_budget_curve({"link": zoo.budget_evaluation(2048, coding="context").link().to_dict(),
                                            "bytes_per_agent_frame": 2040.0}, zoo.BUDGET_CURVE_LINK)  # coded: not on it
     assert zoo_report.what_is_sent({"link": coded.link().to_dict()}) == \
+        "2048 B budget, 8x8 tiles, context-coded in bundles of <= 1400 B, stage 0 of every tile first, by feature content"
+    assert zoo_report.what_is_sent({"link": zoo.CONTEXT_STAGES_FILL[1].link().to_dict()}) == \
         "2048 B budget, 8x8 tiles, context-coded, stage 0 of every tile first, by feature content"
     budgets = {tag: e for tag, e in budgets.items() if e.fill == "tiles"}
     assert set(budgets) == {f"budget{b}" for b in zoo.BUDGETS}

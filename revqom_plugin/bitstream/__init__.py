@@ -4,6 +4,14 @@ Pure numpy (no torch), so a receiver can validate messages without a model. Entr
 coding (format version 2) uses ``constriction``, imported on first use.
 """
 
+from .bundle import (
+    BUNDLE_OVERHEAD_BYTES,
+    FORMAT_VERSION_BUNDLE,
+    RECORD_BYTES,
+    bundle_packets,
+    decode_bundle,
+    is_bundle,
+)
 from .codebook_file import (
     CodebookFile,
     codebook_file_bytes,
@@ -77,6 +85,7 @@ from .tiles import (
 )
 
 __all__ = [
+    "BUNDLE_OVERHEAD_BYTES",
     "DEFAULT_MAX_SYMBOLS",
     "FINGERPRINT_BYTES",
     "FINGERPRINT_PREFIX_BYTES",
@@ -85,11 +94,13 @@ __all__ = [
     "FLAG_TILED",
     "FORMAT_VERSION",
     "FORMAT_VERSION_2",
+    "FORMAT_VERSION_BUNDLE",
     "HEADER_BYTES",
     "HEADER_BYTES_V2",
     "MAGIC",
     "OVERHEAD_BYTES",
     "OVERHEAD_BYTES_V2",
+    "RECORD_BYTES",
     "TILE_HEADER_BYTES",
     "TILE_OVERHEAD_BYTES",
     "Assembly",
@@ -113,9 +124,11 @@ __all__ = [
     "UnsupportedVersionError",
     "assemble_tiles",
     "bits_for_codebook_size",
+    "bundle_packets",
     "codebook_file_bytes",
     "codebook_fingerprint",
     "codebook_set_fingerprint",
+    "decode_bundle",
     "decode_message",
     "decode_message_v2",
     "encode_frame",
@@ -125,6 +138,7 @@ __all__ = [
     "encode_tiles",
     "fit_tables",
     "index_dtype",
+    "is_bundle",
     "load_codebooks",
     "load_codebooks_bytes",
     "message_size",

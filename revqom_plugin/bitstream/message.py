@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import framing
+from .bundle import FORMAT_VERSION_BUNDLE
 from .codebook_set import resolve_codebooks
 from .errors import UnsupportedVersionError
 from .fingerprint import FINGERPRINT_BYTES
@@ -123,6 +124,8 @@ def decode_message(data: bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, code
         return decode_message_v2(data, max_bytes=max_bytes, codebooks=codebooks, max_symbols=max_symbols)
     framing.check_min_length(data, OVERHEAD_BYTES)
     _, version, flags, bits, num_stages, dim, height, width, fingerprint, payload_len = _HEADER.unpack_from(data)
+    if version == FORMAT_VERSION_BUNDLE:
+        raise UnsupportedVersionError("format version 3 is a tile bundle: read it with decode_bundle or a TileAssembler")
     if version != FORMAT_VERSION:
         raise UnsupportedVersionError(f"format version {version} is not supported (this decoder reads 1 and 2)")
     framing.check_length_and_crc(data, HEADER_BYTES, payload_len)

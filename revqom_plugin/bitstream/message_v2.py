@@ -54,9 +54,10 @@ TILE_OVERHEAD_BYTES = TILE_HEADER_BYTES + CRC.size  # 46
 _U16_MAX = 0xFFFF
 _U32_MAX = 0xFFFFFFFF
 
-#: The header fields in wire order (see the module docstring).
-_Header = namedtuple(
-    "_Header",
+#: The header fields in wire order (see the module docstring); a tile bundle's record
+#: (:mod:`.bundle`) is checked and decoded as these fields too.
+HeaderFields = namedtuple(
+    "HeaderFields",
     "magic version flags bits total_stages stage_start stages dim height width row col "
     "tile_height tile_width frame_id agent_id fingerprint payload_len",
 )
@@ -191,17 +192,26 @@ def decode_message_v2(
     framing.check_min_length(data, TILE_OVERHEAD_BYTES)
     layout = _header_layout(data)
     framing.check_min_length(data, layout.size + CRC.size, "overhead")
-    header = _Header._make(layout.unpack_from(data))
+    header = HeaderFields._make(layout.unpack_from(data))
     framing.check_length_and_crc(data, layout.size, header.payload_len)
+    return message_from_fields(data, layout.size, header, codebooks, max_symbols)
+
+
+def message_from_fields(
+    data: bytes, offset: int, header: HeaderFields, codebooks: object | None, max_symbols: int
+) -> MessageV2:
+    """Check the header ``fields`` of one tile (or whole map) and decode its payload at
+    ``data[offset:]`` (whose length and CRC the caller has checked): a version-2 message or
+    one record of a tile bundle (:mod:`.bundle`). Only :class:`MessageError` subclasses escape."""
     _check_header(header, max_symbols)
     resolved: CodebookSet | None = None
     if codebooks is not None:
         resolved = resolve_codebooks(codebooks, header.fingerprint, (1 << header.bits, header.total_stages, header.dim))
     shape = (header.stages, header.tile_height, header.tile_width)
     if header.flags & FLAG_ENTROPY:
-        values = _decode_entropy_payload(data, layout.size, header, shape, resolved)
+        values = _decode_entropy_payload(data, offset, header, shape, resolved)
     else:
-        values = framing.unpack_payload(data, layout.size, shape, header.bits)
+        values = framing.unpack_payload(data, offset, shape, header.bits)
     return MessageV2(
         codebook_size=1 << header.bits, dim=header.dim, fingerprint=header.fingerprint, indices=values,
         total_stages=header.total_stages, stage_start=header.stage_start, height=header.height,
@@ -221,7 +231,7 @@ def _header_layout(data: bytes) -> struct.Struct:
     return _HEADER_TILE if flags & FLAG_TILED else _HEADER_FULL
 
 
-def _check_header(header: _Header, max_symbols: int) -> None:
+def _check_header(header: HeaderFields, max_symbols: int) -> None:
     """Field ranges, stage range, tile geometry, the symbol limit and the payload length."""
     entropy, context, tiled = (bool(header.flags & flag) for flag in (FLAG_ENTROPY, FLAG_CONTEXT, FLAG_TILED))
     if context and not entropy:
@@ -252,7 +262,7 @@ def _check_header(header: _Header, max_symbols: int) -> None:
 
 
 def _decode_entropy_payload(
-    data: bytes, offset: int, header: _Header, shape: tuple[int, int, int], codebooks: CodebookSet | None
+    data: bytes, offset: int, header: HeaderFields, shape: tuple[int, int, int], codebooks: CodebookSet | None
 ) -> np.ndarray:
     """``shape`` [ns, th, tw] indices of the ANS payload at ``data[offset:]``, with the sender's tables."""
     if codebooks is None:

@@ -9,21 +9,25 @@ Sender:
   its pixels; under a budget, either stage 0 of every tile first, then stage 1, and so
   on (``fill="stages"``), or whole tiles one after another (``fill="tiles"``), in both
   the most important tiles first (the most foreground codes, or the sender's own
-  per-pixel ``priority``).
+  per-pixel ``priority``); with ``bundle_bytes`` the same tiles travel as tile bundles
+  (:mod:`.bundle`: one header for many tiles).
 
 Receiver: :class:`TileAssembler` (or :func:`assemble_tiles`) takes whatever arrived, in
 any order, and returns an :class:`Assembly`: indices [n_q, H, W] (-1 where missing), the
 number of stages received at each pixel, and the validity mask [H, W] (stage 0 arrived).
-Bad, foreign, duplicate or overlapping packets are counted and ignored; nothing raises.
+Bundles are taken apart into their tiles. Bad, foreign, duplicate or overlapping packets
+are counted and ignored; nothing raises.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
+from .bundle import BUNDLE_OVERHEAD_BYTES, SAVED_BYTES_PER_TILE, bundle_packets, decode_bundle, is_bundle
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
 from .errors import BudgetExceededError, MessageError
 from .framing import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS
@@ -211,6 +215,7 @@ def encode_tiles(
     priority: np.ndarray | None = None,
     frame_id: int = 0,
     agent_id: int = 0,
+    bundle_bytes: int | None = None,
 ) -> list[bytes]:
     """Tiled packets for indices [n_q, H, W], each independently decodable.
 
@@ -230,9 +235,12 @@ def encode_tiles(
         priority: with ``max_bytes``, the sender's importance of each pixel [H, W]
             (finite, >= 0; a tile's is its pixels' sum); None: the count of stage-0 codes
             other than the background code (the tables' most frequent, else this map's).
+        bundle_bytes: None: one version-2 packet per tile (and stage group); else the same
+            tiles as tile bundles (:mod:`.bundle`, version 3) of at most this many bytes
+            each, one header for many tiles. ``max_bytes`` then counts the bundles' bytes.
 
     Returns:
-        The packets, in tile order (row-major), then stage order.
+        The packets (or bundles), in tile order (row-major), then stage order.
     """
     indices, stages = _check_indices(indices, codebooks, num_stages)
     if fill not in FILLS:
@@ -240,6 +248,7 @@ def encode_tiles(
     height, width = indices.shape[1:]
     tiles = tile_grid(height, width, tile_size)
 
+    @lru_cache(maxsize=None)  # the bundle fill may ask for a tile's packet more than once
     def packet(tile: int, start: int, stop: int) -> bytes:
         r, c, h, w = tiles[tile]
         return encode_packet(
@@ -251,45 +260,70 @@ def encode_tiles(
         raise ValueError(f"stages_per_packet must be >= 1, got {stages_per_packet}")
     group = stages if stages_per_packet is None else stages_per_packet
     groups = [(s, min(stages, s + group)) for s in range(0, stages, group)]
+    if bundle_bytes is not None and bundle_bytes < 1:
+        raise ValueError(f"bundle_bytes must be >= 1 (or None for one packet per tile), got {bundle_bytes}")
     if max_bytes is None:
-        return [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
+        packets = [packet(t, s, e) for t in range(len(tiles)) for s, e in groups]
+        return packets if bundle_bytes is None else bundle_packets(packets, tile_size, bundle_bytes)
     order = _priority(indices, tiles, codebooks, priority)
-    if fill == "tiles":
-        return _fill_budget_tile_by_tile(packet, order, groups, max_bytes, prefixes=stages_per_packet is None)
-    if stages_per_packet is None:
-        return _fill_budget_with_prefixes(packet, order, stages, max_bytes)
-    return _fill_budget_with_groups(packet, order, groups, max_bytes)
+
+    def fill_budget(budget: int, size: Callable[[bytes], int] = len) -> list[bytes]:
+        if fill == "tiles":
+            return _fill_budget_tile_by_tile(packet, order, groups, budget, stages_per_packet is None, size)
+        if stages_per_packet is None:
+            return _fill_budget_with_prefixes(packet, order, stages, budget, size)
+        return _fill_budget_with_groups(packet, order, groups, budget, size)
+
+    if bundle_bytes is None:
+        return fill_budget(max_bytes)
+    return _fill_budget_in_bundles(fill_budget, tile_size, max_bytes, bundle_bytes)
+
+
+def _fill_budget_in_bundles(fill_budget: Callable[[int, Callable[[bytes], int]], list[bytes]],
+                            tile_size: int | tuple[int, int], max_bytes: int, bundle_bytes: int) -> list[bytes]:
+    """The budget filled with tiles as bundle records (each packet's size less
+    SAVED_BYTES_PER_TILE), with room kept for the bundles' headers: one bundle's first, more
+    while the chosen tiles need more bundles than that (fewer tiles each time, so it ends)."""
+    reserved = 1
+    while True:
+        chosen = fill_budget(max_bytes - reserved * BUNDLE_OVERHEAD_BYTES, lambda data: len(data) - SAVED_BYTES_PER_TILE)
+        bundles = bundle_packets(chosen, tile_size, bundle_bytes)
+        if len(bundles) <= reserved:
+            return bundles
+        reserved = len(bundles)
 
 
 def _fill_budget_tile_by_tile(
     packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int,
-    prefixes: bool
+    prefixes: bool, size: Callable[[bytes], int] = len
 ) -> list[bytes]:
     """Tile by tile in ``order``, as deep as fits ``max_bytes``: with ``prefixes`` (one packet
     per tile, ``groups`` the one group of all stages) the largest stage prefix of the tile
-    that fits, else the tile's stage ``groups`` while they fit; in tile, then stage order."""
+    that fits, else the tile's stage ``groups`` while they fit; in tile, then stage order.
+    A packet costs ``size(packet)`` bytes (here and in the other fills)."""
     chosen: dict[tuple[int, int], bytes] = {}
     used = 0
     for t in order:
         if prefixes:
             for count in range(groups[0][1], 0, -1):
                 data = packet(t, 0, count)
-                if used + len(data) <= max_bytes:
+                if used + size(data) <= max_bytes:
                     chosen[(t, 0)] = data
-                    used += len(data)
+                    used += size(data)
                     break
             continue
         for g, (start, stop) in enumerate(groups):
             data = packet(t, start, stop)
-            if used + len(data) > max_bytes:
+            if used + size(data) > max_bytes:
                 break
             chosen[(t, g)] = data
-            used += len(data)
+            used += size(data)
     return [chosen[key] for key in sorted(chosen)]
 
 
 def _fill_budget_with_prefixes(
-    packet: Callable[[int, int, int], bytes], order: list[int], stages: int, max_bytes: int
+    packet: Callable[[int, int, int], bytes], order: list[int], stages: int, max_bytes: int,
+    size: Callable[[bytes], int] = len
 ) -> list[bytes]:
     """One packet per tile (stages ``0..level-1``), levels raised stage by stage in tile
     ``order`` while the total stays within ``max_bytes``; in tile order."""
@@ -301,7 +335,7 @@ def _fill_budget_with_prefixes(
             if level[t] != count - 1:
                 continue
             data = sizes.setdefault((t, count), packet(t, 0, count))
-            delta = len(data) - (len(sizes[(t, count - 1)]) if count > 1 else 0)
+            delta = size(data) - (size(sizes[(t, count - 1)]) if count > 1 else 0)
             if used + delta <= max_bytes:
                 level[t] = count
                 used += delta
@@ -309,7 +343,8 @@ def _fill_budget_with_prefixes(
 
 
 def _fill_budget_with_groups(
-    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int
+    packet: Callable[[int, int, int], bytes], order: list[int], groups: list[tuple[int, int]], max_bytes: int,
+    size: Callable[[bytes], int] = len
 ) -> list[bytes]:
     """Packets of stage ``groups``, group by group in tile ``order``, each only if it fits
     ``max_bytes`` and its tile's previous group is in; in tile, then stage order."""
@@ -320,9 +355,9 @@ def _fill_budget_with_groups(
             if g and (t, g - 1) not in chosen:
                 continue
             data = packet(t, start, stop)
-            if used + len(data) <= max_bytes:
+            if used + size(data) <= max_bytes:
                 chosen[(t, g)] = data
-                used += len(data)
+                used += size(data)
     return [chosen[key] for key in sorted(chosen)]
 
 
@@ -338,10 +373,10 @@ class Assembly:
         codebooks: the codebook set of the packets (None when a registry was given and
             no packet was accepted).
         frame_id, agent_id: of the accepted packets (None if none).
-        accepted: packets used.
+        accepted: tiles used (a version-2 packet is one tile, a bundle one per record).
         duplicates: packets identical to data already received (ignored).
         rejected: one reason per refused packet (decode errors, foreign frame, overlap).
-        received_bytes: bytes of the accepted packets.
+        received_bytes: bytes of the packets (or bundles) of which a tile was used.
     """
 
     indices: np.ndarray
@@ -408,15 +443,22 @@ class TileAssembler:
         self.received_bytes = 0
 
     def add(self, data: bytes) -> bool:
-        """Offer one packet; True if its indices were used. Never raises for bad data."""
+        """Offer one packet (a version-2 tile packet or a tile bundle); True if indices of it
+        were used. Never raises for bad data. A bundle counts one accepted packet per tile."""
+        decode = decode_bundle if is_bundle(data) else decode_message_v2
         try:
-            message = decode_message_v2(
-                data, max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
-                max_symbols=self._symbol_limit(),
-            )
+            messages = decode(data, max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
+                              max_symbols=self._symbol_limit())
         except MessageError as error:
             self.rejected.append(f"{type(error).__name__}: {error}")
             return False
+        used = [self._place(message) for message in (messages if isinstance(messages, list) else [messages])]
+        if any(used):
+            self.received_bytes += len(data)
+        return any(used)
+
+    def _place(self, message: MessageV2) -> bool:
+        """Put one decoded tile into the map; False (counted) if foreign, duplicate or overlapping."""
         if (message.height, message.width) != (self.height, self.width):
             self.rejected.append(f"map {message.height}x{message.width} is not {self.height}x{self.width}")
             return False
@@ -448,7 +490,6 @@ class TileAssembler:
         self._have[region] = True  # type: ignore[index]
         self.frame_id, self.agent_id = message.frame_id, message.agent_id
         self.accepted += 1
-        self.received_bytes += len(data)
         return True
 
     def _symbol_limit(self) -> int:

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from ..bitstream.bundle import BUNDLE_OVERHEAD_BYTES
 from ..bitstream.tiles import CODINGS, FILLS
 from ..errors import UsageError
 from .resilience import fallback_invalid
@@ -49,6 +50,9 @@ class Link:
         priority: which tiles go first under the budget: ``"codes"``, those with the most
             stage-0 codes other than the background code; ``"features"``, those whose
             features differ most from the map's typical pixel (:func:`feature_content`).
+        bundle_bytes: when tiled, None sends one version-2 packet per tile; else the tiles
+            travel in tile bundles (version 3, one header for many tiles) of at most this
+            many bytes, and a lost bundle loses all its tiles (``tile_loss`` is per bundle).
     """
 
     coding: str | None = None
@@ -59,6 +63,7 @@ class Link:
     max_bytes: int | None = None
     fill: str = "stages"
     priority: str = "codes"
+    bundle_bytes: int | None = None
 
     def __post_init__(self) -> None:
         if self.coding is not None and self.coding not in CODINGS:
@@ -77,6 +82,11 @@ class Link:
             raise UsageError(f"fill must be one of {FILLS}, got {self.fill!r}")
         if self.priority not in PRIORITIES:
             raise UsageError(f"priority must be one of {PRIORITIES}, got {self.priority!r}")
+        if self.bundle_bytes is not None and not self.tiled:
+            raise UsageError("bundle_bytes needs tiles (tile_loss > 0 or max_bytes)")
+        if self.bundle_bytes is not None and self.bundle_bytes <= BUNDLE_OVERHEAD_BYTES:
+            raise UsageError(f"bundle_bytes must exceed a bundle's {BUNDLE_OVERHEAD_BYTES}-byte overhead, "
+                             f"got {self.bundle_bytes}")
 
     @property
     def tiled(self) -> bool:
@@ -85,7 +95,9 @@ class Link:
 
     @property
     def version(self) -> int:
-        """Message format version used on this link."""
+        """Message format version used on this link (3: tile bundles)."""
+        if self.bundle_bytes is not None:
+            return 3
         return 1 if self.coding is None and self.num_stages is None and not self.tiled else 2
 
     def to_dict(self) -> dict[str, object]:
@@ -204,7 +216,7 @@ def _serialize(wire: CodecWire, indices: torch.Tensor, senders: list[int], link:
     codes = indices[senders]
     if link.tiled:
         options: dict[str, object] = dict(tile_size=link.tile_size, coding=link.coding or "fixed",
-                                          num_stages=link.num_stages)
+                                          num_stages=link.num_stages, bundle_bytes=link.bundle_bytes)
         if link.max_bytes is not None:
             options.update(max_bytes=link.max_bytes, fill=link.fill)
         return wire.tiles_from_indices(codes, frame_id=frame_id, agent_ids=senders, priority=priority, **options)

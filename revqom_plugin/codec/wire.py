@@ -135,7 +135,7 @@ class CodecWire:
         """Tiled packets per agent of [N, n_q, H, W] codes; ``priority`` [N, H, W] is each
         agent's pixel importance under a budget (see
         :func:`~revqom_plugin.bitstream.encode_tiles` for it and ``tile_size``, ``coding``,
-        ``num_stages``, ``stages_per_packet``, ``max_bytes``, ``fill``)."""
+        ``num_stages``, ``stages_per_packet``, ``max_bytes``, ``fill``, ``bundle_bytes``)."""
         array = indices.cpu().numpy()
         if priority is not None and tuple(priority.shape) != (array.shape[0], *array.shape[2:]):
             raise ValueError(f"priority must be [N, H, W] = [{array.shape[0]}, {array.shape[2]}, {array.shape[3]}], "

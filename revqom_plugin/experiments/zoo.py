@@ -78,8 +78,9 @@ class ZooEvaluation:
     ``score_threshold`` the post-processor's confidence threshold; ``bypass_codec`` lets raw
     features through the codec (``"all"`` maps or the ``"collaborators"``' only; a diagnostic,
     see ``inference.evaluate``); ``num_stages`` (a whole-map stage prefix) and ``max_bytes``,
-    ``fill``, ``priority``, ``tile_size`` (each collaborator's byte budget per frame, how it is
-    spent, which tiles first and their edge in map pixels) set the
+    ``fill``, ``priority``, ``tile_size``, ``bundle_bytes`` (each collaborator's byte budget per
+    frame, how it is spent, which tiles first, their edge in map pixels and the size of the tile
+    bundles they travel in) set the
     :class:`~revqom_plugin.codec.Link` the collaborators' messages go through."""
 
     tag: str = ""
@@ -93,6 +94,7 @@ class ZooEvaluation:
     fill: str = BUDGET_CURVE_LINK["fill"]
     priority: str = BUDGET_CURVE_LINK["priority"]
     tile_size: int = BUDGET_CURVE_LINK["tile_size"]
+    bundle_bytes: int | None = None
 
     def link(self) -> Link:
         """The link of this evaluation: the plain one (version-1 messages) unless it asks for
@@ -100,7 +102,7 @@ class ZooEvaluation:
         if self.coding == "fixed" and self.num_stages is None and self.max_bytes is None:
             return PLAIN_LINK
         budget = {} if self.max_bytes is None else dict(max_bytes=self.max_bytes, fill=self.fill, priority=self.priority,
-                                                        tile_size=self.tile_size)
+                                                        tile_size=self.tile_size, bundle_bytes=self.bundle_bytes)
         return Link(coding=self.coding, num_stages=self.num_stages, **budget)
 
 
@@ -177,16 +179,18 @@ BUDGET_TAG = "budget"
 
 def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
                       priority: str = BUDGET_CURVE_LINK["priority"],
-                      tile_size: int = BUDGET_CURVE_LINK["tile_size"], coding: str = "fixed") -> ZooEvaluation:
+                      tile_size: int = BUDGET_CURVE_LINK["tile_size"], coding: str = "fixed",
+                      bundle_bytes: int | None = None) -> ZooEvaluation:
     """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` /
     ``_tile<edge>`` where they are not :data:`BUDGET_CURVE_LINK`'s, ``_<coding>`` where the tile
-    packets are entropy-coded, their tables fitted on ENTROPY_TABLE_FRAMES training frames)."""
+    packets are entropy-coded, their tables fitted on ENTROPY_TABLE_FRAMES training frames,
+    ``_bundle<bytes>`` where the tiles travel in tile bundles of at most that size)."""
     tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == BUDGET_CURVE_LINK["fill"] else f"_{fill}") + \
         ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}") + \
         ("" if tile_size == BUDGET_CURVE_LINK["tile_size"] else f"_tile{tile_size}") + \
-        ("" if coding == "fixed" else f"_{coding}")
+        ("" if coding == "fixed" else f"_{coding}") + ("" if bundle_bytes is None else f"_bundle{bundle_bytes}")
     return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size, coding=coding,
-                         table_frames=0 if coding == "fixed" else ENTROPY_TABLE_FRAMES)
+                         table_frames=0 if coding == "fixed" else ENTROPY_TABLE_FRAMES, bundle_bytes=bundle_bytes)
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
@@ -195,9 +199,16 @@ BUDGET_EVALUATIONS = tuple(budget_evaluation(b) for b in BUDGETS)
 #: the other fill (stage 0 of every tile first) at every budget, on every seed of the best
 #: two-stage model: does it beat whole tiles over seeds?
 STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS)
-#: the stages fill with context-coded tile packets (release 21), on the same models: how many
-#: more pixels the budget carries when the codes are coded losslessly with the context model
+#: the stages fill with context-coded tile packets (release 21), on seed 0 of the best two-stage
+#: model: how many more pixels the budget carries when the codes are coded losslessly
 CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context") for b in BUDGETS)
+#: the largest tile bundle the zoo sends (a datagram within a 1500-byte Ethernet MTU)
+BUNDLE_BYTES = 1400
+#: the context-coded stages fill in tile bundles (release 21: a 37-byte header per bundle and 7
+#: bytes per tile, against 46 per tile packet), on every seed of the best two-stage model and on
+#: BEST_TRY (against WHERE2COMM_LONG at equal training)
+BUNDLED_CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context", bundle_bytes=BUNDLE_BYTES)
+                                    for b in BUDGETS)
 #: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
 #: (one 38-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``
 CONTEXT_PREFIXES = tuple(ZooEvaluation(f"stages{n}_context", coding="context", num_stages=n,
@@ -212,12 +223,12 @@ LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 def best_second_stage_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
     """The best two-stage model's evaluations beyond its first stage's, for ``seed``:
-    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`CONTEXT_STAGES_FILL`,
-    :data:`CONTEXT_PREFIXES` and :data:`CONTEXT` (the context-coded rate of the zoo's
-    best-converged codec) on every seed; on seed 0 :data:`NOTHING_SENT` (release 18's),
-    :data:`LARGE_TILES` and :data:`ENTROPY`."""
-    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL, *CONTEXT_PREFIXES, CONTEXT,
-            *((NOTHING_SENT, *LARGE_TILES, ENTROPY) if seed == 0 else ()))
+    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`BUNDLED_CONTEXT_STAGES_FILL` and
+    :data:`CONTEXT` (the context-coded rate of the zoo's best-converged codec) on every seed; on
+    seed 0 :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES`, :data:`ENTROPY`,
+    :data:`CONTEXT_STAGES_FILL` and :data:`CONTEXT_PREFIXES`."""
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL, CONTEXT,
+            *((NOTHING_SENT, *LARGE_TILES, ENTROPY, *CONTEXT_STAGES_FILL, *CONTEXT_PREFIXES) if seed == 0 else ()))
 
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -272,7 +283,8 @@ def revqom_entry(seed: int, steps: int = FINE_TUNE_STEPS) -> ZooModel:
     else:
         name, label = long_revqom_name(seed), f"CoBEVT + ReVQom-S, {steps} fine-tuning steps, seed {seed}"
     return fine_tune(name, "point_pillar_cobevt_revqom_k64", label, seed, steps=steps,
-                     evaluations=(ZooEvaluation(), *ENTROPY_CODINGS) if seed == 0 else (ZooEvaluation(),))
+                     evaluations=((ZooEvaluation(), ENTROPY, *((CONTEXT,) if steps == BASELINE_ADAPTATION_STEPS else ()))
+                                  if seed == 0 else (ZooEvaluation(),)))
 
 
 #: ReVQom-S fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS; seed 0's name,
@@ -567,12 +579,12 @@ ZOO: tuple[ZooModel, ...] = (
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
     *(setting_entry(name, stem, change, args,
-                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *CONTEXT_STAGES_FILL)
+                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL)
                     if name == BEST_TRY else (ZooEvaluation(),))
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
-              evaluations=(ZooEvaluation(), *ENTROPY_CODINGS, BYPASS, RAW_MESSAGES)),
+              evaluations=(ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES)),
     fine_tune(LONGER_CONTROL, "point_pillar_cobevt",
               f"CoBEVT, raw features, {LONGER_STEPS} fine-tuning steps (control), seed 0", steps=LONGER_STEPS),
     fine_tune(LONG_NO_COLLABORATION, "point_pillar_no_collaboration",
@@ -598,7 +610,7 @@ ZOO: tuple[ZooModel, ...] = (
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE),
     fine_tune(V2XVIT_REVQOM, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
-              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), *ENTROPY_CODINGS)),
+              steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, evaluations=(ZooEvaluation(), ENTROPY)),
     fine_tune(V2XVIT_BEST_TRY, "point_pillar_transformer_revqom_k64",
               f"V2X-ViT + ReVQom-S, {GAP_TRIES[BEST_TRY][1]}, {BASELINE_ADAPTATION_STEPS} fine-tuning steps, seed 0",
               steps=BASELINE_ADAPTATION_STEPS, base=V2XVIT_BASE, model_args=GAP_TRIES[BEST_TRY][2]),
@@ -982,7 +994,7 @@ def zoo_main(argv: list[str]) -> int:
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
                                 [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),
                                  *((coded.tag, budget_evaluation(coded.max_bytes, fill="stages").tag)
-                                   for coded in CONTEXT_STAGES_FILL)])})
+                                   for coded in BUNDLED_CONTEXT_STAGES_FILL)])})
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -756,8 +756,9 @@ def what_is_sent(summary: dict[str, Any]) -> str:
     if link.get("max_bytes") is not None:
         fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
         order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
-        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles{coded}, {fill}, " \
-            f"{order}"
+        bundled = "" if link.get("bundle_bytes") is None else f" in bundles of <= {link['bundle_bytes']} B"
+        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles{coded}{bundled}, " \
+            f"{fill}, {order}"
     if link.get("num_stages") is not None:
         return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}{coded}"
     return "whole map, every stage"

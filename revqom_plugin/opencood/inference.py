@@ -113,6 +113,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     wire.add_argument("--priority", choices=PRIORITIES, default="codes",
                       help="with --max_bytes: tiles with the most non-background codes first ('codes'), or those "
                            "whose features differ most from the map's typical pixel ('features')")
+    wire.add_argument("--bundle_bytes", type=int,
+                      help="with --tile_loss or --max_bytes: send the tiles in tile bundles (one header for many "
+                           "tiles) of at most this many bytes; a lost bundle loses all its tiles")
     wire.add_argument("--loss_seed", type=int, default=0, help="seed of the loss pattern")
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
@@ -152,10 +155,12 @@ def link_from_args(args: argparse.Namespace) -> Link:
     """The link the options ask for: the plain link (version-1 messages) unless one of
     ``--coding`` (other than fixed), ``--num_stages``, ``--tile_loss`` or ``--max_bytes`` is given."""
     if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None and args.max_bytes is None:
+        if args.bundle_bytes is not None:
+            raise UsageError("--bundle_bytes needs tiles: pass --tile_loss or --max_bytes too")
         return PLAIN_LINK
     return Link(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
                 tile_size=args.tile_size, seed=args.loss_seed, max_bytes=args.max_bytes, fill=args.fill,
-                priority=args.priority)
+                priority=args.priority, bundle_bytes=args.bundle_bytes)
 
 
 def method_description(hypes: dict, settings: ReVQomSettings | None) -> dict[str, Any]:
