@@ -868,7 +868,7 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     assert (coded.link().coding, coded.link().fill, coded.link().bundle_bytes, coded.table_frames) == \
         ("context", "stages", zoo.BUNDLE_BYTES, zoo.ENTROPY_TABLE_FRAMES)
     assert not zoo_report.on_budget_curve({"link": zoo.budget_evaluation(2048, coding="context").link().to_dict(),
-                                           "bytes_per_agent_frame": 2040.0}, zoo.BUDGET_CURVE_LINK)  # coded: not on it
+                                           "bytes_per_agent_frame": 2040.0}, zoo.DEFAULT_BUDGET_LINK)  # coded: not on it
     assert zoo_report.what_is_sent({"link": coded.link().to_dict()}) == \
         "2048 B budget, 8x8 tiles, context-coded in bundles of <= 1400 B, stage 0 of every tile first, by feature content"
     assert zoo_report.what_is_sent({"link": zoo.CONTEXT_STAGES_FILL[1].link().to_dict()}) == \
@@ -880,9 +880,9 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     large = zoo.budget_evaluation(2048, tile_size=16)
     assert (large.tag, large.link().tile_size, large.link().fill) == ("budget2048_tile16", 16, "tiles")
     assert not zoo_report.on_budget_curve({"link": large.link().to_dict(), "bytes_per_agent_frame": 1866.0},
-                                          zoo.BUDGET_CURVE_LINK)  # another tile size: not on the 8x8 curve
+                                          zoo.DEFAULT_BUDGET_LINK)  # another tile size: not on the 8x8 curve
     assert zoo_report.on_budget_curve({"link": budgets["budget2048"].link().to_dict(), "bytes_per_agent_frame": 2042.0},
-                                      zoo.BUDGET_CURVE_LINK)
+                                      zoo.DEFAULT_BUDGET_LINK)
     assert "No model evaluated under a byte budget" in zoo_report.budget_table(zoo_report.load_zoo(tmp_path))
     _fake_evaluation(tmp_path / name, [True] * frames, codec="revqom", bytes_per_agent_frame=9254.0,
                      n_q=3, K=64, ap50_collab_only=1.0)
@@ -921,7 +921,7 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     assert not [p for p in zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried})
                 if p.get("max_bytes") or (p.get("link") or {}).get("max_bytes")]  # no curve link: no budget drawn
     points = zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried},
-                                    budget_curve_link=zoo.BUDGET_CURVE_LINK)
+                                    budget_curve_link=zoo.DEFAULT_BUDGET_LINK)
     curve = [p for p in points if p.get("family") == f"{name}, under a byte budget"]
     assert sorted(p["bytes_per_agent_frame"] for p in curve) == [2038.0, 4086.0, 9254.0]  # the stage prefix is not
     assert not any(p.get("tag") == "stages1" or (p.get("link") or {}).get("num_stages") for p in points)
@@ -979,7 +979,7 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     _fake_evaluation(tmp_path / seeds[0], [True] * frames, codec="revqom", tag=other_tiles.tag, n_q=3, K=64,
                      bytes_per_agent_frame=1866.0, link=other_tiles.link().to_dict())
     found = zoo_report.load_zoo(tmp_path)
-    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.BUDGET_CURVE_LINK)
+    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.DEFAULT_BUDGET_LINK)
     curve = [p for p in points if p["family"] == "two-stage, under a byte budget"]
     assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4084.0]  # 2 kB: not on every seed; 16x16: off
     assert curve[0]["ap50"] == pytest.approx((36 + 35 + 34) / 3 / frames)
@@ -987,4 +987,15 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     assert curve[1]["ap50_std"] == pytest.approx(1 / frames)
     assert curve[1]["method"] == "two-stage, under a byte budget, mean of 3 seeds +- 1 std"
     assert [p["family"] for p in points].count("two-stage") == 1  # the family's own point, once
-    assert not zoo_report.budget_curve_points(found, ["missing"], "none", zoo.BUDGET_CURVE_LINK)
+    assert not zoo_report.budget_curve_points(found, ["missing"], "none", zoo.DEFAULT_BUDGET_LINK)
+    bundled = zoo.BUNDLED_CONTEXT_STAGES_FILL[0]
+    assert all(bundled.link().to_dict()[k] == v for k, v in zoo.PLOTTED_BUDGET_LINK.items())
+    for seed, name in enumerate(seeds):  # the plotted link: the bundled, context-coded stages fill
+        _fake_evaluation(tmp_path / name, [i < 38 - seed for i in range(frames)], codec="revqom", tag=bundled.tag,
+                         n_q=3, K=64, bytes_per_agent_frame=4090.0, link=bundled.link().to_dict())
+    points = zoo_report.plot_points(zoo_report.load_zoo(tmp_path), {}, {"two-stage": seeds}, {},
+                                    budget_curve_link=zoo.PLOTTED_BUDGET_LINK)
+    family = f"two-stage, under a byte budget, context-coded in bundles of <= {zoo.BUNDLE_BYTES} B"
+    curve = [p for p in points if p.get("family") == family]
+    assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4090.0]  # the fixed-rate budgets are off it
+    assert curve[1]["ap50"] == pytest.approx((38 + 37 + 36) / 3 / frames)

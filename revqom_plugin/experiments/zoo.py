@@ -65,9 +65,9 @@ BASE_DECAY_STEPS = 300
 EVALUATION_SCORE_THRESHOLD = 0.05
 
 
-#: a budget evaluation's default link, the one the plot draws a budget curve for: whole 8x8
-#: tiles, those whose features differ most from the map's typical pixel first, fixed-rate packets
-BUDGET_CURVE_LINK = {"fill": "tiles", "priority": "features", "tile_size": 8, "coding": "fixed"}
+#: a budget evaluation's default link (its tag has no suffix): whole 8x8 tiles, those whose
+#: features differ most from the map's typical pixel first, fixed-rate packets
+DEFAULT_BUDGET_LINK = {"fill": "tiles", "priority": "features", "tile_size": 8, "coding": "fixed"}
 
 
 @dataclass(frozen=True)
@@ -91,9 +91,9 @@ class ZooEvaluation:
     bypass_codec: str | None = None
     num_stages: int | None = None
     max_bytes: int | None = None
-    fill: str = BUDGET_CURVE_LINK["fill"]
-    priority: str = BUDGET_CURVE_LINK["priority"]
-    tile_size: int = BUDGET_CURVE_LINK["tile_size"]
+    fill: str = DEFAULT_BUDGET_LINK["fill"]
+    priority: str = DEFAULT_BUDGET_LINK["priority"]
+    tile_size: int = DEFAULT_BUDGET_LINK["tile_size"]
     bundle_bytes: int | None = None
 
     def link(self) -> Link:
@@ -177,17 +177,17 @@ BUDGETS = (4096, 2048, 1024)
 BUDGET_TAG = "budget"
 
 
-def budget_evaluation(max_bytes: int, fill: str = BUDGET_CURVE_LINK["fill"],
-                      priority: str = BUDGET_CURVE_LINK["priority"],
-                      tile_size: int = BUDGET_CURVE_LINK["tile_size"], coding: str = "fixed",
+def budget_evaluation(max_bytes: int, fill: str = DEFAULT_BUDGET_LINK["fill"],
+                      priority: str = DEFAULT_BUDGET_LINK["priority"],
+                      tile_size: int = DEFAULT_BUDGET_LINK["tile_size"], coding: str = "fixed",
                       bundle_bytes: int | None = None) -> ZooEvaluation:
     """A byte-budget evaluation, tagged ``budget<bytes>`` (``_<fill>`` / ``_<priority>`` /
-    ``_tile<edge>`` where they are not :data:`BUDGET_CURVE_LINK`'s, ``_<coding>`` where the tile
+    ``_tile<edge>`` where they are not :data:`DEFAULT_BUDGET_LINK`'s, ``_<coding>`` where the tile
     packets are entropy-coded, their tables fitted on ENTROPY_TABLE_FRAMES training frames,
     ``_bundle<bytes>`` where the tiles travel in tile bundles of at most that size)."""
-    tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == BUDGET_CURVE_LINK["fill"] else f"_{fill}") + \
-        ("" if priority == BUDGET_CURVE_LINK["priority"] else f"_{priority}") + \
-        ("" if tile_size == BUDGET_CURVE_LINK["tile_size"] else f"_tile{tile_size}") + \
+    tag = f"{BUDGET_TAG}{max_bytes}" + ("" if fill == DEFAULT_BUDGET_LINK["fill"] else f"_{fill}") + \
+        ("" if priority == DEFAULT_BUDGET_LINK["priority"] else f"_{priority}") + \
+        ("" if tile_size == DEFAULT_BUDGET_LINK["tile_size"] else f"_tile{tile_size}") + \
         ("" if coding == "fixed" else f"_{coding}") + ("" if bundle_bytes is None else f"_bundle{bundle_bytes}")
     return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size, coding=coding,
                          table_frames=0 if coding == "fixed" else ENTROPY_TABLE_FRAMES, bundle_bytes=bundle_bytes)
@@ -209,6 +209,10 @@ BUNDLE_BYTES = 1400
 #: BEST_TRY (against WHERE2COMM_LONG at equal training)
 BUNDLED_CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context", bundle_bytes=BUNDLE_BYTES)
                                     for b in BUDGETS)
+#: the link of the budget curves the rate-accuracy plot draws (release 21; release 18-20's
+#: drew DEFAULT_BUDGET_LINK): BUNDLED_CONTEXT_STAGES_FILL's, the zoo's best use of a budget
+PLOTTED_BUDGET_LINK = {"fill": "stages", "priority": "features", "tile_size": 8, "coding": "context",
+                       "bundle_bytes": BUNDLE_BYTES}
 #: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
 #: (one 38-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``
 CONTEXT_PREFIXES = tuple(ZooEvaluation(f"stages{n}_context", coding="context", num_stages=n,
@@ -989,7 +993,7 @@ def zoo_main(argv: list[str]) -> int:
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
-                            budget_curve_link=BUDGET_CURVE_LINK,
+                            budget_curve_link=PLOTTED_BUDGET_LINK,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
                                 [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),

@@ -749,18 +749,23 @@ def on_budget_curve(summary: dict[str, Any], curve_link: Mapping[str, Any]) -> b
         and bool(summary.get("bytes_per_agent_frame"))
 
 
+def _packing_words(link: Mapping[str, Any]) -> str:
+    """``", context-coded in bundles of <= 1400 B"`` and the like: how a link's codes are coded
+    and packed, empty for fixed-rate codes in one packet per tile."""
+    coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
+    return coded + ("" if link.get("bundle_bytes") is None else f" in bundles of <= {link['bundle_bytes']} B")
+
+
 def what_is_sent(summary: dict[str, Any]) -> str:
     """The link of an evaluation in words: the whole map, a stage prefix, or a budget and how it is spent."""
     link = _link_of(summary)
-    coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
     if link.get("max_bytes") is not None:
         fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
         order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
-        bundled = "" if link.get("bundle_bytes") is None else f" in bundles of <= {link['bundle_bytes']} B"
-        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles{coded}{bundled}, " \
-            f"{fill}, {order}"
+        return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles" \
+            f"{_packing_words(link)}, {fill}, {order}"
     if link.get("num_stages") is not None:
-        return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}{coded}"
+        return f"whole map, stages 1-{link['num_stages']} of {summary.get('n_q')}{_packing_words(link)}"
     return "whole map, every stage"
 
 
@@ -871,8 +876,9 @@ def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[s
                         curve_link: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The budget curve of one model, or of a family of fine-tuning seeds (``names``): its whole
     map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), each the mean
-    over the seeds evaluated with every budget of the curve (:func:`mean_point`); [] where no
-    seed has one."""
+    over the seeds evaluated with every budget of the curve (:func:`mean_point`), named
+    ``"<label>, under a byte budget"`` and how the curve link codes and packs the tiles; []
+    where no seed has one."""
     tags_of = {name: {tag for tag, e in zoo[name].items() if on_budget_curve(e.summary, curve_link)}
                for name in names if "" in zoo.get(name, {})}
     seeds = [name for name, tags in tags_of.items() if tags]
@@ -880,7 +886,7 @@ def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[s
         return []
     tags = sorted(set.intersection(*(tags_of[name] for name in seeds)),
                   key=lambda tag: -(zoo[seeds[0]][tag].summary.get("bytes_per_agent_frame") or 0.0))
-    return [mean_point([zoo[name][tag].summary for name in seeds], f"{label}, under a byte budget")
+    return [mean_point([zoo[name][tag].summary for name in seeds], f"{label}, under a byte budget{_packing_words(curve_link)}")
             for tag in ("", *tags)]
 
 
