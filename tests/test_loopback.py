@@ -88,6 +88,21 @@ def test_loopback_demo_with_loss() -> None:
     assert "frames" in format_report(report)
 
 
+def test_loopback_demo_with_tile_bundles() -> None:
+    code_set, frames = _code_set_and_frames(4, seed=2)
+    report = run_loopback(code_set, frames, loss=0.3, tile_size=TILE, bundle_bytes=1400, coding="fixed",
+                          interval=0.005, seed=3, deadline_s=20.0)
+    summary = report.summary()
+    assert summary["frames"] == 4 and summary["frames_received"] == 4 and summary["dropped"] > 0
+    tiles = encode_tiles(frames[0], code_set, tile_size=TILE, coding="fixed", frame_id=0, agent_id=1)
+    for frame in report.frames:
+        assert frame.exact is not False and 1 < frame.packets < TILES  # a few bundles, not one packet per tile
+        assert frame.received_packets == frame.packets - frame.dropped
+        assert frame.sent_bytes < sum(map(len, tiles))  # the same tiles in fewer bytes
+        assert frame.valid_fraction < 1.0 or frame.dropped == 0  # a dropped bundle loses its tiles
+    assert summary["rejected"] == 0
+
+
 def test_loopback_survives_a_concurrent_attacker() -> None:
     code_set, frames = _code_set_and_frames(30)
     attacker = _Attacker(_forged_datagrams(code_set, frames))

@@ -71,6 +71,14 @@ def is_bundle(data: object) -> bool:
         bytes(data[:4]) == MAGIC and data[4] == FORMAT_VERSION_BUNDLE
 
 
+def peek_bundle_header(data: object) -> dict[str, int] | None:
+    """Cheap look at a bundle's header (no CRC check, no records): for routing. None if not a bundle."""
+    if not is_bundle(data) or len(data) < BUNDLE_OVERHEAD_BYTES:  # type: ignore[arg-type]
+        return None
+    fields = _HEADER.unpack_from(bytes(data[:BUNDLE_HEADER_BYTES]))  # type: ignore[index]
+    return {"frame_id": fields[9], "agent_id": fields[10], "height": fields[4], "width": fields[5]}
+
+
 def grid_shape(height: int, width: int, tile_height: int, tile_width: int) -> tuple[int, int]:
     """Tiles per column and per row of an H x W map on a th x tw grid."""
     return math.ceil(height / tile_height), math.ceil(width / tile_width)

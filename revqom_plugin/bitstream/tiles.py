@@ -374,6 +374,7 @@ class Assembly:
             no packet was accepted).
         frame_id, agent_id: of the accepted packets (None if none).
         accepted: tiles used (a version-2 packet is one tile, a bundle one per record).
+        accepted_packets: packets (or bundles) of which a tile was used.
         duplicates: packets identical to data already received (ignored).
         rejected: one reason per refused packet (decode errors, foreign frame, overlap).
         received_bytes: bytes of the packets (or bundles) of which a tile was used.
@@ -389,6 +390,7 @@ class Assembly:
     duplicates: int = 0
     rejected: list[str] = field(default_factory=list)
     received_bytes: int = 0
+    accepted_packets: int = 0
 
     @property
     def valid_fraction(self) -> float:
@@ -438,6 +440,7 @@ class TileAssembler:
         self._indices: np.ndarray | None = None
         self._have: np.ndarray | None = None
         self.accepted = 0
+        self.accepted_packets = 0
         self.duplicates = 0
         self.rejected: list[str] = []
         self.received_bytes = 0
@@ -455,6 +458,7 @@ class TileAssembler:
         used = [self._place(message) for message in (messages if isinstance(messages, list) else [messages])]
         if any(used):
             self.received_bytes += len(data)
+            self.accepted_packets += 1
         return any(used)
 
     def _place(self, message: MessageV2) -> bool:
@@ -517,7 +521,7 @@ class TileAssembler:
             frame_id=self.frame_id if self.accepted else None,
             agent_id=self.agent_id if self.accepted else None,
             accepted=self.accepted, duplicates=self.duplicates, rejected=list(self.rejected),
-            received_bytes=self.received_bytes,
+            received_bytes=self.received_bytes, accepted_packets=self.accepted_packets,
         )
 
 

@@ -47,6 +47,7 @@ from multiprocessing.process import BaseProcess
 
 import numpy as np
 
+from ..bitstream.bundle import is_bundle, peek_bundle_header
 from ..bitstream.codebook_file import load_codebooks, save_codebooks
 from ..bitstream.codebook_set import CodebookSet
 from ..bitstream.message_v2 import peek_header
@@ -180,6 +181,7 @@ class SenderOptions:
     interval: float  # seconds between frames
     seed: int
     agent_id: int = 1
+    bundle_bytes: int | None = None  # with tiles: tile bundles of at most this many bytes
 
 
 def _frame_packets(indices: np.ndarray, code_set: CodebookSet, frame_id: int, options: SenderOptions) -> list[bytes]:
@@ -188,7 +190,7 @@ def _frame_packets(indices: np.ndarray, code_set: CodebookSet, frame_id: int, op
         packets = encode_tiles(
             indices, code_set, tile_size=options.tile_size, coding=options.coding,
             stages_per_packet=options.stages_per_packet, max_bytes=options.max_bytes,
-            frame_id=frame_id, agent_id=options.agent_id,
+            frame_id=frame_id, agent_id=options.agent_id, bundle_bytes=options.bundle_bytes,
         )
     else:
         packets = [encode_frame(indices, code_set, coding=options.coding, max_bytes=options.max_bytes,
@@ -308,7 +310,8 @@ class LoopbackReceiver:
         """Offer a data packet to its frame's assembler, which decodes and checks it completely
         (CRC, fingerprint in the registry, header fields, map size, frame id) before it uses
         it; a new frame's assembler is kept only if it accepted the packet."""
-        header = peek_header(data)  # unverified: it only names the assembler that verifies the packet
+        # unverified: it only names the assembler that verifies the packet (or bundle)
+        header = peek_bundle_header(data) if is_bundle(data) else peek_header(data)
         if header is None or header["frame_id"] in self._reported:
             self.refusals.rejected += 1
             return
@@ -351,7 +354,7 @@ class LoopbackReceiver:
             expected = np.where(stages < assembly.stage_counts, self._truth[frame_id], -1)
             exact = bool(np.array_equal(assembly.prefix_indices(), expected))
         return dict(
-            frame_id=frame_id, received_packets=assembly.accepted, received_bytes=assembly.received_bytes,
+            frame_id=frame_id, received_packets=assembly.accepted_packets, received_bytes=assembly.received_bytes,
             rejected=len(assembly.rejected), valid_fraction=assembly.valid_fraction,
             mean_stages=float(assembly.stage_counts.mean()), latency_ms=latency_ms, exact=exact, complete=True,
         )
@@ -520,6 +523,7 @@ def run_loopback(
     tile_size: int | None = 32,
     stages_per_packet: int | None = None,
     coding: str = "auto",
+    bundle_bytes: int | None = None,
     interval: float = 0.01,
     seed: int = 0,
     deadline_s: float = 30.0,
@@ -534,6 +538,8 @@ def run_loopback(
         corrupt: probability that a sent packet has one bit flipped (refused by the CRC).
         max_bytes: byte budget per frame (all its packets), None for no budget.
         tile_size: tile side; None sends one whole-map message per frame.
+        bundle_bytes: with tiles, send them in tile bundles (format version 3) of at most
+            this many bytes; a dropped bundle loses all its tiles.
         interval: seconds the sender waits between frames.
         deadline_s: the receiver stops after this long whatever happens; the parent
             waits a little longer, then terminates the processes it started.
@@ -555,7 +561,8 @@ def run_loopback(
     height, width = frames.shape[2:]
     report = DemoReport(tiles_per_frame=len(tile_grid(height, width, tile_size)) if tile_size else 1)
     options = SenderOptions(loss=loss, corrupt=corrupt, max_bytes=max_bytes, tile_size=tile_size,
-                            stages_per_packet=stages_per_packet, coding=coding, interval=interval, seed=seed)
+                            stages_per_packet=stages_per_packet, coding=coding, interval=interval, seed=seed,
+                            bundle_bytes=bundle_bytes)
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="revqom-loopback-") as workdir:
         codebook_path = os.path.join(workdir, "codebooks.safetensors")
@@ -571,7 +578,7 @@ def run_loopback(
 
 def format_report(report: DemoReport) -> str:
     lines = [
-        "| frame | packets | dropped | corrupted | sent B | received B | lost tiles | valid % | stages | latency ms | exact |",
+        "| frame | packets | dropped | corrupted | sent B | received B | lost packets | valid % | stages | latency ms | exact |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for f in report.frames:

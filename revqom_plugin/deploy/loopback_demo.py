@@ -78,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max_bytes", type=int, default=None, help="byte budget per frame")
     parser.add_argument("--tile_size", type=int, default=32, help="0: one whole-map message per frame")
     parser.add_argument("--stages_per_packet", type=int, default=None)
+    parser.add_argument("--bundle_bytes", type=int, default=None,
+                        help="send the tiles in tile bundles (format version 3) of at most this many bytes")
     parser.add_argument("--coding", default="auto", choices=("fixed", "entropy", "context", "auto"))
     parser.add_argument("--source", default="codec", choices=("codec", "random"))
     parser.add_argument("--height", type=int, default=128)
@@ -96,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     report = run_loopback(
         code_set, frames, loss=args.loss, corrupt=args.corrupt, max_bytes=args.max_bytes,
         tile_size=args.tile_size or None, stages_per_packet=args.stages_per_packet, coding=args.coding,
-        interval=args.interval, seed=args.seed, deadline_s=args.deadline,
+        bundle_bytes=args.bundle_bytes, interval=args.interval, seed=args.seed, deadline_s=args.deadline,
     )
     print(format_report(report))
     if args.json:
