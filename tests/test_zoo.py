@@ -129,10 +129,10 @@ def test_the_second_stage_fine_tunes_each_frozen_network_seed_with_its_network_a
             assert entry.stem == stage_one.stem
             extra = {e.tag for e in entry.evaluations} - {e.tag for e in stage_one.evaluations}
             assert {e.tag for e in stage_one.evaluations} <= {e.tag for e in entry.evaluations}
-            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.BUNDLED_CONTEXT_STAGES_FILL)} | \
-                {zoo.CONTEXT.tag} | ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag,
-                                     *(e.tag for e in (*zoo.CONTEXT_STAGES_FILL, *zoo.CONTEXT_PREFIXES))}
-                                    if seed == 0 else set())
+            budgets = {e.tag for e in (*zoo.BUDGET_EVALUATIONS, *zoo.STAGES_FILL, *zoo.BUNDLED_CONTEXT_STAGES_FILL,
+                                       *zoo.CONTEXT_PREFIXES)} | {zoo.CONTEXT.tag} | \
+                ({zoo.NOTHING_SENT.tag, *(e.tag for e in zoo.LARGE_TILES), zoo.ENTROPY.tag,
+                  *(e.tag for e in zoo.CONTEXT_STAGES_FILL)} if seed == 0 else set())
             k4_context = {zoo.CONTEXT.tag} if seed == 0 else set()
             assert extra == {zoo.FROZEN_NETWORK_BEST_TRY: budgets, zoo.FROZEN_NETWORK_BEST_TRY_K4: k4_context}.get(first, set())
 

@@ -162,7 +162,7 @@ ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=ENTROPY_TABLE_
 #: the context model (each code's row chosen by the previous stage's code at its pixel and the
 #: code above it, docs/bitstream.md; release 21): what the order-0 coding leaves on the table
 CONTEXT = ZooEvaluation("context", coding="context", table_frames=ENTROPY_TABLE_FRAMES)
-#: the lossless codings every entropy-coded model is measured with
+#: both lossless codings, for the models measured with each (the others: ENTROPY only)
 ENTROPY_CODINGS = (ENTROPY, CONTEXT)
 #: the fine-tuned model with its codec bypassed (every map raw), and with the collaborators' maps
 #: raw (each ego's coded as trained: a lossless link): is what it loses on the collaboration-only
@@ -214,7 +214,8 @@ BUNDLED_CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="
 PLOTTED_BUDGET_LINK = {"fill": "stages", "priority": "features", "tile_size": 8, "coding": "context",
                        "bundle_bytes": BUNDLE_BYTES}
 #: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
-#: (one 38-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``
+#: (one 54-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``;
+#: on every seed of the best two-stage model and on BEST_TRY
 CONTEXT_PREFIXES = tuple(ZooEvaluation(f"stages{n}_context", coding="context", num_stages=n,
                                        table_frames=ENTROPY_TABLE_FRAMES) for n in (1, 2))
 #: nothing sent (a budget of 1 byte: every collaborator pixel the ego's), the model's floor; on
@@ -227,12 +228,12 @@ LARGE_TILES = tuple(budget_evaluation(b, tile_size=16) for b in BUDGETS[:2])
 
 def best_second_stage_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
     """The best two-stage model's evaluations beyond its first stage's, for ``seed``:
-    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`BUNDLED_CONTEXT_STAGES_FILL` and
-    :data:`CONTEXT` (the context-coded rate of the zoo's best-converged codec) on every seed; on
-    seed 0 :data:`NOTHING_SENT` (release 18's), :data:`LARGE_TILES`, :data:`ENTROPY`,
-    :data:`CONTEXT_STAGES_FILL` and :data:`CONTEXT_PREFIXES`."""
-    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL, CONTEXT,
-            *((NOTHING_SENT, *LARGE_TILES, ENTROPY, *CONTEXT_STAGES_FILL, *CONTEXT_PREFIXES) if seed == 0 else ()))
+    :data:`BUDGET_EVALUATIONS`, :data:`STAGES_FILL`, :data:`BUNDLED_CONTEXT_STAGES_FILL`,
+    :data:`CONTEXT_PREFIXES` and :data:`CONTEXT` (the context-coded rate of the zoo's
+    best-converged codec) on every seed; on seed 0 :data:`NOTHING_SENT` (release 18's),
+    :data:`LARGE_TILES`, :data:`ENTROPY` and :data:`CONTEXT_STAGES_FILL`."""
+    return (*BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL, *CONTEXT_PREFIXES, CONTEXT,
+            *((NOTHING_SENT, *LARGE_TILES, ENTROPY, *CONTEXT_STAGES_FILL) if seed == 0 else ()))
 
 
 #: epochs of the raw CoBEVT in the zoo: one pass over the 2000 training frames (about 50 min
@@ -583,8 +584,8 @@ ZOO: tuple[ZooModel, ...] = (
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
     *(setting_entry(name, stem, change, args,
-                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL)
-                    if name == BEST_TRY else (ZooEvaluation(),))
+                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL,
+                     *CONTEXT_PREFIXES) if name == BEST_TRY else (ZooEvaluation(),))
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
               f"CoBEVT + ReVQom-S, {LONGER_STEPS} fine-tuning steps, seed 0", steps=LONGER_STEPS,
