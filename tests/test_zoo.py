@@ -999,3 +999,19 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     curve = [p for p in points if p.get("family") == family]
     assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4090.0]  # the fixed-rate budgets are off it
     assert curve[1]["ap50"] == pytest.approx((38 + 37 + 36) / 3 / frames)
+    assert not [p for p in points if "stage prefixes" in p["family"]]  # none asked for
+    for seed, name in enumerate(seeds[:2]):  # context-coded whole maps, every stage and stage 0, on two seeds
+        for evaluation, hits, sent in ((zoo.CONTEXT, 36, 4719.0), (zoo.CONTEXT_PREFIXES[0], 35, 1178.0)):
+            _fake_evaluation(tmp_path / name, [i < hits - seed for i in range(frames)], codec="revqom",
+                             tag=evaluation.tag, n_q=3, K=64, bytes_per_agent_frame=sent,
+                             link=evaluation.link().to_dict())
+    found = zoo_report.load_zoo(tmp_path)
+    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.PLOTTED_BUDGET_LINK,
+                                    prefix_curve_coding="context")
+    prefixes = [p for p in points if p.get("family") == "two-stage, context-coded stage prefixes"]
+    assert [p["bytes_per_agent_frame"] for p in prefixes] == [4719.0, 1178.0]
+    assert prefixes[1]["ap50"] == pytest.approx((35 + 34) / 2 / frames)  # over the seeds that have the curve
+    assert prefixes[1]["method"] == "two-stage, context-coded stage prefixes, mean of 2 seeds +- 1 std"
+    assert len([p for p in points if p.get("family") == family]) == 2  # the budget curve is still drawn
+    assert zoo_report.is_coded_whole_map({"link": zoo.CONTEXT.link().to_dict()}, "context")
+    assert not zoo_report.is_coded_whole_map({"link": bundled.link().to_dict()}, "context")

@@ -994,7 +994,7 @@ def zoo_main(argv: list[str]) -> int:
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
-                            budget_curve_link=PLOTTED_BUDGET_LINK,
+                            budget_curve_link=PLOTTED_BUDGET_LINK, prefix_curve_coding=CONTEXT.coding,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
                                 [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),

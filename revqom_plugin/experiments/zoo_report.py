@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -872,29 +872,55 @@ def mean_point(summaries: Sequence[dict[str, Any]], family: str) -> dict[str, An
     return point
 
 
-def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str], label: str,
-                        curve_link: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The budget curve of one model, or of a family of fine-tuning seeds (``names``): its whole
-    map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), each the mean
-    over the seeds evaluated with every budget of the curve (:func:`mean_point`), named
-    ``"<label>, under a byte budget"`` and how the curve link codes and packs the tiles; []
-    where no seed has one."""
-    tags_of = {name: {tag for tag, e in zoo[name].items() if on_budget_curve(e.summary, curve_link)}
+def _curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str], family: str,
+                  on_curve: Callable[[dict[str, Any]], bool], top: str | None) -> list[dict[str, Any]]:
+    """A curve of one model or of a family of fine-tuning seeds (``names``): its evaluation
+    ``top`` (None: none) and each evaluation ``on_curve`` accepts, each the mean over the seeds
+    evaluated with every one of them (:func:`mean_point`), by bytes from the most; [] where
+    no seed has one."""
+    tags_of = {name: {tag for tag, e in zoo[name].items() if on_curve(e.summary)}
                for name in names if "" in zoo.get(name, {})}
     seeds = [name for name, tags in tags_of.items() if tags]
     if not seeds:
         return []
     tags = sorted(set.intersection(*(tags_of[name] for name in seeds)),
                   key=lambda tag: -(zoo[seeds[0]][tag].summary.get("bytes_per_agent_frame") or 0.0))
-    return [mean_point([zoo[name][tag].summary for name in seeds], f"{label}, under a byte budget{_packing_words(curve_link)}")
-            for tag in ("", *tags)]
+    return [mean_point([zoo[name][tag].summary for name in seeds], family)
+            for tag in ((top, *tags) if top is not None else tags)]
+
+
+def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str], label: str,
+                        curve_link: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The budget curve of one model, or of a family of fine-tuning seeds (``names``): its whole
+    map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), over the seeds
+    as :func:`_curve_points`, named ``"<label>, under a byte budget"`` and how the curve link
+    codes and packs the tiles."""
+    return _curve_points(zoo, names, f"{label}, under a byte budget{_packing_words(curve_link)}",
+                         lambda summary: on_budget_curve(summary, curve_link), "")
+
+
+def is_coded_whole_map(summary: dict[str, Any], coding: str) -> bool:
+    """Whether the evaluation sends whole-map messages coded with ``coding`` (every stage or a
+    stage prefix; no budget, no loss)."""
+    link = _link_of(summary)
+    return link.get("coding") == coding and link.get("max_bytes") is None and not link.get("tile_loss")
+
+
+def prefix_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[str], label: str,
+                        coding: str) -> list[dict[str, Any]]:
+    """The stage-prefix curve of one model or family (``names``): its whole maps coded with
+    ``coding``, every stage and each stage prefix (:func:`is_coded_whole_map`), over the seeds
+    as :func:`_curve_points`, named ``"<label>, <coding>-coded stage prefixes"``."""
+    return _curve_points(zoo, names, f"{label}, {coding}-coded stage prefixes",
+                         lambda summary: is_coded_whole_map(summary, coding), None)
 
 
 def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], families: dict[str, Sequence[str]],
                 recipes: dict[str, Recipe],
                 curves_of_models: dict[str, Sequence[str]] | None = None,
                 left_off: Sequence[str] = (),
-                budget_curve_link: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+                budget_curve_link: Mapping[str, Any] | None = None,
+                prefix_curve_coding: str | None = None) -> list[dict[str, Any]]:
     """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
     and the ablations. A ReVQom model outside a family or a sweep is a point of its own (two
@@ -906,7 +932,9 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     ``budget_curve_link``), over the seeds of its family where it has one (a try's too); its
     other evaluations that send less (another budget's fill, priority or tile size, a stage
     prefix) are left out, as are the settings' later seeds (the sweep is seed 0's) and the
-    models named in ``left_off`` (superseded ones)."""
+    models named in ``left_off`` (superseded ones). With ``prefix_curve_coding``, a model's
+    whole maps coded that way (every stage and each stage prefix) are one more curve
+    (:func:`prefix_curve_points`)."""
     points = seed_family_points(zoo, families)
     in_families = {name for names in families.values() for name in names}
     curves = {name: f"ReVQom K sweep, {label}" for label, recipe in recipes.items()
@@ -920,9 +948,11 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     for name, evaluations in zoo.items():
         label = labels.get(name, name)
         family_label = family_of.get(name, label)
-        if budget_curve_link is not None and name not in left_off and family_label not in curved:
+        if name not in left_off and family_label not in curved:
             seeds = families[family_of[name]] if name in family_of else [name]
-            found = budget_curve_points(zoo, seeds, family_label, budget_curve_link)
+            found = [*(budget_curve_points(zoo, seeds, family_label, budget_curve_link) if budget_curve_link else ()),
+                     *(prefix_curve_points(zoo, seeds, family_label, prefix_curve_coding) if prefix_curve_coding
+                       else ())]
             if found:
                 curved.add(family_label)
                 budget_curves += found
@@ -946,7 +976,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
                  left_off_plot: Sequence[str] = (), budget_curve: str | None = None,
                  budget_curve_link: Mapping[str, Any] | None = None,
-                 budget_seeds: dict[str, tuple[Sequence[str], Sequence[tuple[str, str]]]] | None = None) -> Path:
+                 budget_seeds: dict[str, tuple[Sequence[str], Sequence[tuple[str, str]]]] | None = None,
+                 prefix_curve_coding: str | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
     in the order of ``labels`` (name -> row label); ``controls`` and ``recipes`` as in
     :func:`claims_table` (each recipe is also held against Where2comm), ``families`` as in
@@ -955,15 +986,15 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
     :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`,
-    ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_link`` as in
-    :func:`plot_points`, ``budget_seeds`` (label -> a recipe's models by seed and the tags to hold
+    ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_link`` and
+    ``prefix_curve_coding`` as in :func:`plot_points`, ``budget_seeds`` (label -> a recipe's models by seed and the tags to hold
     against each other) as in :func:`budget_seeds_table`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
     position = {name: i for i, name in enumerate(labels)}
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
     rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models, left_off_plot,
-                                   budget_curve_link),
+                                   budget_curve_link, prefix_curve_coding),
                        out / "rate_accuracy.png",
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
