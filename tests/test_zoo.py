@@ -478,7 +478,7 @@ def test_the_best_try_is_retrained_with_the_other_seeds_and_twice_as_long(tmp_pa
     assert [e.tag for e in known[zoo.best_try_name(1)].evaluations] == [""]  # 400 steps: plain only
     assert codec(zoo.BEST_TRY)["normalization"] == "batch" and codec(zoo.BEST_TRY)["decoder_kernel_size"] == 3
     assert references[zoo.LONGER_BEST_TRY] == zoo.LONGER_CONTROL
-    assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy", "context"}
+    assert {e.coding for e in known[zoo.LONGER_BEST_TRY].evaluations} == {"fixed", "entropy"}
     for name in (zoo.LONGER_REVQOM, zoo.LONGER_BEST_TRY):  # the 800-step codecs are also measured bypassed
         assert {e.tag: e.bypass_codec for e in known[name].evaluations if e.bypass_codec} == {
             zoo_report.BYPASS_TAG: "all", zoo_report.RAW_MESSAGES_TAG: "collaborators"}

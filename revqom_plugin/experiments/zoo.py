@@ -162,8 +162,6 @@ ENTROPY = ZooEvaluation("entropy", coding="entropy", table_frames=ENTROPY_TABLE_
 #: the context model (each code's row chosen by the previous stage's code at its pixel and the
 #: code above it, docs/bitstream.md; release 21): what the order-0 coding leaves on the table
 CONTEXT = ZooEvaluation("context", coding="context", table_frames=ENTROPY_TABLE_FRAMES)
-#: both lossless codings, for the models measured with each (the others: ENTROPY only)
-ENTROPY_CODINGS = (ENTROPY, CONTEXT)
 #: the fine-tuned model with its codec bypassed (every map raw), and with the collaborators' maps
 #: raw (each ego's coded as trained: a lossless link): is what it loses on the collaboration-only
 #: cars in the messages, or in what fine-tuning through the codec made of the rest of the model?
@@ -288,8 +286,7 @@ def revqom_entry(seed: int, steps: int = FINE_TUNE_STEPS) -> ZooModel:
     else:
         name, label = long_revqom_name(seed), f"CoBEVT + ReVQom-S, {steps} fine-tuning steps, seed {seed}"
     return fine_tune(name, "point_pillar_cobevt_revqom_k64", label, seed, steps=steps,
-                     evaluations=((ZooEvaluation(), ENTROPY, *((CONTEXT,) if steps == BASELINE_ADAPTATION_STEPS else ()))
-                                  if seed == 0 else (ZooEvaluation(),)))
+                     evaluations=(ZooEvaluation(), ENTROPY) if seed == 0 else (ZooEvaluation(),))
 
 
 #: ReVQom-S fine-tuned as long as the baselines (BASELINE_ADAPTATION_STEPS; seed 0's name,
@@ -417,8 +414,7 @@ def best_try_evaluations(steps: int, seed: int) -> tuple[ZooEvaluation, ...]:
     """BEST_TRY's evaluations: plain; at LONGER_STEPS also bypassed both ways, and seed 0 entropy-coded."""
     if steps != LONGER_STEPS:
         return (ZooEvaluation(),)
-    return (ZooEvaluation(), *ENTROPY_CODINGS, BYPASS, RAW_MESSAGES) if seed == 0 else \
-        (ZooEvaluation(), BYPASS, RAW_MESSAGES)
+    return (ZooEvaluation(), ENTROPY, BYPASS, RAW_MESSAGES) if seed == 0 else (ZooEvaluation(), BYPASS, RAW_MESSAGES)
 
 
 def best_try_entry(seed: int, steps: int = BASELINE_ADAPTATION_STEPS) -> ZooModel:
@@ -584,7 +580,7 @@ ZOO: tuple[ZooModel, ...] = (
     *(revqom_entry(seed, BASELINE_ADAPTATION_STEPS) for seed in SEEDS[2:]),
     *(setting_entry(name, stem, setting, args) for name, stem, setting, args in SETTINGS.values()),
     *(setting_entry(name, stem, change, args,
-                    (ZooEvaluation(), *ENTROPY_CODINGS, *BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL,
+                    (ZooEvaluation(), ENTROPY, CONTEXT, *BUDGET_EVALUATIONS, *STAGES_FILL, *BUNDLED_CONTEXT_STAGES_FILL,
                      *CONTEXT_PREFIXES) if name == BEST_TRY else (ZooEvaluation(),))
       for name, (stem, change, args) in GAP_TRIES.items()),
     fine_tune(LONGER_REVQOM, "point_pillar_cobevt_revqom_k64",
