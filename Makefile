@@ -56,8 +56,8 @@ demo: $(STAMP)
 # Where2comm made the same way, one epoch about 25 minutes, its base and one fine-tune;
 # 10 codecs of 800 steps trained against a frozen network, about 11-18 minutes each; 8 of 200
 # steps (the second stage and its control), about 5 minutes each;
-# zoo/*/recipe.yaml has the measured times), evaluated on the test split (153 evaluations,
-# about 2-5 minutes each) and copied into zoo/: about 30 hours on 2 cores.
+# zoo/*/recipe.yaml has the measured times), evaluated on the test split (184 evaluations,
+# about 2-5 minutes each) and copied into zoo/: about 32 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
 	$(VENV)/bin/revqom-zoo --data data/synthetic_zoo --runs runs/zoo --zoo zoo
