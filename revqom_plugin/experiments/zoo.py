@@ -209,8 +209,8 @@ BUNDLED_CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="
                                     for b in BUDGETS)
 #: the link of the budget curves the rate-accuracy plot draws (release 21; release 18-20's
 #: drew DEFAULT_BUDGET_LINK): BUNDLED_CONTEXT_STAGES_FILL's, the zoo's best use of a budget
-PLOTTED_BUDGET_LINK = {"fill": "stages", "priority": "features", "tile_size": 8, "coding": "context",
-                       "bundle_bytes": BUNDLE_BYTES}
+PLOTTED_BUDGET_LINK = {key: getattr(BUNDLED_CONTEXT_STAGES_FILL[0], key)
+                       for key in ("fill", "priority", "tile_size", "coding", "bundle_bytes")}
 #: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
 #: (one 54-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``;
 #: on every seed of the best two-stage model and on BEST_TRY

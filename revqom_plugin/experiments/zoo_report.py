@@ -40,8 +40,9 @@ OWN_EGO_SEEDS = tuple(name.replace("_seed", "_own_ego_seed") for name in REVQOM_
 #: and with the collaborators' maps raw (``experiments.zoo.RAW_MESSAGES``)
 BYPASS_TAG = "bypass"
 RAW_MESSAGES_TAG = "raw_messages"
-#: evaluations the rate-accuracy plot leaves out: entropy-coded ones (the plain one stands for
-#: the model) and those with the codec bypassed (raw features: not a rate of the codec)
+#: evaluations the rate-accuracy plot leaves out as points of their own: entropy-coded ones (the
+#: plain one stands for the model; a context-coded one starts its prefix curve, see plot_points)
+#: and those with the codec bypassed (raw features: not a rate of the codec)
 UNPLOTTED_TAGS = ("entropy", "context", BYPASS_TAG, RAW_MESSAGES_TAG)
 #: the issue's bytes goal: ReVQom-S at Where2comm's best AP with at most this share of its bytes
 WHERE2COMM_BYTES_SHARE = 0.1
