@@ -448,14 +448,14 @@ class TileAssembler:
     def add(self, data: bytes) -> bool:
         """Offer one packet (a version-2 tile packet or a tile bundle); True if indices of it
         were used. Never raises for bad data. A bundle counts one accepted packet per tile."""
-        decode = decode_bundle if is_bundle(data) else decode_message_v2
+        limits = dict(max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
+                      max_symbols=self._symbol_limit())
         try:
-            messages = decode(data, max_bytes=self.max_bytes, codebooks=self.codebooks or self.source,
-                              max_symbols=self._symbol_limit())
+            messages = decode_bundle(data, **limits) if is_bundle(data) else [decode_message_v2(data, **limits)]
         except MessageError as error:
             self.rejected.append(f"{type(error).__name__}: {error}")
             return False
-        used = [self._place(message) for message in (messages if isinstance(messages, list) else [messages])]
+        used = [self._place(message) for message in messages]
         if any(used):
             self.received_bytes += len(data)
             self.accepted_packets += 1

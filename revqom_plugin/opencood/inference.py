@@ -153,10 +153,10 @@ def _epoch_choice(text: str) -> int | str:
 
 def link_from_args(args: argparse.Namespace) -> Link:
     """The link the options ask for: the plain link (version-1 messages) unless one of
-    ``--coding`` (other than fixed), ``--num_stages``, ``--tile_loss`` or ``--max_bytes`` is given."""
-    if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None and args.max_bytes is None:
-        if args.bundle_bytes is not None:
-            raise UsageError("--bundle_bytes needs tiles: pass --tile_loss or --max_bytes too")
+    ``--coding`` (other than fixed), ``--num_stages``, ``--tile_loss``, ``--max_bytes`` or
+    ``--bundle_bytes`` is given (:class:`~revqom_plugin.codec.Link` refuses bundles without tiles)."""
+    if args.coding == "fixed" and args.num_stages is None and args.tile_loss is None and args.max_bytes is None \
+            and args.bundle_bytes is None:
         return PLAIN_LINK
     return Link(coding=args.coding, num_stages=args.num_stages, tile_loss=args.tile_loss or 0.0,
                 tile_size=args.tile_size, seed=args.loss_seed, max_bytes=args.max_bytes, fill=args.fill,
