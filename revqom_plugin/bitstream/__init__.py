@@ -1,7 +1,8 @@
 """Bytes on the wire: index-only messages, codebook fingerprints and codebook files.
 
 Pure numpy (no torch), so a receiver can validate messages without a model. Entropy
-coding (format version 2) uses ``constriction``, imported on first use.
+coding (format version 2, and the learned context model of :mod:`.context_network`) uses
+``constriction``, imported on first use.
 """
 
 from .bundle import (
@@ -20,6 +21,14 @@ from .codebook_file import (
     save_codebooks,
 )
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
+from .context_network import ContextNetwork, IntegerLayer, StageNetwork
+from .context_network_file import (
+    context_network_bytes,
+    load_context_network,
+    load_context_network_bytes,
+    save_context_network,
+)
+from .entropy import decode_indices_network, encode_indices_network
 from .errors import (
     BudgetExceededError,
     CodebookFileError,
@@ -110,15 +119,18 @@ __all__ = [
     "CodebookMismatchError",
     "CodebookRegistry",
     "CodebookSet",
+    "ContextNetwork",
     "CorruptMessageError",
     "EntropyTables",
     "EntropyTablesRequiredError",
     "InconsistentMessageError",
+    "IntegerLayer",
     "Message",
     "MessageError",
     "MessageTooLargeError",
     "MessageV2",
     "RegistryEntry",
+    "StageNetwork",
     "TileAssembler",
     "TruncatedMessageError",
     "UnsupportedVersionError",
@@ -128,10 +140,13 @@ __all__ = [
     "codebook_file_bytes",
     "codebook_fingerprint",
     "codebook_set_fingerprint",
+    "context_network_bytes",
     "decode_bundle",
+    "decode_indices_network",
     "decode_message",
     "decode_message_v2",
     "encode_frame",
+    "encode_indices_network",
     "encode_message",
     "encode_message_v2",
     "encode_packet",
@@ -141,12 +156,15 @@ __all__ = [
     "is_bundle",
     "load_codebooks",
     "load_codebooks_bytes",
+    "load_context_network",
+    "load_context_network_bytes",
     "message_size",
     "order0_entropy_bits",
     "pack_indices",
     "packed_size",
     "quantize_probabilities",
     "save_codebooks",
+    "save_context_network",
     "tile_grid",
     "unpack_indices",
 ]

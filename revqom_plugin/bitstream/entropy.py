@@ -1,4 +1,4 @@
-"""ANS entropy coding of code indices with ``constriction`` (order-0 or context model).
+"""ANS entropy coding of code indices with ``constriction`` (order-0, tabled or learned context model).
 
 The payload of an entropy-coded packet is the compressed data of one
 ``constriction.stream.stack.AnsCoder`` (32-bit words, 24-bit probabilities) as
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .context_network import ContextNetwork
 from .errors import CorruptMessageError
 from .packing import index_dtype
 from .tables import EntropyTables, context_inputs
@@ -105,9 +106,7 @@ def decode_indices(
     :class:`CorruptMessageError`: a length that is not whole words, a zero last word
     (never produced by ANS), or data left over after the last symbol.
     """
-    if len(payload) % 4:
-        raise CorruptMessageError(f"entropy-coded payload of {len(payload)} bytes is not whole 32-bit words")
-    words = np.frombuffer(payload, dtype="<u4").astype(np.uint32)
+    words = _payload_words(payload)
     coder_type = _constriction().stream.stack.AnsCoder
     models = _models(tables)
     out = np.empty((num_stages, height, width), dtype=index_dtype(tables.codebook_size))
@@ -166,6 +165,68 @@ def _pop_wide_row(
     for start in range(0, out.size, columns):
         piece = slice(start, start + columns)
         out[piece] = coder.decode(family, probabilities.take(rows[piece], axis=0))  # type: ignore[attr-defined]
+
+
+def encode_indices_network(indices: np.ndarray, network: ContextNetwork) -> bytes:
+    """ANS-encode one map's indices [ns, h, w] (stages ``0..ns-1``) with a learned context model.
+
+    Symbols are decoded in the order of :func:`encode_indices`'s context model (stage by
+    stage, row by row); each probability row comes from ``network`` (see
+    :mod:`.context_network`).
+
+    Raises:
+        ValueError: indices out of range, or more stages than the network has.
+    """
+    indices = np.asarray(indices)
+    if indices.ndim != 3 or 0 in indices.shape:
+        raise ValueError(f"indices must have shape [ns, h, w] with no zero size, got {indices.shape}")
+    if indices.shape[0] > network.num_stages:
+        raise ValueError(f"{indices.shape[0]} stages exceed the context network's {network.num_stages}")
+    size = network.codebook_size
+    if indices.min() < 0 or indices.max() >= size:
+        raise ValueError(f"indices out of range [0, {size})")
+    indices = indices.astype(np.int32)
+    family = _constriction().stream.model.Categorical(perfect=False)
+    coder = _constriction().stream.stack.AnsCoder()
+    scale = float(1 << network.precision)
+    for stage in reversed(range(indices.shape[0])):
+        freqs = network.frequencies(indices[stage], network.earlier_features(indices, stage), stage)
+        coder.encode_reverse(np.ascontiguousarray(indices[stage].ravel()), family,
+                             freqs.reshape(-1, size).astype(np.float64) / scale)
+    return np.asarray(coder.get_compressed(), dtype=np.uint32).astype("<u4").tobytes()
+
+
+def decode_indices_network(payload: bytes, network: ContextNetwork, num_stages: int, height: int,
+                           width: int) -> np.ndarray:
+    """Inverse of :func:`encode_indices_network`: [num_stages, height, width] of
+    :func:`~.packing.index_dtype`; a defective payload raises :class:`CorruptMessageError`
+    (as :func:`decode_indices`)."""
+    if not 1 <= num_stages <= network.num_stages:
+        raise ValueError(f"{num_stages} stages: the context network has 1..{network.num_stages}")
+    words = _payload_words(payload)
+    family = _constriction().stream.model.Categorical(perfect=False)
+    scale = float(1 << network.precision)
+    out = np.empty((num_stages, height, width), dtype=index_dtype(network.codebook_size))
+    try:
+        coder = _constriction().stream.stack.AnsCoder(words)
+        for stage in range(num_stages):
+            earlier = network.earlier_features(out, stage)
+            for row in range(height):
+                freqs = network.frequencies(out[stage], earlier, stage, slice(row, row + 1))
+                out[stage, row] = coder.decode(family, freqs[0].astype(np.float64) / scale)
+        empty = coder.is_empty()
+    except Exception as error:  # constriction raises ValueError (and maybe others) on bad data
+        raise CorruptMessageError(f"entropy-coded payload cannot be decoded ({error})") from error
+    if not empty:
+        raise CorruptMessageError("entropy-coded payload has data left after the last symbol")
+    return out
+
+
+def _payload_words(payload: bytes) -> np.ndarray:
+    """The payload as uint32 words; :class:`CorruptMessageError` unless it is whole words."""
+    if len(payload) % 4:
+        raise CorruptMessageError(f"entropy-coded payload of {len(payload)} bytes is not whole 32-bit words")
+    return np.frombuffer(payload, dtype="<u4").astype(np.uint32)
 
 
 def coder_canary(tables: EntropyTables) -> str:

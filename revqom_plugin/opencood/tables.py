@@ -18,27 +18,21 @@ from .datasets import build_dataset
 from .slots import codec_slots
 
 
-def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context: bool = False,
-                        num_workers: int = 0, frame_seed: int = 0) -> int:
-    """Fit and attach every codec slot's entropy tables on training-split code usage.
+def collect_codes(model: nn.Module, hypes: dict, split_dir: str, num_frames: int | None,
+                  num_workers: int = 0, frame_seed: int = 0) -> list[list[torch.Tensor]]:
+    """Per codec slot, the codes [N, n_q, H, W] (all N agents) of each of the first
+    ``num_frames`` frames (None: all) of ``split_dir``.
 
-    Runs ``model`` (eval mode, no grad, the plain link) over the first ``num_frames``
-    frames of ``hypes["root_dir"]`` (test collate, batch 1, no augmentation, each frame's
-    point shuffle seeded by ``frame_seed`` and its index; the slots' links and frame
-    counters are restored afterwards), collects each slot's codes of
-    all agents ([N, n_q, H, W] per frame) and fits ``slot.wire``'s tables on them.
-
-    Returns:
-        frames used (fewer than ``num_frames`` when the split is shorter).
+    Runs ``model`` (eval mode, no grad, the plain link) over the split (test collate, batch
+    1, no augmentation, each frame's point shuffle seeded by ``frame_seed`` and its index);
+    the slots' links and frame counters are restored afterwards.
     """
     slots = codec_slots(model)
     if not slots:
-        raise ValueError("the model has no ReVQom codec slot to fit entropy tables for")
-    if num_frames < 1:
-        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-    train_hypes = copy.deepcopy(hypes)
-    train_hypes["validate_dir"] = hypes["root_dir"]  # train=False reads validate_dir without augmentation
-    dataset = build_dataset(train_hypes, visualize=False, train=False, frame_seed=frame_seed)
+        raise ValueError("the model has no ReVQom codec slot")
+    split_hypes = copy.deepcopy(hypes)
+    split_hypes["validate_dir"] = split_dir  # train=False reads validate_dir without augmentation
+    dataset = build_dataset(split_hypes, visualize=False, train=False, frame_seed=frame_seed)
     loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=num_workers,
                         collate_fn=dataset.collate_batch_test)
     device = next(model.parameters()).device
@@ -51,7 +45,7 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
             slot.link = PLAIN_LINK
         with torch.no_grad():
             for used, batch in enumerate(loader):
-                if used >= num_frames:
+                if num_frames is not None and used >= num_frames:
                     break
                 model(to_device(batch, device)["ego"])
                 for store, slot in zip(codes, slots):
@@ -60,8 +54,26 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
         for slot, (link, frames) in zip(slots, saved):
             slot.link, slot.frames = link, frames  # the evaluation's frame ids (loss seeds) start where they were
         model.train(was_training)
+    return codes
+
+
+def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context: bool = False,
+                        num_workers: int = 0, frame_seed: int = 0) -> int:
+    """Fit and attach every codec slot's entropy tables on training-split code usage.
+
+    The codes are those of the first ``num_frames`` frames of ``hypes["root_dir"]``
+    (:func:`collect_codes`); each slot's ``wire`` fits its tables on them.
+
+    Returns:
+        frames used (fewer than ``num_frames`` when the split is shorter).
+    """
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    if not codec_slots(model):
+        raise ValueError("the model has no ReVQom codec slot to fit entropy tables for")
+    codes = collect_codes(model, hypes, hypes["root_dir"], num_frames, num_workers, frame_seed)
     if not codes[0]:
         raise ValueError(f"no frames in the training split {hypes['root_dir']}")
-    for slot, maps in zip(slots, codes):
+    for slot, maps in zip(codec_slots(model), codes):
         slot.wire.fit_entropy_tables(maps, context=context)
     return len(codes[0])

@@ -1,0 +1,186 @@
+"""Files of learned context models: safetensors (no pickle), integer tensors and a digest.
+
+A file holds one :class:`~.context_network.ContextNetwork`: its tensors by name (weights and
+embeddings int16, biases and the exponential table int64), and
+string metadata: ``format`` (``revqom-context-network``), ``format_version`` (``1``), the
+sizes, every layer's shift (JSON), ``digest`` (16 bytes hex over everything), the
+``codebook_fingerprint`` of the codebooks whose codes it was fitted on, and a coder
+``canary`` (SHA-256 of a fixed map coded with it) that catches a receiver whose
+``constriction`` codes differently from the writer's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import numpy as np
+from safetensors.numpy import load as load_safetensors
+from safetensors.numpy import save as save_safetensors
+
+from .context_network import ContextNetwork, IntegerLayer, StageNetwork
+from .entropy import encode_indices_network
+from .errors import CodebookFileError, CodebookMismatchError
+from .fingerprint import FINGERPRINT_BYTES
+
+FILE_FORMAT = "revqom-context-network"
+FILE_VERSION = "1"
+MAX_FILE_BYTES = 64 * 1024 * 1024
+
+
+def network_canary(network: ContextNetwork) -> str:
+    """Hex SHA-256 (16 bytes) of an 8 x 8 map of symbols ``(31 i + 5) mod K``, every stage,
+    coded with ``network``."""
+    size = network.codebook_size
+    grid = ((31 * np.arange(network.num_stages * 64) + 5) % size).reshape(network.num_stages, 8, 8)
+    return hashlib.sha256(b"revqom-network-canary-v1" + encode_indices_network(grid, network)).hexdigest()[:32]
+
+
+def context_network_bytes(network: ContextNetwork, codebook_fingerprint: bytes,
+                          metadata: dict[str, str] | None = None) -> bytes:
+    """The safetensors bytes of a context-network file (see the module docstring)."""
+    if len(codebook_fingerprint) != FINGERPRINT_BYTES:
+        raise ValueError(f"codebook_fingerprint must be {FINGERPRINT_BYTES} bytes")
+    entries = {str(k): str(v) for k, v in (metadata or {}).items()}
+    entries.update(
+        format=FILE_FORMAT, format_version=FILE_VERSION,
+        num_stages=str(network.num_stages), codebook_size=str(network.codebook_size),
+        embed_dim=str(network.embed_dim), hidden_dim=str(network.hidden_dim),
+        activation_bits=str(network.activation_bits), precision=str(network.precision),
+        shifts=json.dumps(network.shifts(), sort_keys=True), digest=network.digest.hex(),
+        codebook_fingerprint=codebook_fingerprint.hex(), canary=network_canary(network),
+    )
+    tensors = {name: np.ascontiguousarray(array, dtype=_stored_dtype(name)) for name, array in network.tensors().items()}
+    return save_safetensors(tensors, metadata=entries)
+
+
+def save_context_network(path: str | os.PathLike, network: ContextNetwork, codebook_fingerprint: bytes,
+                         metadata: dict[str, str] | None = None) -> None:
+    """Write ``network`` (fitted on the codes of the codebooks ``codebook_fingerprint``) to ``path``."""
+    data = context_network_bytes(network, codebook_fingerprint, metadata)
+    with open(os.fspath(path), "wb") as handle:
+        handle.write(data)
+
+
+def load_context_network_bytes(data: bytes, codebook_fingerprint: bytes | None = None,
+                               name: str = "context network file") -> tuple[ContextNetwork, dict[str, str]]:
+    """Parse and verify a context-network file: ``(network, metadata)``.
+
+    Raises:
+        CodebookFileError: unreadable, not such a file, a missing or inconsistent entry or
+            tensor, a digest or canary that does not match.
+        CodebookMismatchError: ``codebook_fingerprint`` is given and is not the file's.
+    """
+    try:
+        tensors = load_safetensors(bytes(data))
+        length = int.from_bytes(bytes(data[:8]), "little")
+        metadata = json.loads(bytes(data[8: 8 + length]).decode("utf-8")).get("__metadata__") or {}
+    except Exception as error:  # safetensors raises its own error type (and others on odd input)
+        raise CodebookFileError(f"{name}: cannot read context network file ({error})") from error
+    if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
+        raise CodebookFileError(f"{name}: metadata must be a mapping of strings")
+    if metadata.get("format") != FILE_FORMAT or metadata.get("format_version") != FILE_VERSION:
+        raise CodebookFileError(f"{name}: not a {FILE_FORMAT} version {FILE_VERSION} file "
+                                f"(format={metadata.get('format')!r}, version={metadata.get('format_version')!r})")
+    network = _network_from(tensors, metadata, name)
+    for key, value in (("num_stages", network.num_stages), ("codebook_size", network.codebook_size),
+                       ("embed_dim", network.embed_dim), ("hidden_dim", network.hidden_dim),
+                       ("precision", network.precision)):
+        if _entry(metadata, key, name) != str(value):
+            raise CodebookFileError(f"{name}: metadata {key} = {metadata[key]!r} does not match the tensors ({value})")
+    if _entry(metadata, "digest", name) != network.digest.hex():
+        raise CodebookFileError(f"{name}: the digest does not match the tensors (the file is damaged)")
+    stored = _fingerprint(metadata, name)
+    if codebook_fingerprint is not None and stored != codebook_fingerprint:
+        raise CodebookMismatchError(expected=codebook_fingerprint, received=stored, what=f"context network {name}")
+    if _entry(metadata, "canary", name) != network_canary(network):
+        raise CodebookFileError(f"{name}: canary does not match: this machine's constriction codes differently "
+                                "from the writer's (use the same constriction version on both sides)")
+    return network, dict(metadata)
+
+
+def load_context_network(path: str | os.PathLike, codebook_fingerprint: bytes | None = None,
+                         max_bytes: int = MAX_FILE_BYTES) -> tuple[ContextNetwork, dict[str, str]]:
+    """Read and verify a context-network file (see :func:`load_context_network_bytes`)."""
+    try:
+        with open(os.fspath(path), "rb") as handle:
+            data = handle.read(max_bytes + 1)
+    except OSError as error:
+        raise CodebookFileError(f"{path}: cannot read context network file ({error})") from error
+    if len(data) > max_bytes:
+        raise CodebookFileError(f"{path}: larger than the limit of {max_bytes} bytes")
+    return load_context_network_bytes(data, codebook_fingerprint, name=str(path))
+
+
+def _stored_dtype(tensor_name: str) -> str:
+    """Weights and embeddings (``|w| <= 4095``) are stored as int16, biases and the exp table as int64."""
+    return "<i8" if tensor_name == "exp_table" or tensor_name.endswith(".bias") else "<i2"
+
+
+def _entry(metadata: dict[str, str], key: str, name: str) -> str:
+    if key not in metadata:
+        raise CodebookFileError(f"{name}: missing metadata entry {key!r}")
+    return metadata[key]
+
+
+def _int_entry(metadata: dict[str, str], key: str, name: str) -> int:
+    value = _entry(metadata, key, name)
+    if not (value.isascii() and value.isdigit() and str(int(value)) == value):
+        raise CodebookFileError(f"{name}: metadata entry {key} = {value!r} is not a non-negative integer")
+    return int(value)
+
+
+def _fingerprint(metadata: dict[str, str], name: str) -> bytes:
+    text = _entry(metadata, "codebook_fingerprint", name)
+    try:
+        value = bytes.fromhex(text)
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: malformed codebook_fingerprint {text!r}") from error
+    if len(value) != FINGERPRINT_BYTES:
+        raise CodebookFileError(f"{name}: codebook_fingerprint must be {FINGERPRINT_BYTES} bytes")
+    return value
+
+
+def _network_from(tensors: dict[str, np.ndarray], metadata: dict[str, str], name: str) -> ContextNetwork:
+    """The network of a file's tensors and shifts; every tensor must be used, int64."""
+    num_stages = _int_entry(metadata, "num_stages", name)
+    try:
+        shifts = json.loads(_entry(metadata, "shifts", name))
+    except json.JSONDecodeError as error:
+        raise CodebookFileError(f"{name}: shifts is not JSON ({error})") from error
+    if not isinstance(shifts, dict):
+        raise CodebookFileError(f"{name}: shifts must map layer names to integers")
+    wrong = sorted(key for key, array in tensors.items() if array.dtype != np.dtype(_stored_dtype(key)))
+    if wrong:
+        raise CodebookFileError(f"{name}: tensors {wrong} have the wrong type (weights int16, biases and exp_table int64)")
+    used: set[str] = set()
+
+    def tensor(key: str) -> np.ndarray:
+        if key not in tensors:
+            raise CodebookFileError(f"{name}: missing tensor {key!r}")
+        used.add(key)
+        return tensors[key]
+
+    def layer(stage: int, layer_name: str) -> IntegerLayer:
+        key = f"stage{stage}.{layer_name}"
+        shift = shifts.get(key)
+        if not isinstance(shift, int) or isinstance(shift, bool):
+            raise CodebookFileError(f"{name}: no integer shift for {key}")
+        return IntegerLayer(tensor(f"{key}.weight"), tensor(f"{key}.bias"), shift)
+
+    try:
+        stages = tuple(
+            StageNetwork(tensor(f"stage{s}.embedding"), layer(s, "earlier") if s else None,
+                         layer(s, "mix") if s else None, layer(s, "above"), layer(s, "hidden"), layer(s, "logits"))
+            for s in range(num_stages))
+        network = ContextNetwork(stages, tensor("exp_table"), _int_entry(metadata, "activation_bits", name),
+                                 _int_entry(metadata, "precision", name))
+    except CodebookFileError:
+        raise
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: invalid context network ({error})") from error
+    unknown = sorted(set(tensors) - used)
+    if unknown or len(shifts) != len(network.shifts()):
+        raise CodebookFileError(f"{name}: unknown tensors or shifts {unknown or sorted(set(shifts) - set(network.shifts()))}")
+    return network
