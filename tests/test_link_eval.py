@@ -321,3 +321,32 @@ def test_evaluate_with_the_codec_bypassed(model_dir: Path) -> None:
     for bad in ({"link": Link(num_stages=1)}, {"table_frames": 1}):
         with pytest.raises(UsageError, match="bypass_codec sends no messages"):
             run(model_dir, bypass_codec="collaborators", **bad)
+
+
+def test_learned_coding_cli(model_dir: Path, capsys: pytest.CaptureFixture) -> None:
+    from revqom_plugin.bitstream import load_context_network
+    from revqom_plugin.experiments import learned_coding
+
+    options = ["--train_frames", "2", "--table_frames", "2", "--steps", "3", "--embed_dim", "4", "--hidden_dim", "8",
+               "--num_workers", "0"]
+    assert learned_coding.main([str(model_dir), *options]) == 0
+    summary = json.loads((model_dir / learned_coding.RESULT_FILE).read_text())
+    assert summary["lossless"] and summary["maps_coded"] == 2 * 2  # two validation frames, two collaborators each
+    rates = summary["rates"]
+    assert set(rates) == {"fixed", "order0", "context", "context_matched", "network", "network_stages1",
+                          "network_stages2"}
+    assert summary["test_dir"].endswith("validate")
+    assert rates["fixed"]["bytes_per_map"] == OVERHEAD_BYTES_V2 + 64 * 64 * N_Q * 4 // 8
+    assert rates["network_stages1"]["bytes_per_map"] < rates["network_stages2"]["bytes_per_map"] \
+        < rates["network"]["bytes_per_map"]
+    for rate in rates.values():
+        low, high = rate["bits_per_pixel_interval"]
+        assert low <= rate["bits_per_pixel"] <= high
+    assert len(summary["network"]["ideal_bits_per_pixel_per_stage"]) == N_Q
+    assert "| network |" in capsys.readouterr().out
+    network, _ = load_context_network(model_dir / learned_coding.NETWORK_FILE)
+    trained = summary["network"]["train_seconds"]
+    assert learned_coding.main([str(model_dir), *options]) == 0  # the saved network is reused, not trained again
+    again = json.loads((model_dir / learned_coding.RESULT_FILE).read_text())
+    assert again["network"]["train_seconds"] == trained and again["rates"] == rates
+    assert load_context_network(model_dir / learned_coding.NETWORK_FILE)[0].digest == network.digest

@@ -591,8 +591,11 @@ def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: P
     _fake_finished_run(runs / entry.name, epochs=2, seconds=60.0)
     (runs / entry.name / "eval_frames.json.gz").write_bytes(b"today's matches")  # beside an earlier plain .json
     (data / "data_protocol.yaml").write_text("seed: 1\n")
+    for name in zoo.LEARNED_CODING_FILES:
+        (runs / entry.name / name).write_text(name)
     zoo.publish([entry], data, runs, target)
     published = target / entry.name
+    assert all((published / name).read_text() == name for name in zoo.LEARNED_CODING_FILES)
     assert (published / "net_epoch2.pth").read_bytes() == b"weights"
     assert (published / "eval_frames.json.gz").read_bytes() == b"today's matches"
     assert not (published / "eval_frames.json").exists()  # the record the report would not read stays behind
@@ -1015,3 +1018,29 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     assert len([p for p in points if p.get("family") == family]) == 2  # the budget curve is still drawn
     assert zoo_report.is_coded_whole_map({"link": zoo.CONTEXT.link().to_dict()}, "context")
     assert not zoo_report.is_coded_whole_map({"link": bundled.link().to_dict()}, "context")
+
+
+def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
+    from revqom_plugin.experiments.zoo_report import learned_coding_table
+
+    known = zoo.zoo_by_name()
+    assert set(zoo.LEARNED_CODING_MODELS) <= set(known) and len(set(zoo.LEARNED_CODING_MODELS)) == 6
+    assert all("revqom" in name for name in zoo.LEARNED_CODING_MODELS)
+    assert learned_coding_table(tmp_path) == "No learned-coding measurement in the zoo.\n"
+
+    def rate(bytes_per_map: float) -> dict:
+        bpp = bytes_per_map * 8 / 4096
+        return {"bytes_per_map": bytes_per_map, "bits_per_pixel": bpp, "bits_per_pixel_interval": [bpp - 0.1, bpp + 0.1]}
+
+    (tmp_path / "model_a").mkdir()
+    (tmp_path / "model_a" / "learned_coding.json").write_text(json.dumps({
+        "rates": {"fixed": rate(9270), "order0": rate(6700), "context": rate(4700), "context_matched": rate(4600),
+                  "network": rate(3100),
+                  "network_stages1": rate(900), "network_stages2": rate(2000)},
+        "network": {"ideal_bits_per_pixel_per_stage": [1.7, 2.0, 2.2], "train_maps": 600, "steps_per_stage": 600,
+                    "train_seconds": 690.0},
+        "encode_ms_per_map": 80.0, "decode_ms_per_map": 120.0}))
+    table = learned_coding_table(tmp_path)
+    row = next(line for line in table.splitlines() if line.startswith("| model_a"))
+    assert "3100 B, 6.05 [5.95, 6.15]" in row and "4600 B, 8.98" in row and "900 B, 1.76" in row and "1.70, 2.00, 2.20" in row
+    assert "600, 600, 12" in row and "80 / 120" in row

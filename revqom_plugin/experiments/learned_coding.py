@@ -10,7 +10,8 @@ For one model dir (a ReVQom model with one codec slot):
    ``--retrain``, so an interrupted measurement resumes);
 3. code every collaborator's test map with it (real ANS bytes, decoded again and compared
    symbol for symbol), and with the shipped codings fitted on the first ``--table_frames``
-   training frames: fixed rate, order-0 tables, context tables;
+   training frames (fixed rate, order-0 tables, context tables) and context tables fitted
+   on the network's own training frames (:data:`CODINGS`);
 4. write ``learned_coding.json`` (per coding: bits per pixel and bytes per map with a 95 %
    bootstrap interval over test frames, per-stage bits, coder times) and print a table.
 
@@ -51,7 +52,7 @@ from ..opencood.slots import codec_slots
 from ..opencood.tables import collect_codes
 
 NETWORK_FILE = "context_network.safetensors"
-RESULT_FILE = "learned_coding.json"
+RESULT_FILE = "learned_coding.json"  # the zoo publishes both (zoo.LEARNED_CODING_FILES)
 BOOTSTRAP_RESAMPLES = 1000
 
 
@@ -93,6 +94,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     table_maps = [maps.numpy() for maps in train_codes[: args.table_frames]]
     order0 = fit_tables(table_maps, size, stages)
     context = fit_tables(table_maps, size, stages, context=True)
+    matched = fit_tables([maps.numpy() for maps in train_codes[: args.train_frames]], size, stages, context=True)
     codings = (*CODINGS, *(f"network_stages{prefix}" for prefix in range(1, stages)))
     bits: dict[str, list[float]] = {name: [] for name in codings}
     stage_bits = np.zeros(stages)
@@ -105,6 +107,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             frame_bits["fixed"] += 8.0 * (packed_size(indices.size, bits_for_codebook_size(size)) + OVERHEAD_BYTES_V2)
             frame_bits["order0"] += 8.0 * (len(encode_indices(indices, order0)) + OVERHEAD_BYTES_V2)
             frame_bits["context"] += 8.0 * (len(encode_indices(indices, context, context=True)) + OVERHEAD_BYTES_V2)
+            frame_bits["context_matched"] += 8.0 * (len(encode_indices(indices, matched, context=True)) + OVERHEAD_BYTES_V2)
             start = time.perf_counter()
             payload = encode_indices_network(indices, network)
             seconds["encode"] += time.perf_counter() - start
@@ -129,7 +132,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         raise UserError(f"{hypes['validate_dir']}: no collaborator maps to code")
     rates = {name: _rate(values, pixels_per_map) for name, values in bits.items()}
     summary = {
-        "model_dir": str(model_dir), "codebook_size": size, "num_stages": stages,
+        "model_dir": str(model_dir), "test_dir": hypes["validate_dir"], "codebook_size": size, "num_stages": stages,
         "test_frames": len(test_codes), "maps_coded": maps_coded, "pixels_per_map": pixels_per_map,
         "train_frames": min(args.train_frames, len(train_codes)), "table_frames": len(table_maps),
         "network": {**training, "embed_dim": network.embed_dim, "hidden_dim": network.hidden_dim,
@@ -138,16 +141,18 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "rates": rates,
         "encode_ms_per_map": 1e3 * seconds["encode"] / maps_coded,
         "decode_ms_per_map": 1e3 * seconds["decode"] / maps_coded,
-        "context_table_rows": context.num_context_rows,
+        "context_table_rows": context.num_context_rows, "context_matched_table_rows": matched.num_context_rows,
         "lossless": True,
     }
     (model_dir / RESULT_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     return summary
 
 
-#: The codings measured on every map, by name; ``network_stages<k>`` (the first k stages
-#: only, learned coding) are added for k = 1..n_q - 1.
-CODINGS = ("fixed", "order0", "context", "network")
+#: The codings measured on every map, by name: the fixed rate, order-0 and context tables
+#: fitted on ``--table_frames`` frames, context tables fitted on the network's
+#: ``--train_frames`` (``context_matched``), the learned context model; ``network_stages<k>``
+#: (the first k stages only, learned coding) are added for k = 1..n_q - 1.
+CODINGS = ("fixed", "order0", "context", "context_matched", "network")
 
 
 def _network(path: Path, codes: list[torch.Tensor], size: int, fingerprint: bytes,

@@ -1,7 +1,7 @@
 """`revqom-zoo`: the model zoo of the synthetic benchmark: train, evaluate and publish.
 
     revqom-zoo [--data data/synthetic_zoo] [--runs runs/zoo] [--zoo zoo] [--only NAME,NAME]
-               [--steps train,evaluate,publish,report] [--tags plain,entropy] [--device cpu|cuda:N]
+               [--steps train,evaluate,learned,publish,report] [--tags plain,entropy] [--device cpu|cuda:N]
                [--num_workers 1]
 
 Every model of :data:`ZOO` is trained with ``revqom-train`` on the ``zoo`` data preset
@@ -13,7 +13,8 @@ split (with 95 % intervals over test frames); Where2comm at several communicatio
 thresholds. ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
 relative to the repository: ``data/synthetic_zoo/...``), the final ``net_epochN.pth``,
 the evaluations (``eval_summary*.json``, ``eval_frames*.json.gz``: every frame's matches,
-for paired comparisons), the tensorboard log, the data protocol and ``recipe.yaml``
+for paired comparisons), ``learned`` 's learned context model and its measurement
+(:data:`LEARNED_CODING_FILES`, on :data:`LEARNED_CODING_MODELS`), the tensorboard log, the data protocol and ``recipe.yaml``
 (the command, seed, steps, wall time and machine), and writes ``ZOO/README.md``.
 ``report`` writes the tables, the claims and the rate-accuracy plot of the published zoo
 into ``--report_dir`` (:mod:`.zoo_report`).
@@ -41,7 +42,7 @@ from .compare import format_value
 from .runs import prepare_hypes, train_model
 
 DEFAULT_DATA = "data/synthetic_zoo"
-STEPS = ("train", "evaluate", "publish", "report")
+STEPS = ("train", "evaluate", "learned", "publish", "report")
 #: fine-tuning steps (batches of 2 frames) and learning rate of every model initialised from the raw
 #: CoBEVT; fine-tuning runs skip the validation pass (one epoch: no best checkpoint to pick)
 FINE_TUNE_STEPS = 100
@@ -524,6 +525,17 @@ SECOND_STAGE_CONTROL = f"{LONGER_CONTROL}_then_{SECOND_STAGE_STEPS}"
 SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in FROZEN_NETWORK_CODECS}
 
 
+#: The models whose codes the learned context model is measured on (the ``learned`` step,
+#: ``revqom-learned-coding``): the best two-stage codec over its seeds, the paper's ReVQom-S,
+#: the two-stage K = 4 codec and the 400-step best codec (seed 0 each).
+LEARNED_CODING_MODELS = (
+    *(seeded_name(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY], seed) for seed in SEEDS),
+    LONG_REVQOM, SECOND_STAGES[FROZEN_NETWORK_BEST_TRY_K4], BEST_TRY,
+)
+#: What the ``learned`` step writes into a run folder, published with it.
+LEARNED_CODING_FILES = ("context_network.safetensors", "learned_coding.json")
+
+
 def second_stage_entry(first_stage: str, seed: int, more: tuple[ZooEvaluation, ...] = ()) -> ZooModel:
     """The frozen-network codec ``first_stage`` (seed ``seed``) fine-tuned with its network
     (SECOND_STAGE_*): the same codec, hypes and evaluations as the first stage (and ``more``)."""
@@ -761,6 +773,25 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
     return summaries
 
 
+def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num_workers: int) -> list[dict[str, Any]]:
+    """The learned context model (``revqom-learned-coding``, default options) on each entry of
+    :data:`LEARNED_CODING_MODELS`, redone when its summary is missing or was made on other
+    data; the summaries."""
+    from . import learned_coding
+
+    summaries = []
+    for entry in (e for e in entries if e.name in LEARNED_CODING_MODELS):
+        model_dir = runs / entry.name
+        path = model_dir / learned_coding.RESULT_FILE
+        summary = json.loads(path.read_text()) if path.is_file() else None
+        if summary is None or summary.get("test_dir") != str(data / "test"):
+            print(f"[zoo] learned coding {entry.name}")
+            summary = learned_coding.measure(learned_coding.parse_args(
+                [str(model_dir), "--data", str(data), "--num_workers", str(num_workers)]))
+        summaries.append(summary)
+    return summaries
+
+
 def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
     """Copy each trained entry's files into ``zoo/<name>/`` and write ``zoo/README.md`` (every
     entry of :data:`ZOO` with a folder there, so publishing a subset keeps the others listed)."""
@@ -779,7 +810,7 @@ def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
         config["root_dir"], config["validate_dir"] = f"{DEFAULT_DATA}/train", f"{DEFAULT_DATA}/validate"
         save_yaml_file(config, target / "config.yaml")
         shutil.copy2(checkpoint, target / checkpoint.name)
-        for pattern in ("events.out.tfevents.*", "zoo_run.json"):
+        for pattern in ("events.out.tfevents.*", "zoo_run.json", *LEARNED_CODING_FILES):
             for path in source.glob(pattern):
                 shutil.copy2(path, target / path.name)
         for summary in source.glob("eval_summary*.json"):  # with its current match record only
@@ -893,6 +924,11 @@ def zoo_main(argv: list[str]) -> int:
         for s in evaluate_zoo(args.entries, data, runs, args.device, args.num_workers, args.max_frames, tags):
             print(f"[zoo] {s['zoo_name']} {s['tag']}: AP@0.5 {format_value(s.get('ap50'), '.3f')} "
                   f"{s.get('ap50_ci95')}, {format_value(s.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
+    if "learned" in steps:
+        for s in measure_learned_codings(args.entries, data, runs, args.num_workers):
+            rate = s["rates"]["network"]
+            print(f"[zoo] {s['model_dir']} learned coding: {rate['bits_per_pixel']:.2f} bpp, "
+                  f"{rate['bytes_per_map']:.0f} bytes a map")
     if "publish" in steps:
         publish(args.entries, data, runs, zoo)
         print(f"[zoo] published {len(args.entries)} models into {zoo}")

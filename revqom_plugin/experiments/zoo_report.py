@@ -732,6 +732,36 @@ def entropy_table(zoo: dict[str, dict[str, Evaluation]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def learned_coding_table(zoo_dir: Path) -> str:
+    """Each zoo model's ``learned_coding.json`` (``revqom-learned-coding``): bytes a map and bits
+    per pixel (95 % interval over test frames) of the fixed rate, the shipped tables (also
+    fitted on the network's training frames) and the learned context model, the learned model's stage prefixes and ideal bits per stage."""
+    paths = sorted(Path(zoo_dir).glob("*/learned_coding.json"))
+    if not paths:
+        return "No learned-coding measurement in the zoo.\n"
+    lines = ["| model | fixed | order-0 ANS | context ANS | context ANS, the network's frames | learned | "
+             "learned, stage 0 | learned, stages 0-1 | learned ideal bits per stage | train maps, steps, minutes | "
+             "encode / decode ms |", "|" + "---|" * 11]
+
+    def cell(rate: dict[str, Any] | None) -> str:
+        if rate is None:
+            return "-"
+        low, high = rate["bits_per_pixel_interval"]
+        return f"{rate['bytes_per_map']:.0f} B, {rate['bits_per_pixel']:.2f} [{low:.2f}, {high:.2f}]"
+
+    for path in paths:
+        summary = json.loads(path.read_text())
+        rates, network = summary["rates"], summary["network"]
+        per_stage = ", ".join(f"{bits:.2f}" for bits in network["ideal_bits_per_pixel_per_stage"])
+        lines.append(f"| {path.parent.name} | {cell(rates.get('fixed'))} | {cell(rates.get('order0'))} | "
+                     f"{cell(rates.get('context'))} | {cell(rates.get('context_matched'))} | {cell(rates.get('network'))} | "
+                     f"{cell(rates.get('network_stages1'))} | {cell(rates.get('network_stages2'))} | {per_stage} | "
+                     f"{network.get('train_maps', '-')}, {network.get('steps_per_stage', '-')}, "
+                     f"{format_value(network.get('train_seconds', float('nan')) / 60, '.0f')} | "
+                     f"{summary['encode_ms_per_map']:.0f} / {summary['decode_ms_per_map']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _link_of(summary: dict[str, Any]) -> dict[str, Any]:
     return summary.get("link") or {}
 
@@ -1021,7 +1051,8 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
             "## Less than the whole map: a byte budget or a stage prefix", "", budget_table(zoo, budget_curve),
             *(line for label, (seeds, against) in (budget_seeds or {}).items()
               for line in (f"## Byte budgets over seeds, {label}", "", budget_seeds_table(zoo, seeds, against))),
-            "## Entropy coding", "", entropy_table(zoo)]
+            "## Entropy coding", "", entropy_table(zoo),
+            "## The learned context model", "", learned_coding_table(zoo_dir)]
     path = out / "zoo_results.md"
     path.write_text("\n".join(text))
     return path
