@@ -1024,7 +1024,7 @@ def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
     from revqom_plugin.experiments.zoo_report import learned_coding_table
 
     known = zoo.zoo_by_name()
-    assert set(zoo.LEARNED_CODING_MODELS) <= set(known) and len(set(zoo.LEARNED_CODING_MODELS)) == 6
+    assert set(zoo.LEARNED_CODING_MODELS) <= set(known) and len(set(zoo.LEARNED_CODING_MODELS)) == len(zoo.SEEDS)
     assert all("revqom" in name for name in zoo.LEARNED_CODING_MODELS)
     assert learned_coding_table(tmp_path) == "No learned-coding measurement in the zoo.\n"
 

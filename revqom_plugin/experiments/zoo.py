@@ -526,12 +526,8 @@ SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in F
 
 
 #: The models whose codes the learned context model is measured on (the ``learned`` step,
-#: ``revqom-learned-coding``): the best two-stage codec over its seeds, the paper's ReVQom-S,
-#: the two-stage K = 4 codec and the 400-step best codec (seed 0 each).
-LEARNED_CODING_MODELS = (
-    *(seeded_name(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY], seed) for seed in SEEDS),
-    LONG_REVQOM, SECOND_STAGES[FROZEN_NETWORK_BEST_TRY_K4], BEST_TRY,
-)
+#: ``revqom-learned-coding`` with its defaults): the best two-stage codec over its seeds.
+LEARNED_CODING_MODELS = tuple(seeded_name(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY], seed) for seed in SEEDS)
 #: What the ``learned`` step writes into a run folder, published with it.
 LEARNED_CODING_FILES = ("context_network.safetensors", "learned_coding.json")
 
