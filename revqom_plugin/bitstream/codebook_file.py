@@ -108,40 +108,52 @@ def save_codebooks(
     return fingerprint
 
 
-def _read_safetensors(data: bytes, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def read_safetensors(data: bytes, name: str, what: str = "codebook file") -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """(tensors, ``__metadata__``) of a safetensors buffer; :class:`CodebookFileError` if unreadable."""
     try:
         tensors = load_safetensors(bytes(data))
         (length,) = struct.unpack_from("<Q", data)
         metadata = json.loads(bytes(data[8 : 8 + length]).decode("utf-8")).get("__metadata__") or {}
     except Exception as error:  # safetensors raises its own error type (and others on odd input)
-        raise CodebookFileError(f"{name}: cannot read codebook file ({error})") from error
+        raise CodebookFileError(f"{name}: cannot read {what} ({error})") from error
     if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
         raise CodebookFileError(f"{name}: metadata must be a mapping of strings")
     return tensors, dict(metadata)
 
 
-def _required(metadata: dict[str, str], key: str, name: str) -> str:
+def required_entry(metadata: dict[str, str], key: str, name: str) -> str:
     """The metadata entry ``key``; :class:`CodebookFileError` if it is missing."""
     if key not in metadata:
         raise CodebookFileError(f"{name}: missing metadata entry {key!r}")
     return metadata[key]
 
 
-def _required_int(metadata: dict[str, str], key: str, name: str) -> int:
+def required_int_entry(metadata: dict[str, str], key: str, name: str) -> int:
     """The metadata entry ``key`` as a non-negative integer written in canonical decimal."""
-    value = _required(metadata, key, name)
+    value = required_entry(metadata, key, name)
     if not (value.isascii() and value.isdigit() and str(int(value)) == value):
         raise CodebookFileError(f"{name}: metadata entry {key} = {value!r} is not a non-negative integer")
     return int(value)
 
 
+def fingerprint_entry(metadata: dict[str, str], key: str, name: str) -> bytes:
+    """The metadata entry ``key`` as a 16-byte fingerprint written in hex."""
+    text = required_entry(metadata, key, name)
+    try:
+        value = bytes.fromhex(text)
+    except ValueError as error:
+        raise CodebookFileError(f"{name}: malformed {key} {text!r}") from error
+    if len(value) != FINGERPRINT_BYTES:
+        raise CodebookFileError(f"{name}: the {key} must be {FINGERPRINT_BYTES} bytes")
+    return value
+
+
 def load_codebooks_bytes(data: bytes, name: str = "codebook file") -> CodebookFile:
     """Parse and verify the bytes of a codebook file (see :func:`load_codebooks`)."""
-    tensors, metadata = _read_safetensors(data, name)
+    tensors, metadata = read_safetensors(data, name)
     if metadata.get("format") != FILE_FORMAT:
         raise CodebookFileError(f"{name}: not a {FILE_FORMAT} file (format={metadata.get('format')!r})")
-    version = _required(metadata, "format_version", name)
+    version = required_entry(metadata, "format_version", name)
     if version not in (FILE_VERSION, FILE_VERSION_TABLES):
         raise CodebookFileError(f"{name}: unsupported format_version {version!r}")
     _check_entries(tensors, metadata, version, name)
@@ -150,13 +162,7 @@ def load_codebooks_bytes(data: bytes, name: str = "codebook file") -> CodebookFi
         raise CodebookFileError(f"{name}: codebooks must be float32 [n_q, K, dim], got {array.dtype} {array.shape}")
     if not np.all(np.isfinite(array)):
         raise CodebookFileError(f"{name}: codebooks contain NaN or infinite values")
-    fingerprint_hex = _required(metadata, "fingerprint", name)
-    try:
-        stored = bytes.fromhex(fingerprint_hex)
-    except ValueError as error:
-        raise CodebookFileError(f"{name}: malformed fingerprint {fingerprint_hex!r}") from error
-    if len(stored) != FINGERPRINT_BYTES:
-        raise CodebookFileError(f"{name}: the fingerprint must be {FINGERPRINT_BYTES} bytes")
+    stored = fingerprint_entry(metadata, "fingerprint", name)
     tables = _read_tables(tensors, metadata, array.shape, name) if version == FILE_VERSION_TABLES else None
     try:
         actual = CodebookSet(array, tables).fingerprint
@@ -165,7 +171,7 @@ def load_codebooks_bytes(data: bytes, name: str = "codebook file") -> CodebookFi
     if stored != actual:
         raise CodebookMismatchError(expected=actual, received=stored, what=f"codebook file {name}")
     for key, size in zip(_SHAPE_KEYS, array.shape):  # redundant with the tensor, so they must agree
-        if _required_int(metadata, key, name) != size:
+        if required_int_entry(metadata, key, name) != size:
             raise CodebookFileError(
                 f"{name}: metadata {key} = {metadata[key]} does not match the codebooks [n_q, K, dim] = {array.shape}"
             )
@@ -197,15 +203,15 @@ def _read_tables(tensors: dict[str, np.ndarray], metadata: dict[str, str], shape
         raise CodebookFileError(f"{name}: entropy_freqs and context_freqs must be uint32, context_keys int32")
     if freqs.shape != tuple(shape[:2]):
         raise CodebookFileError(f"{name}: entropy_freqs {freqs.shape} do not fit codebooks {tuple(shape)}")
-    precision = _required_int(metadata, "entropy_precision", name)
-    context_rows = _required_int(metadata, "context_rows", name)
+    precision = required_int_entry(metadata, "entropy_precision", name)
+    context_rows = required_int_entry(metadata, "context_rows", name)
     if context_rows != (0 if keys is None else len(keys)):
         raise CodebookFileError(f"{name}: context_rows = {context_rows} does not match the context tensors")
     try:
         tables = EntropyTables(freqs, precision, keys, rows)
     except ValueError as error:
         raise CodebookFileError(f"{name}: invalid entropy tables ({error})") from error
-    if _required(metadata, "entropy_canary", name) != coder_canary(tables):
+    if required_entry(metadata, "entropy_canary", name) != coder_canary(tables):
         raise CodebookFileError(
             f"{name}: entropy_canary does not match: the file is damaged, or this machine's constriction "
             "codes differently from the writer's (use the same constriction version on both sides)"
@@ -223,6 +229,11 @@ def load_codebooks(path: str | os.PathLike, max_bytes: int = DEFAULT_MAX_FILE_BY
         CodebookMismatchError: the stored fingerprint does not match the stored codewords
             and tables.
     """
+    return load_codebooks_bytes(read_limited(path, max_bytes), name=str(path))
+
+
+def read_limited(path: str | os.PathLike, max_bytes: int, what: str = "codebook file") -> bytes:
+    """The bytes of ``path``; :class:`CodebookFileError` if unreadable or over ``max_bytes``."""
     try:
         size = os.stat(os.fspath(path)).st_size
         if size > max_bytes:
@@ -230,10 +241,10 @@ def load_codebooks(path: str | os.PathLike, max_bytes: int = DEFAULT_MAX_FILE_BY
         with open(os.fspath(path), "rb") as handle:
             data = handle.read(max_bytes + 1)
     except OSError as error:
-        raise CodebookFileError(f"{path}: cannot read codebook file ({error})") from error
+        raise CodebookFileError(f"{path}: cannot read {what} ({error})") from error
     if len(data) > max_bytes:
         raise CodebookFileError(f"{path}: larger than the limit of {max_bytes} bytes")
-    return load_codebooks_bytes(data, name=str(path))
+    return data
 
 
 def reserved_metadata_keys() -> tuple[str, ...]:

@@ -16,9 +16,9 @@ import json
 import os
 
 import numpy as np
-from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
+from .codebook_file import fingerprint_entry, read_limited, read_safetensors, required_entry, required_int_entry
 from .context_network import ContextNetwork, IntegerLayer, StageNetwork
 from .entropy import encode_indices_network
 from .errors import CodebookFileError, CodebookMismatchError
@@ -72,14 +72,7 @@ def load_context_network_bytes(data: bytes, codebook_fingerprint: bytes | None =
             tensor, a digest or canary that does not match.
         CodebookMismatchError: ``codebook_fingerprint`` is given and is not the file's.
     """
-    try:
-        tensors = load_safetensors(bytes(data))
-        length = int.from_bytes(bytes(data[:8]), "little")
-        metadata = json.loads(bytes(data[8: 8 + length]).decode("utf-8")).get("__metadata__") or {}
-    except Exception as error:  # safetensors raises its own error type (and others on odd input)
-        raise CodebookFileError(f"{name}: cannot read context network file ({error})") from error
-    if not isinstance(metadata, dict) or not all(isinstance(v, str) for v in metadata.values()):
-        raise CodebookFileError(f"{name}: metadata must be a mapping of strings")
+    tensors, metadata = read_safetensors(data, name, "context network file")
     if metadata.get("format") != FILE_FORMAT or metadata.get("format_version") != FILE_VERSION:
         raise CodebookFileError(f"{name}: not a {FILE_FORMAT} version {FILE_VERSION} file "
                                 f"(format={metadata.get('format')!r}, version={metadata.get('format_version')!r})")
@@ -87,14 +80,14 @@ def load_context_network_bytes(data: bytes, codebook_fingerprint: bytes | None =
     for key, value in (("num_stages", network.num_stages), ("codebook_size", network.codebook_size),
                        ("embed_dim", network.embed_dim), ("hidden_dim", network.hidden_dim),
                        ("precision", network.precision)):
-        if _entry(metadata, key, name) != str(value):
+        if required_entry(metadata, key, name) != str(value):
             raise CodebookFileError(f"{name}: metadata {key} = {metadata[key]!r} does not match the tensors ({value})")
-    if _entry(metadata, "digest", name) != network.digest.hex():
+    if required_entry(metadata, "digest", name) != network.digest.hex():
         raise CodebookFileError(f"{name}: the digest does not match the tensors (the file is damaged)")
-    stored = _fingerprint(metadata, name)
+    stored = fingerprint_entry(metadata, "codebook_fingerprint", name)
     if codebook_fingerprint is not None and stored != codebook_fingerprint:
         raise CodebookMismatchError(expected=codebook_fingerprint, received=stored, what=f"context network {name}")
-    if _entry(metadata, "canary", name) != network_canary(network):
+    if required_entry(metadata, "canary", name) != network_canary(network):
         raise CodebookFileError(f"{name}: canary does not match: this machine's constriction codes differently "
                                 "from the writer's (use the same constriction version on both sides)")
     return network, dict(metadata)
@@ -103,13 +96,7 @@ def load_context_network_bytes(data: bytes, codebook_fingerprint: bytes | None =
 def load_context_network(path: str | os.PathLike, codebook_fingerprint: bytes | None = None,
                          max_bytes: int = MAX_FILE_BYTES) -> tuple[ContextNetwork, dict[str, str]]:
     """Read and verify a context-network file (see :func:`load_context_network_bytes`)."""
-    try:
-        with open(os.fspath(path), "rb") as handle:
-            data = handle.read(max_bytes + 1)
-    except OSError as error:
-        raise CodebookFileError(f"{path}: cannot read context network file ({error})") from error
-    if len(data) > max_bytes:
-        raise CodebookFileError(f"{path}: larger than the limit of {max_bytes} bytes")
+    data = read_limited(path, max_bytes, "context network file")
     return load_context_network_bytes(data, codebook_fingerprint, name=str(path))
 
 
@@ -118,35 +105,11 @@ def _stored_dtype(tensor_name: str) -> str:
     return "<i8" if tensor_name == "exp_table" or tensor_name.endswith(".bias") else "<i2"
 
 
-def _entry(metadata: dict[str, str], key: str, name: str) -> str:
-    if key not in metadata:
-        raise CodebookFileError(f"{name}: missing metadata entry {key!r}")
-    return metadata[key]
-
-
-def _int_entry(metadata: dict[str, str], key: str, name: str) -> int:
-    value = _entry(metadata, key, name)
-    if not (value.isascii() and value.isdigit() and str(int(value)) == value):
-        raise CodebookFileError(f"{name}: metadata entry {key} = {value!r} is not a non-negative integer")
-    return int(value)
-
-
-def _fingerprint(metadata: dict[str, str], name: str) -> bytes:
-    text = _entry(metadata, "codebook_fingerprint", name)
-    try:
-        value = bytes.fromhex(text)
-    except ValueError as error:
-        raise CodebookFileError(f"{name}: malformed codebook_fingerprint {text!r}") from error
-    if len(value) != FINGERPRINT_BYTES:
-        raise CodebookFileError(f"{name}: codebook_fingerprint must be {FINGERPRINT_BYTES} bytes")
-    return value
-
-
 def _network_from(tensors: dict[str, np.ndarray], metadata: dict[str, str], name: str) -> ContextNetwork:
     """The network of a file's tensors and shifts; every tensor must be used, int64."""
-    num_stages = _int_entry(metadata, "num_stages", name)
+    num_stages = required_int_entry(metadata, "num_stages", name)
     try:
-        shifts = json.loads(_entry(metadata, "shifts", name))
+        shifts = json.loads(required_entry(metadata, "shifts", name))
     except json.JSONDecodeError as error:
         raise CodebookFileError(f"{name}: shifts is not JSON ({error})") from error
     if not isinstance(shifts, dict):
@@ -174,8 +137,8 @@ def _network_from(tensors: dict[str, np.ndarray], metadata: dict[str, str], name
             StageNetwork(tensor(f"stage{s}.embedding"), layer(s, "earlier") if s else None,
                          layer(s, "mix") if s else None, layer(s, "above"), layer(s, "hidden"), layer(s, "logits"))
             for s in range(num_stages))
-        network = ContextNetwork(stages, tensor("exp_table"), _int_entry(metadata, "activation_bits", name),
-                                 _int_entry(metadata, "precision", name))
+        network = ContextNetwork(stages, tensor("exp_table"), required_int_entry(metadata, "activation_bits", name),
+                                 required_int_entry(metadata, "precision", name))
     except CodebookFileError:
         raise
     except ValueError as error:

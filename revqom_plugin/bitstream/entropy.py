@@ -13,6 +13,8 @@ shipped :class:`~.tables.EntropyTables`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from .context_network import ContextNetwork
@@ -107,22 +109,31 @@ def decode_indices(
     (never produced by ANS), or data left over after the last symbol.
     """
     words = _payload_words(payload)
-    coder_type = _constriction().stream.stack.AnsCoder
     models = _models(tables)
     out = np.empty((num_stages, height, width), dtype=index_dtype(tables.codebook_size))
-    try:
-        coder = coder_type(words)
+
+    def pop(coder: object) -> None:
         for local in range(num_stages):
             if context:
                 _pop_context_stage(coder, models.family, tables, stage_start, local, out)
             else:
                 _pop_order0_stage(coder, models.order0[stage_start + local], out[local].reshape(-1))
+
+    _pop_all(words, pop)
+    return out
+
+
+def _pop_all(words: np.ndarray, pop: Callable[[object], None]) -> None:
+    """Run ``pop`` on an ANS coder of ``words``; any coder failure, or data left after it,
+    raises :class:`CorruptMessageError`."""
+    try:
+        coder = _constriction().stream.stack.AnsCoder(words)
+        pop(coder)
         empty = coder.is_empty()
     except Exception as error:  # constriction raises ValueError (and maybe others) on bad data
         raise CorruptMessageError(f"entropy-coded payload cannot be decoded ({error})") from error
     if not empty:
         raise CorruptMessageError("entropy-coded payload has data left after the last symbol")
-    return out
 
 
 def _pop_order0_stage(coder: object, model: object, out: np.ndarray) -> None:
@@ -207,18 +218,15 @@ def decode_indices_network(payload: bytes, network: ContextNetwork, num_stages: 
     family = _constriction().stream.model.Categorical(perfect=False)
     scale = float(1 << network.precision)
     out = np.empty((num_stages, height, width), dtype=index_dtype(network.codebook_size))
-    try:
-        coder = _constriction().stream.stack.AnsCoder(words)
+
+    def pop(coder: object) -> None:
         for stage in range(num_stages):
             earlier = network.earlier_features(out, stage)
             for row in range(height):
                 freqs = network.frequencies(out[stage], earlier, stage, slice(row, row + 1))
-                out[stage, row] = coder.decode(family, freqs[0].astype(np.float64) / scale)
-        empty = coder.is_empty()
-    except Exception as error:  # constriction raises ValueError (and maybe others) on bad data
-        raise CorruptMessageError(f"entropy-coded payload cannot be decoded ({error})") from error
-    if not empty:
-        raise CorruptMessageError("entropy-coded payload has data left after the last symbol")
+                out[stage, row] = coder.decode(family, freqs[0].astype(np.float64) / scale)  # type: ignore[attr-defined]
+
+    _pop_all(words, pop)
     return out
 
 
