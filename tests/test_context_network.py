@@ -84,6 +84,8 @@ def test_learns_the_structure_and_rounding_costs_little(trained) -> None:
     assert total < 0.7 * np.log2(K) * N_Q
     # the integer network codes like the float one: ANS adds at most about one 32-bit word a map (0.27 bpp here)
     assert sum(float_bits) - 0.05 < total < sum(float_bits) + 0.4
+    ideal = sum(network.code_length_bits(m) for m in maps) / pixels  # [n_q] bits a pixel
+    assert ideal == pytest.approx(float_bits, abs=0.01) and ideal.sum() <= total
     order0 = fit_tables(structured_maps(32), K, N_Q)
     assert total < sum(8 * len(encode_indices(m, order0)) for m in maps) / pixels
 

@@ -83,9 +83,14 @@ class IntegerLayer:
         """[in * kh * kw, out] float64 (integers), the layer as a matrix on flattened patches."""
         return self.weight.reshape(self.weight.shape[0], -1).T.astype(np.float64)
 
+    @cached_property
+    def offset(self) -> np.ndarray:
+        """[out] float64 (integers), the bias as added to the accumulator."""
+        return self.bias.astype(np.float64)
+
     def apply(self, patches: np.ndarray) -> np.ndarray:
         """[..., in * kh * kw] float64 integer patches -> [..., out] floored outputs."""
-        accumulator = patches @ self.matrix + self.bias.astype(np.float64)
+        accumulator = patches @ self.matrix + self.offset
         return np.clip(np.floor(accumulator / float(1 << self.shift)), -MAX_ACTIVATION, MAX_ACTIVATION)
 
 
@@ -237,6 +242,18 @@ class ContextNetwork:
         activations = np.maximum(pre, 0)
         activations = np.maximum(network.hidden.apply(activations), 0)
         return self._frequencies(network.logits.apply(activations))
+
+    def code_length_bits(self, indices: np.ndarray) -> np.ndarray:
+        """[ns] ideal code length in bits of each stage of ``indices`` [ns, h, w] (stages
+        ``0..ns-1``): ``sum -log2 q(symbol | context)``; the coded size is within a few words
+        of their sum (as :meth:`~.tables.EntropyTables.code_length_bits` for the tables)."""
+        indices = np.asarray(indices, dtype=np.intp)
+        lengths = np.empty(indices.shape[0])
+        for stage in range(indices.shape[0]):
+            freqs = self.frequencies(indices[stage], self.earlier_features(indices, stage), stage)
+            chosen = np.take_along_axis(freqs, indices[stage][..., None], -1)
+            lengths[stage] = float(-np.log2(chosen / float(1 << self.precision)).sum())
+        return lengths
 
     def _embed(self, network: StageNetwork, codes: np.ndarray) -> np.ndarray:
         return network.embedding[np.asarray(codes, dtype=np.intp)].astype(np.float64)

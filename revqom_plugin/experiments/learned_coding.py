@@ -120,11 +120,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             for prefix in range(1, stages):
                 frame_bits[f"network_stages{prefix}"] += 8.0 * (
                     len(encode_indices_network(indices[:prefix], network)) + OVERHEAD_BYTES_V2)
-            for stage in range(stages):
-                earlier = network.earlier_features(indices, stage)
-                freqs = network.frequencies(indices[stage], earlier, stage)
-                chosen = np.take_along_axis(freqs, indices[stage][..., None].astype(np.intp), -1)
-                stage_bits[stage] += float(-np.log2(chosen / float(1 << network.precision)).sum())
+            stage_bits += network.code_length_bits(indices)
             maps_coded += 1
         for name in codings:
             bits[name].append(frame_bits[name] / max(1, len(frame) - 1))
