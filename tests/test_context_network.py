@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
+from support.context_networks import H, K, N_Q, W, structured_maps, trained_network
+
 from revqom_plugin.bitstream import (
     CodebookFileError,
     CodebookMismatchError,
@@ -31,28 +33,12 @@ from revqom_plugin.bitstream.context_network import MAX_WEIGHT
 from revqom_plugin.bitstream.entropy import encode_indices
 from revqom_plugin.codec.context_network import train_context_network, to_integer_network
 
-K, N_Q, H, W = 16, 3, 12, 10
 FINGERPRINT = bytes(range(16))
-
-
-def structured_maps(count: int, seed: int = 0) -> np.ndarray:
-    """[count, n_q, H, W] codes with structure a context model can learn: stage 0 constant
-    down each column (the row above predicts it), stage 1 a function of stage 0, stage 2 noise."""
-    rng = np.random.default_rng(seed)
-    maps = np.empty((count, N_Q, H, W), dtype=np.int64)
-    for i in range(count):
-        columns = rng.integers(0, K, (1, W))
-        maps[i, 0] = np.repeat(columns, H, axis=0)
-        maps[i, 1] = (3 * maps[i, 0] + 1) % K
-        maps[i, 2] = rng.integers(0, K, (H, W))
-    return maps
 
 
 @pytest.fixture(scope="module")
 def trained() -> tuple[torch.nn.Module, ContextNetwork]:
-    model = train_context_network(structured_maps(32), K, steps=150, batch_size=8, learning_rate=1e-2, embed_dim=4,
-                                  hidden_dim=16, progress=False)
-    return model, to_integer_network(model)
+    return trained_network()
 
 
 def test_lossless_for_maps_prefixes_and_odd_shapes(trained) -> None:

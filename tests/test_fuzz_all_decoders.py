@@ -40,7 +40,7 @@ from revqom_plugin.bitstream import (
 CASES = 100_000
 PLAIN = CodebookSet(np.random.default_rng(11).standard_normal((2, 16, 4)).astype(np.float32))  # no tables: v1
 REGISTRY = CodebookRegistry()
-for _name, _set in (("tables-16", SETS[0]), ("tables-4", SETS[1]), ("plain", PLAIN)):
+for _name, _set in (("tables-16", SETS[0]), ("tables-4", SETS[1]), ("network-16", SETS[2]), ("plain", PLAIN)):
     REGISTRY.add(_name, _set)
 V1_VALID = [
     encode_message(Message(16, 4, PLAIN.fingerprint, np.random.default_rng(h).integers(0, 16, size=(2, h, w))))
@@ -48,17 +48,19 @@ V1_VALID = [
 ]
 
 
-BUNDLES = [bundle_packets(encode_tiles(np.random.default_rng(3).integers(0, 16, size=(2, 12, 10)), SETS[0],
-                                      tile_size=4, coding=coding), 4, 400)[0] for coding in ("fixed", "context")]
+BUNDLES = [(bundle_packets(encode_tiles(np.random.default_rng(3).integers(0, 16, size=(2, 12, 10)), code_set,
+                                       tile_size=4, coding=coding), 4, 400)[0], code_set)
+           for code_set, coding in ((SETS[0], "fixed"), (SETS[0], "context"), (SETS[2], "network"))]
 
 
 @st.composite
 def mutated_bundles(draw: st.DrawFn) -> tuple[bytes, CodebookSet]:
     """A valid bundle with one to four bytes changed, the CRC recomputed or not."""
-    data = bytearray(draw(st.sampled_from(BUNDLES)))
+    original, code_set = draw(st.sampled_from(BUNDLES))
+    data = bytearray(original)
     for _ in range(draw(st.integers(1, 4))):
         data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
-    return (bytes(refix_crc(data)) if draw(st.booleans()) else bytes(data)), SETS[0]
+    return (bytes(refix_crc(data)) if draw(st.booleans()) else bytes(data)), code_set
 
 
 def fuzz_cases() -> st.SearchStrategy[tuple[bytes, CodebookSet]]:

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from safetensors.numpy import save as save_safetensors
@@ -36,19 +37,23 @@ from revqom_plugin.bitstream import (
     fit_tables,
     load_codebooks_bytes,
 )
+from revqom_plugin.codec.context_network import ContextNetworkModel, to_integer_network
 from revqom_plugin.deploy.synthetic_codes import blob_map
 
 FUZZ_MAX_SYMBOLS = 1 << 14  # keeps each case fast; the default limit has its own test
 
 
-def _code_set(k: int, seed: int) -> CodebookSet:
+def _code_set(k: int, seed: int, network: bool = False) -> CodebookSet:
+    """Codebooks [2, k, 4] with context tables (and an untrained context network)."""
     rng = np.random.default_rng(seed)
     maps = [blob_map(rng, k, 2, 12, 10, foreground=0.2, blob=(1, 3)) for _ in range(6)]
     tables = fit_tables(maps, k, 2, context=True, min_context_count=4)
-    return CodebookSet(rng.standard_normal((2, k, 4)).astype(np.float32), tables)
+    torch.manual_seed(seed)
+    context = to_integer_network(ContextNetworkModel(k, 2, embed_dim=4, hidden_dim=8)) if network else None
+    return CodebookSet(rng.standard_normal((2, k, 4)).astype(np.float32), tables, context)
 
 
-SETS = [_code_set(16, 0), _code_set(4, 1)]
+SETS = [_code_set(16, 0), _code_set(4, 1), _code_set(16, 2, network=True)]
 REGISTRY = CodebookRegistry()
 for _i, _s in enumerate(SETS):
     REGISTRY.add(f"v{_i}", _s)
@@ -60,10 +65,11 @@ def _valid_messages() -> list[tuple[bytes, CodebookSet]]:
     for code_set in SETS:
         k = code_set.codebook_size
         target = blob_map(rng, k, 2, 12, 10, foreground=0.2, blob=(1, 3))
-        for coding in ("fixed", "entropy", "context"):
+        for coding in ("fixed", "entropy", "context", *(["network"] if code_set.network else [])):
             out.append((encode_frame(target, code_set, coding=coding, frame_id=3, agent_id=1), code_set))
             out.append((encode_frame(target, code_set, coding=coding, num_stages=1), code_set))
-            for packet in encode_tiles(target, code_set, tile_size=(5, 4), coding=coding, stages_per_packet=1)[:4]:
+            group = None if coding == "network" else 1  # the network codes prefixes from stage 0
+            for packet in encode_tiles(target, code_set, tile_size=(5, 4), coding=coding, stages_per_packet=group)[:4]:
                 out.append((packet, code_set))
     return out
 
@@ -134,6 +140,7 @@ def test_random_bytes_v2(data: bytes) -> None:
     assert_contract(data, SETS[0])
     assert_contract(MAGIC + b"\x02" + data, SETS[0])
     assert_contract(MAGIC + b"\x02" + bytes([data[0] & 0x07 if data else 0]) + data, SETS[1])
+    assert_contract(MAGIC + b"\x02" + bytes([data[0] & 0x0F if data else 0]) + data, SETS[2])
 
 
 @pytest.mark.slow

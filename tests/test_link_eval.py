@@ -344,9 +344,41 @@ def test_learned_coding_cli(model_dir: Path, capsys: pytest.CaptureFixture) -> N
         assert low <= rate["bits_per_pixel"] <= high
     assert len(summary["network"]["ideal_bits_per_pixel_per_stage"]) == N_Q
     assert "| network |" in capsys.readouterr().out
-    network, _ = load_context_network(model_dir / learned_coding.NETWORK_FILE)
+    network, _ = load_context_network(model_dir / learned_coding.CONTEXT_NETWORK_FILE)
     trained = summary["network"]["train_seconds"]
     assert learned_coding.main([str(model_dir), *options]) == 0  # the saved network is reused, not trained again
     again = json.loads((model_dir / learned_coding.RESULT_FILE).read_text())
     assert again["network"]["train_seconds"] == trained and again["rates"] == rates
-    assert load_context_network(model_dir / learned_coding.NETWORK_FILE)[0].digest == network.digest
+    assert load_context_network(model_dir / learned_coding.CONTEXT_NETWORK_FILE)[0].digest == network.digest
+
+
+def test_evaluate_with_network_coded_messages(model_dir: Path) -> None:
+    """Real network-coded messages in an evaluation: the bytes ``revqom-learned-coding``
+    measured on the same codes, and the detections of fixed-rate messages."""
+    from revqom_plugin.bitstream import load_context_network
+    from revqom_plugin.errors import UsageError
+    from revqom_plugin.experiments import learned_coding
+    from revqom_plugin.opencood import inference
+
+    path = model_dir / learned_coding.CONTEXT_NETWORK_FILE
+    if not path.is_file():  # the learned-coding test writes it when it runs first
+        assert learned_coding.main([str(model_dir), "--train_frames", "2", "--table_frames", "2", "--steps", "3",
+                                    "--embed_dim", "4", "--hidden_dim", "8", "--num_workers", "0"]) == 0
+    measured = json.loads((model_dir / learned_coding.RESULT_FILE).read_text())["rates"]["network"]
+    assert inference.main(["--model_dir", str(model_dir), "--num_workers", "0", "--device", "cpu",
+                           "--coding", "network", "--tag", "network"]) == 0
+    network = json.loads((model_dir / "eval_summary_network.json").read_text())
+    assert network["context_network"] == str(path) and network["link"]["coding"] == "network"
+    assert network["context_network_digest"] == load_context_network(path)[0].digest.hex()
+    assert network["bytes_per_agent_frame"] == pytest.approx(measured["bytes_per_map"])
+    fixed = run(model_dir, Link(coding="fixed"), tag="fixed_all_stages")
+    assert network["bytes_per_agent_frame"] < fixed["bytes_per_agent_frame"]
+    for key in AP_KEYS:  # the same codes arrive: the same detections
+        assert network[key] == fixed[key] or (math.isnan(network[key]) and math.isnan(fixed[key]))
+    bundled = run(model_dir, Link(coding="auto", max_bytes=2000, tile_size=16, bundle_bytes=1400), tag="auto_budget",
+                  table_frames=1, context_network=str(path))
+    assert 0 < bundled["bytes_per_agent_frame"] <= 2000 and bundled["context_network"] == str(path)
+    with pytest.raises(UsageError, match="needs a context network"):
+        inference._context_network_path(model_dir.parent, Link(coding="network"), None)
+    with pytest.raises(UsageError, match="needs a ReVQom model"):
+        run(model_dir, context_network=str(path), bypass_codec="all")

@@ -59,6 +59,7 @@ from .message import (
 from .message_v2 import (
     FLAG_CONTEXT,
     FLAG_ENTROPY,
+    FLAG_NETWORK,
     FLAG_TILED,
     FORMAT_VERSION_2,
     HEADER_BYTES_V2,
@@ -100,6 +101,7 @@ __all__ = [
     "FINGERPRINT_PREFIX_BYTES",
     "FLAG_CONTEXT",
     "FLAG_ENTROPY",
+    "FLAG_NETWORK",
     "FLAG_TILED",
     "FORMAT_VERSION",
     "FORMAT_VERSION_2",

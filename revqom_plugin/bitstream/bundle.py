@@ -22,7 +22,7 @@ Layout (little-endian; see docs/bitstream.md)::
         23    8 fingerprint (first 8 bytes)
         31    2 record count R (>= 1)
         33  7 R records, each: tile index (u16, row-major on the grid), flags (u8: bit 0
-            entropy-coded, bit 1 context model), s0 (u8), ns (u8), payload length P (u16)
+            entropy-coded, bit 1 context model, bit 3 context network), s0 (u8), ns (u8), payload length P (u16)
          .  sum P  the payloads, in record order, each as in a version-2 tile packet
          .    4 CRC-32 (zlib) of all bytes before it
 
@@ -45,6 +45,7 @@ from .message_v2 import (
     _HEADER_TILE,
     FLAG_CONTEXT,
     FLAG_ENTROPY,
+    FLAG_NETWORK,
     FLAG_TILED,
     FORMAT_VERSION_2,
     TILE_OVERHEAD_BYTES,
@@ -61,7 +62,7 @@ BUNDLE_OVERHEAD_BYTES = BUNDLE_HEADER_BYTES + CRC.size  # 37
 RECORD_BYTES = _RECORD.size  # 7
 #: bytes a tile costs in a bundle less than as its own version-2 packet
 SAVED_BYTES_PER_TILE = TILE_OVERHEAD_BYTES - RECORD_BYTES  # 39
-_RECORD_FLAGS = FLAG_ENTROPY | FLAG_CONTEXT
+_RECORD_FLAGS = FLAG_ENTROPY | FLAG_CONTEXT | FLAG_NETWORK
 _U16_MAX = 0xFFFF
 
 

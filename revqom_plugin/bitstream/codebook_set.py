@@ -7,6 +7,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .context_network import ContextNetwork
 from .errors import CodebookMismatchError, InconsistentMessageError
 from .fingerprint import FINGERPRINT_BYTES, codebook_set_fingerprint
 from .shapes import CodebookShape
@@ -18,15 +19,18 @@ FINGERPRINT_PREFIX_BYTES = 8
 
 @dataclass(frozen=True, eq=False)
 class CodebookSet(CodebookShape):
-    """Codebooks [n_q, K, dim] float32 and optional :class:`EntropyTables` of the same (n_q, K).
+    """Codebooks [n_q, K, dim] float32, optional :class:`EntropyTables` of the same (n_q, K)
+    and an optional learned :class:`~.context_network.ContextNetwork` of the same K (for
+    up to n_q stages).
 
-    ``fingerprint`` is the version-1 codebook fingerprint when there are no tables, else
-    the version-2 fingerprint over codebooks and tables
+    ``fingerprint`` is the version-1 codebook fingerprint when there are neither tables nor
+    a network, else the version-2 fingerprint over all three
     (:func:`~.fingerprint.codebook_set_fingerprint`).
     """
 
     codebooks: np.ndarray
     tables: EntropyTables | None = None
+    network: ContextNetwork | None = None
 
     def __post_init__(self) -> None:
         array = np.array(self.codebooks, dtype=np.float32, order="C", copy=True)  # private, read-only copy
@@ -44,13 +48,24 @@ class CodebookSet(CodebookShape):
                     f"tables are for (n_q, K) = {(self.tables.num_stages, self.tables.codebook_size)}, "
                     f"codebooks are {array.shape[:2]}"
                 )
+        if self.network is not None:
+            if not isinstance(self.network, ContextNetwork):
+                raise TypeError(f"network must be a ContextNetwork, got {type(self.network).__name__}")
+            if self.network.codebook_size != array.shape[1] or self.network.num_stages > array.shape[0]:
+                raise ValueError(
+                    f"the context network is for K = {self.network.codebook_size} and {self.network.num_stages} "
+                    f"stages, the codebooks have K = {array.shape[1]} and n_q = {array.shape[0]}"
+                )
 
     @cached_property
     def fingerprint(self) -> bytes:
-        return codebook_set_fingerprint(self.codebooks, self.tables)
+        return codebook_set_fingerprint(self.codebooks, self.tables, self.network)
 
     def with_tables(self, tables: EntropyTables | None) -> CodebookSet:
-        return CodebookSet(self.codebooks, tables)
+        return CodebookSet(self.codebooks, tables, self.network)
+
+    def with_network(self, network: ContextNetwork | None) -> CodebookSet:
+        return CodebookSet(self.codebooks, self.tables, network)
 
     def matches(self, fingerprint: bytes) -> bool:
         """True when ``fingerprint`` is this set's fingerprint or its 8-byte tile prefix."""

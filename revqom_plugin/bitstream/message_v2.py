@@ -5,7 +5,9 @@ Layout (little-endian; see docs/bitstream.md). ``F`` is 16 (whole map) or 8 (til
     offset size field
          0    4 magic "RVQM"
          4    1 format version (2)
-         5    1 flags: bit 0 entropy-coded, bit 1 context model, bit 2 tiled
+         5    1 flags: bit 0 entropy-coded, bit 1 context model (tables), bit 2 tiled,
+                   bit 3 learned context model (network; with bit 0, never with bit 1,
+                   only from stage 0)
          6    1 log2(K)
          7    1 n_q of the codebooks
          8    1 first stage s0 carried
@@ -32,7 +34,8 @@ import numpy as np
 
 from . import framing
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet, resolve_codebooks
-from .entropy import decode_indices, encode_indices
+from .context_network import ContextNetwork
+from .entropy import decode_indices, decode_indices_network, encode_indices, encode_indices_network
 from .errors import EntropyTablesRequiredError, InconsistentMessageError, UnsupportedVersionError
 from .fingerprint import FINGERPRINT_BYTES
 from .framing import CRC, DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS, MAGIC
@@ -43,7 +46,8 @@ FORMAT_VERSION_2 = 2
 FLAG_ENTROPY = 0x01
 FLAG_CONTEXT = 0x02
 FLAG_TILED = 0x04
-KNOWN_FLAGS = FLAG_ENTROPY | FLAG_CONTEXT | FLAG_TILED
+FLAG_NETWORK = 0x08
+KNOWN_FLAGS = FLAG_ENTROPY | FLAG_CONTEXT | FLAG_TILED | FLAG_NETWORK
 _PREFIX = "<4sBBBBBBHHHHHHHIH"
 _HEADER_FULL = struct.Struct(_PREFIX + f"{FINGERPRINT_BYTES}sI")
 _HEADER_TILE = struct.Struct(_PREFIX + f"{FINGERPRINT_PREFIX_BYTES}sI")
@@ -78,7 +82,8 @@ class MessageV2(StagedIndices):
         height, width: size of the whole map.
         row, col: tile origin in the map.
         frame_id, agent_id: which frame of which agent.
-        entropy_coded, context_model, tiled: the flags.
+        entropy_coded, context_model, tiled, network_model: the flags (``network_model``:
+            the codebook set's learned context network codes the payload).
     """
 
     codebook_size: int
@@ -96,6 +101,7 @@ class MessageV2(StagedIndices):
     entropy_coded: bool = False
     context_model: bool = False
     tiled: bool = False
+    network_model: bool = False
 
     tile_height = axis_length("indices", 1, "th, rows of the tile.")
     tile_width = axis_length("indices", 2, "tw, columns of the tile.")
@@ -114,11 +120,13 @@ class MessageV2(StagedIndices):
             (FLAG_ENTROPY if self.entropy_coded else 0)
             | (FLAG_CONTEXT if self.context_model else 0)
             | (FLAG_TILED if self.tiled else 0)
+            | (FLAG_NETWORK if self.network_model else 0)
         )
 
 
 def encode_message_v2(message: MessageV2, codebooks: CodebookSet | None = None) -> bytes:
-    """Serialize a :class:`MessageV2`. Entropy coding needs ``codebooks`` with tables.
+    """Serialize a :class:`MessageV2`. Entropy coding needs ``codebooks`` with tables, or
+    with a context network for ``network_model`` (stages from 0, at most the network's).
 
     Raises ``ValueError`` on fields the format cannot hold.
     """
@@ -146,18 +154,24 @@ def encode_message_v2(message: MessageV2, codebooks: CodebookSet | None = None) 
     expected_fp = FINGERPRINT_PREFIX_BYTES if message.tiled else FINGERPRINT_BYTES
     if len(fingerprint) != expected_fp:
         raise ValueError(f"fingerprint must be {expected_fp} bytes here, got {len(fingerprint)}")
-    if message.context_model and not message.entropy_coded:
+    if (message.context_model or message.network_model) and not message.entropy_coded:
         raise ValueError("the context model needs entropy coding")
+    if message.context_model and message.network_model:
+        raise ValueError("a message is coded with the context tables or the context network, not both")
     if indices.min() < 0 or indices.max() >= size:
         raise ValueError(f"indices out of range [0, {size})")
     if message.entropy_coded:
-        if codebooks is None or codebooks.tables is None:
-            raise ValueError("entropy coding needs codebooks with entropy tables")
+        if codebooks is None or (codebooks.network if message.network_model else codebooks.tables) is None:
+            raise ValueError("entropy coding needs codebooks with entropy tables (or a context network)")
         if not codebooks.matches(fingerprint):
             raise ValueError("the message fingerprint is not the fingerprint of these codebooks")
         if (codebooks.codebook_size, codebooks.num_stages, codebooks.dim) != (size, total, message.dim):
             raise ValueError("K, n_q or dim differ from the codebooks")
-        payload = encode_indices(indices, codebooks.tables, message.stage_start, message.context_model)
+        if message.network_model:
+            _check_network_stages(codebooks.network, message.stage_start, stages, ValueError)  # type: ignore[arg-type]
+            payload = encode_indices_network(indices, codebooks.network)  # type: ignore[arg-type]
+        else:
+            payload = encode_indices(indices, codebooks.tables, message.stage_start, message.context_model)  # type: ignore[arg-type]
     else:
         payload = pack_indices(indices, bits)
     return framing.with_crc(header.pack(
@@ -217,7 +231,7 @@ def message_from_fields(
         total_stages=header.total_stages, stage_start=header.stage_start, height=header.height,
         width=header.width, row=header.row, col=header.col, frame_id=header.frame_id, agent_id=header.agent_id,
         entropy_coded=bool(header.flags & FLAG_ENTROPY), context_model=bool(header.flags & FLAG_CONTEXT),
-        tiled=bool(header.flags & FLAG_TILED),
+        tiled=bool(header.flags & FLAG_TILED), network_model=bool(header.flags & FLAG_NETWORK),
     )
 
 
@@ -233,9 +247,15 @@ def _header_layout(data: bytes) -> struct.Struct:
 
 def _check_header(header: HeaderFields, max_symbols: int) -> None:
     """Field ranges, stage range, tile geometry, the symbol limit and the payload length."""
-    entropy, context, tiled = (bool(header.flags & flag) for flag in (FLAG_ENTROPY, FLAG_CONTEXT, FLAG_TILED))
-    if context and not entropy:
+    entropy, context, tiled, network = (
+        bool(header.flags & flag) for flag in (FLAG_ENTROPY, FLAG_CONTEXT, FLAG_TILED, FLAG_NETWORK)
+    )
+    if (context or network) and not entropy:
         raise InconsistentMessageError("context-model flag without the entropy-coded flag")
+    if context and network:
+        raise InconsistentMessageError("both context-model flags (tables and network) are set")
+    if network and header.stage_start != 0:
+        raise InconsistentMessageError(f"a network-coded message starts at stage 0, not {header.stage_start}")
     framing.check_field_ranges(header.bits, {
         "n_q": header.total_stages, "ns": header.stages, "dim": header.dim, "H": header.height,
         "W": header.width, "th": header.tile_height, "tw": header.tile_width,
@@ -267,12 +287,24 @@ def _decode_entropy_payload(
     """``shape`` [ns, th, tw] indices of the ANS payload at ``data[offset:]``, with the sender's tables."""
     if codebooks is None:
         raise EntropyTablesRequiredError("an entropy-coded message needs the sender's codebooks and tables")
+    payload = memoryview(data)[offset : offset + header.payload_len]
+    if header.flags & FLAG_NETWORK:
+        if codebooks.network is None:
+            raise InconsistentMessageError("the message needs a context network these codebooks lack")
+        _check_network_stages(codebooks.network, header.stage_start, header.stages, InconsistentMessageError)
+        return decode_indices_network(payload, codebooks.network, *shape)
     context = bool(header.flags & FLAG_CONTEXT)
     tables = codebooks.tables
     if tables is None or (context and not tables.has_context):
         raise InconsistentMessageError("the message needs entropy tables (or a context model) these codebooks lack")
-    payload = memoryview(data)[offset : offset + header.payload_len]
     return decode_indices(payload, tables, header.stage_start, *shape, context)
+
+
+def _check_network_stages(network: ContextNetwork, stage_start: int, stages: int, error: type[Exception]) -> None:
+    """Raise ``error`` unless stages ``stage_start..+stages`` are a prefix the network codes."""
+    if stage_start != 0 or not 1 <= stages <= network.num_stages:
+        raise error(f"the context network codes stage prefixes 0..k-1 with k <= {network.num_stages}, "
+                    f"not stages {stage_start}..{stage_start + stages - 1}")
 
 
 def peek_header(data: bytes) -> dict[str, int] | None:

@@ -31,34 +31,44 @@ from .bundle import BUNDLE_OVERHEAD_BYTES, SAVED_BYTES_PER_TILE, bundle_packets,
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
 from .errors import BudgetExceededError, MessageError
 from .framing import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS
-from .message_v2 import MessageV2, decode_message_v2, encode_message_v2
+from .message_v2 import OVERHEAD_BYTES_V2, TILE_OVERHEAD_BYTES, MessageV2, decode_message_v2, encode_message_v2
 
-CODINGS = ("fixed", "entropy", "context", "auto")
+CODINGS = ("fixed", "entropy", "context", "network", "auto")
 #: how :func:`encode_tiles` fills a byte budget: stage by stage over every tile, or tile by tile
 FILLS = ("stages", "tiles")
+#: (entropy_coded, context_model, network_model) of each coding but ``auto``
+_FLAGS = {"fixed": (False, False, False), "entropy": (True, False, False), "context": (True, True, False),
+          "network": (True, False, True)}
 
 
-def _codings(coding: str, codebooks: CodebookSet) -> list[tuple[bool, bool]]:
-    """(entropy_coded, context_model) candidates for a coding name."""
+def _codings(coding: str, codebooks: CodebookSet, stage_start: int, stages: int) -> list[str]:
+    """The codings ``coding`` stands for with these codebooks, for a packet of ``stages``
+    stages from ``stage_start``.
+
+    ``auto`` is every coding the codebooks allow: fixed; entropy with tables; context with
+    a tabled context model; network with a context network, for prefixes (from stage 0)
+    of at most the network's stages.
+    """
     tables = codebooks.tables
-    if coding == "fixed":
-        return [(False, False)]
-    if coding == "entropy":
-        if tables is None:
-            raise ValueError("coding='entropy' needs codebooks with entropy tables")
-        return [(True, False)]
-    if coding == "context":
-        if tables is None or not tables.has_context:
-            raise ValueError("coding='context' needs entropy tables with a context model")
-        return [(True, True)]
-    if coding == "auto":
-        candidates = [(False, False)]
-        if tables is not None:
-            candidates.append((True, False))
-            if tables.has_context:
-                candidates.append((True, True))
-        return candidates
-    raise ValueError(f"coding must be one of {CODINGS}, got {coding!r}")
+    if coding == "entropy" and tables is None:
+        raise ValueError("coding='entropy' needs codebooks with entropy tables")
+    if coding == "context" and (tables is None or not tables.has_context):
+        raise ValueError("coding='context' needs entropy tables with a context model")
+    if coding == "network" and codebooks.network is None:
+        raise ValueError("coding='network' needs codebooks with a context network")
+    if coding == "network" and stage_start:
+        raise ValueError(f"coding='network' codes stage prefixes from stage 0, this packet starts at stage "
+                         f"{stage_start} (use whole prefixes: stages_per_packet=None)")
+    if coding in _FLAGS:
+        return [coding]
+    if coding != "auto":
+        raise ValueError(f"coding must be one of {CODINGS}, got {coding!r}")
+    candidates = ["fixed"]
+    if tables is not None:
+        candidates += ["entropy", "context"] if tables.has_context else ["entropy"]
+    if codebooks.network is not None and stage_start == 0 and stages <= codebooks.network.num_stages:
+        candidates.append("network")
+    return candidates
 
 
 def encode_packet(
@@ -78,7 +88,9 @@ def encode_packet(
     """One version-2 message for indices [ns, th, tw] of stages ``stage_start..``.
 
     ``coding``: ``"fixed"`` (bit-packed), ``"entropy"`` (order-0 ANS), ``"context"``
-    (context-model ANS) or ``"auto"`` (the smallest of those the tables allow).
+    (ANS with the tables' context model), ``"network"`` (ANS with the learned context
+    network; stage prefixes from stage 0 only) or ``"auto"`` (the smallest of those the
+    codebooks allow).
     """
     indices = np.asarray(indices)
     if indices.ndim != 3 or 0 in indices.shape:
@@ -86,48 +98,57 @@ def encode_packet(
     if indices.dtype.kind not in "ui" or indices.min() < 0 or indices.max() >= codebooks.codebook_size:
         raise ValueError(f"indices must be integers, none out of range [0, {codebooks.codebook_size})")
     fingerprint = codebooks.fingerprint[:FINGERPRINT_PREFIX_BYTES] if tiled else codebooks.fingerprint
-    candidates = _codings(coding, codebooks)
-    if len(candidates) > 1:
-        candidates = _likely_smallest(indices, codebooks, stage_start, candidates)
-    best: bytes | None = None
-    for entropy, context in candidates:
+
+    def encode(coding_name: str) -> bytes:
+        entropy, context, network = _FLAGS[coding_name]
         message = MessageV2(
             codebook_size=codebooks.codebook_size, dim=codebooks.dim, fingerprint=fingerprint,
             indices=indices, total_stages=codebooks.num_stages, stage_start=stage_start,
             height=height or indices.shape[1], width=width or indices.shape[2], row=row, col=col,
-            frame_id=frame_id, agent_id=agent_id, entropy_coded=entropy, context_model=context, tiled=tiled,
+            frame_id=frame_id, agent_id=agent_id, entropy_coded=entropy, context_model=context,
+            tiled=tiled, network_model=network,
         )
-        data = encode_message_v2(message, codebooks)
-        if best is None or len(data) < len(best):
-            best = data
-    assert best is not None
-    return best
+        return encode_message_v2(message, codebooks)
+
+    candidates = _codings(coding, codebooks, stage_start, indices.shape[0])
+    encoded: list[bytes] = []
+    if "network" in candidates and len(candidates) > 1:
+        # the network's estimate costs as much as its encoding: encode it, and let its
+        # real size stand as its estimate among the tables' codings
+        encoded.append(encode("network"))
+        candidates = [c for c in candidates if c != "network"]
+    if len(candidates) > 1 or encoded:
+        overhead = TILE_OVERHEAD_BYTES if tiled else OVERHEAD_BYTES_V2
+        known = 8 * (len(encoded[0]) - overhead) if encoded else None
+        candidates = _likely_smallest(indices, codebooks, stage_start, candidates, known)
+    encoded += [encode(c) for c in candidates]
+    return min(encoded, key=len)
 
 
-def _likely_smallest(
-    indices: np.ndarray, codebooks: CodebookSet, stage_start: int, candidates: list[tuple[bool, bool]]
-) -> list[tuple[bool, bool]]:
+def _likely_smallest(indices: np.ndarray, codebooks: CodebookSet, stage_start: int, candidates: list[str],
+                     known_bits: int | None = None) -> list[str]:
     """The candidates that may give the smallest payload, from ideal code lengths.
 
     An ANS payload is within ~1 % + 2 words of the ideal code length (and never below it
     by more than the coder's 64-bit initial state), so a coding whose estimate exceeds the
-    best estimate by more than 2 % + 128 bits cannot win and is not encoded. With
-    ``"auto"`` this costs one table lookup per symbol and coding instead of one encode.
+    best estimate (or ``known_bits``, an already encoded payload's size) by more than 2 %
+    + 128 bits cannot win and is not encoded. With ``"auto"`` this costs one table lookup
+    per symbol and coding instead of one encode.
     """
     tables = codebooks.tables
-    if (True, True) in candidates and (True, False) in candidates:
+    if "context" in candidates and "entropy" in candidates:
         stages = tables.context_keys[:, 0]  # type: ignore[union-attr]
         if not np.any((stages >= stage_start) & (stages < stage_start + indices.shape[0])):
             # no context row for these stages: the context model is order-0, same bytes
-            candidates = [c for c in candidates if c != (True, True)]
+            candidates = [c for c in candidates if c != "context"]
     estimates = []
-    for entropy, context in candidates:
-        if not entropy:
+    for coding in candidates:
+        if coding == "fixed":
             bits = float(indices.size * (codebooks.codebook_size.bit_length() - 1))
         else:
-            bits = tables.code_length_bits(indices, stage_start, context)  # type: ignore[union-attr]
+            bits = tables.code_length_bits(indices, stage_start, coding == "context")  # type: ignore[union-attr]
         estimates.append(bits)
-    best = min(estimates)
+    best = min(estimates + ([] if known_bits is None else [float(known_bits)]))
     return [c for c, bits in zip(candidates, estimates) if bits <= best * 1.02 + 128]
 
 

@@ -35,8 +35,9 @@ class Link:
 
     Attributes:
         coding: None for version-1 fixed-rate messages (all stages, the default); else a
-            version-2 coding, ``fixed``, ``entropy``, ``context`` or ``auto`` (all but
-            ``fixed`` need entropy tables on the wire).
+            version-2 coding, ``fixed``, ``entropy``, ``context``, ``network`` or ``auto``
+            (``entropy`` and ``context`` need entropy tables on the wire, ``network`` the
+            wire's context network; ``auto`` uses what the wire has).
         num_stages: stage prefix each collaborator sends (None: all n_q; version 2).
         tile_loss: probability that each tile packet of a collaborator is lost, in [0, 1);
             0 sends one whole-map message per agent, > 0 one packet per tile (version 2).

@@ -7,8 +7,9 @@ codes into bytes and back with :mod:`revqom_plugin.bitstream` (numpy only)::
     messages = wire.compress(bev)            # one bytes object per agent
     restored = wire.decompress(messages)     # [N, C, H, W], what a receiver reconstructs
 
-The entropy tables live here, not in the codec's state dict, so checkpoints are those of
-the network; with tables, the fingerprint carried by every message covers them too.
+The entropy tables and the learned context network live here, not in the codec's state
+dict, so checkpoints are those of the network; with either, the fingerprint carried by
+every message covers them too.
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ import torch
 
 from ..bitstream import (
     Assembly,
+    CodebookMismatchError,
     CodebookSet,
+    ContextNetwork,
     EntropyTables,
     InconsistentMessageError,
     Message,
@@ -32,7 +35,9 @@ from ..bitstream import (
     encode_message,
     encode_tiles,
     fit_tables,
+    codebook_fingerprint,
     load_codebooks,
+    load_context_network,
     save_codebooks,
 )
 from .revqom import ReVQomCodec
@@ -48,31 +53,36 @@ class CodecWire:
     Attributes:
         entropy_tables: set by :meth:`fit_entropy_tables` or :meth:`import_codebooks`;
             needed for entropy-coded (version 2) messages.
+        context_network: set by :meth:`import_context_network`; needed for the
+            ``network`` coding (version 2).
     """
 
     def __init__(self, codec: ReVQomCodec) -> None:
         self.codec = codec
         self.entropy_tables: EntropyTables | None = None
+        self.context_network: ContextNetwork | None = None
         self._cached: tuple[tuple[int, int, int], CodebookSet] | None = None
 
     # ------------------------------------------------------------------ codebook set
     def codebook_set(self) -> CodebookSet:
-        """The current codebooks and entropy tables as a :class:`CodebookSet` (numpy).
+        """The current codebooks, entropy tables and context network as a :class:`CodebookSet` (numpy).
 
         Cached until the codebooks change in place (EMA step, ``load_state_dict``,
-        :meth:`import_codebooks`) or the tables are replaced.
+        :meth:`import_codebooks`) or the tables or the network are replaced.
         """
         codebooks = self.codec.quantizer.codebooks
-        key = (codebooks.data_ptr(), codebooks._version, id(self.entropy_tables))
-        if self._cached is not None and self._cached[0] == key and self._cached[1].tables is self.entropy_tables:
-            return self._cached[1]
-        code_set = CodebookSet(codebooks.detach().cpu().numpy(), self.entropy_tables)
+        key = (codebooks.data_ptr(), codebooks._version, id(self.entropy_tables), id(self.context_network))
+        cached = self._cached
+        if cached is not None and cached[0] == key and cached[1].tables is self.entropy_tables \
+                and cached[1].network is self.context_network:
+            return cached[1]
+        code_set = CodebookSet(codebooks.detach().cpu().numpy(), self.entropy_tables, self.context_network)
         self._cached = (key, code_set)
         return code_set
 
     def fingerprint(self) -> bytes:
-        """16-byte identity of the current codebooks, and of the entropy tables when there
-        are some (:func:`~revqom_plugin.bitstream.codebook_set_fingerprint`)."""
+        """16-byte identity of the current codebooks, and of the entropy tables and the
+        context network when there are some (:func:`~revqom_plugin.bitstream.codebook_set_fingerprint`)."""
         return self.codebook_set().fingerprint
 
     def fit_entropy_tables(self, data: object, smoothing: float = 0.5, context: bool = False,
@@ -88,13 +98,40 @@ class CodecWire:
         )
         return self.entropy_tables
 
+    def import_context_network(self, path: str) -> ContextNetwork:
+        """Load a learned context network (``revqom-learned-coding`` writes one beside a
+        model) and attach it (:meth:`attach_context_network`); returns it.
+
+        Raises:
+            CodebookFileError: not a valid context-network file.
+            CodebookMismatchError: it was fitted on other codebooks than this codec's.
+        """
+        network, metadata = load_context_network(path)
+        self.attach_context_network(network, bytes.fromhex(metadata["codebook_fingerprint"]), f"context network {path}")
+        return network
+
+    def attach_context_network(self, network: ContextNetwork | None, fitted_on: bytes = b"",
+                               what: str = "context network") -> None:
+        """Use ``network`` for the ``network`` coding (None detaches it).
+
+        ``fitted_on`` is the version-1 fingerprint of the codebooks whose codes it was
+        fitted on (a network file's ``codebook_fingerprint``): it must be this codec's
+        current codebooks' (:class:`CodebookMismatchError`), and K and n_q must fit.
+        """
+        if network is not None:
+            own = codebook_fingerprint(self.codec.quantizer.codebooks.detach().cpu().numpy())
+            if bytes(fitted_on) != own:
+                raise CodebookMismatchError(expected=own, received=bytes(fitted_on), what=what)
+            self.codebook_set().with_network(network)  # checks K and n_q against the codebooks
+        self.context_network = network
+
     # ------------------------------------------------------------------ sender
     @torch.no_grad()
     def compress(self, features: torch.Tensor, **options: object) -> list[bytes]:
         """One wire message per agent: [N, C, H, W] -> N byte strings.
 
         Without options: format version 1 (fixed-rate, all stages). With any of
-        ``coding`` (``"fixed"``, ``"entropy"``, ``"context"``, ``"auto"``), ``num_stages``,
+        ``coding`` (``"fixed"``, ``"entropy"``, ``"context"``, ``"network"``, ``"auto"``), ``num_stages``,
         ``max_bytes`` (per message: the largest stage prefix that fits), ``frame_id``,
         ``agent_ids``: format version 2 (see :meth:`messages_from_indices`).
         """
@@ -114,8 +151,8 @@ class CodecWire:
         """Serialize [N, s, H, W] codes made by this codec: one message per agent.
 
         All defaults: version 1 (needs all n_q stages). Otherwise version 2 with
-        ``coding`` (default ``"auto"``: the smallest of fixed-rate, order-0 and context
-        coding that the tables allow), the first ``num_stages`` stages, or under
+        ``coding`` (default ``"auto"``: the smallest of fixed-rate, order-0, context and
+        network coding that the tables and network allow), the first ``num_stages`` stages, or under
         ``max_bytes`` the largest prefix that fits (``BudgetExceededError`` if none).
         """
         array = indices.cpu().numpy()

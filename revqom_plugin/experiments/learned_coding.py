@@ -49,9 +49,8 @@ from ..codec.context_network import train_context_network, to_integer_network
 from ..errors import UserError
 from ..opencood.inference import load_trained_model
 from ..opencood.slots import codec_slots
-from ..opencood.tables import collect_codes
+from ..opencood.tables import CONTEXT_NETWORK_FILE, collect_codes
 
-NETWORK_FILE = "context_network.safetensors"
 RESULT_FILE = "learned_coding.json"  # the zoo publishes both (zoo.LEARNED_CODING_FILES)
 BOOTSTRAP_RESAMPLES = 1000
 
@@ -69,7 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--hidden_dim", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0, help="seed of the network's initialisation and batches")
     parser.add_argument("--max_test_frames", type=int, default=None, help="test frames to code (default: all)")
-    parser.add_argument("--retrain", action="store_true", help=f"train again even if {NETWORK_FILE} exists")
+    parser.add_argument("--retrain", action="store_true", help=f"train again even if {CONTEXT_NETWORK_FILE} exists")
     parser.add_argument("--num_workers", type=int, default=1)
     return parser.parse_args(argv)
 
@@ -90,7 +89,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     frames = max(args.train_frames, args.table_frames)
     train_codes = collect_codes(model, hypes, hypes["root_dir"], frames, args.num_workers)[0]
     test_codes = collect_codes(model, hypes, hypes["validate_dir"], args.max_test_frames, args.num_workers)[0]
-    network, training = _network(model_dir / NETWORK_FILE, train_codes[: args.train_frames], size, fingerprint, args)
+    network, training = _network(model_dir / CONTEXT_NETWORK_FILE, train_codes[: args.train_frames], size, fingerprint, args)
     table_maps = [maps.numpy() for maps in train_codes[: args.table_frames]]
     order0 = fit_tables(table_maps, size, stages)
     context = fit_tables(table_maps, size, stages, context=True)
@@ -132,7 +131,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "test_frames": len(test_codes), "maps_coded": maps_coded, "pixels_per_map": pixels_per_map,
         "train_frames": min(args.train_frames, len(train_codes)), "table_frames": len(table_maps),
         "network": {**training, "embed_dim": network.embed_dim, "hidden_dim": network.hidden_dim,
-                    "activation_bits": network.activation_bits, "file": NETWORK_FILE,
+                    "activation_bits": network.activation_bits, "file": CONTEXT_NETWORK_FILE,
                     "ideal_bits_per_pixel_per_stage": (stage_bits / maps_coded / pixels_per_map).tolist()},
         "rates": rates,
         "encode_ms_per_map": 1e3 * seconds["encode"] / maps_coded,

@@ -4,6 +4,7 @@
     revqom-infer --model_dir DIR --coding entropy --table_frames 20 [--num_stages S]
                  [--tile_loss P --tile_size T --loss_seed N] --tag NAME
     revqom-infer --model_dir DIR --max_bytes 3000 [--fill tiles] [--priority features] --tag NAME
+    revqom-infer --model_dir DIR --coding network [--context_network FILE] --tag network
     revqom-infer --model_dir DIR --frame_seed 1 --tag seed1
     revqom-infer --model_dir DIR --save_vis DIR/vis [--vis_frames 10] --save_npy
     revqom-infer --model_dir WHERE2COMM_DIR --comm_thre 0.1 --tag thre0.1
@@ -45,7 +46,7 @@ from tqdm import tqdm
 
 from ..cli import run_tool
 from ..codec import PLAIN_LINK, Link
-from ..codec.link import FILLS, PRIORITIES
+from ..codec.link import CODINGS, FILLS, PRIORITIES
 from ..errors import UsageError, UserError
 from .batch import resolve_device, to_device
 from .builder import build_model
@@ -65,7 +66,7 @@ from .shims import require_opencood
 from .slots import BYPASS_ROWS, codec_slots, measuring_slots
 from .stack import evaluation_gt_range
 from .stack.evaluation import opencood_eval_results
-from .tables import fit_tables_on_split
+from .tables import CONTEXT_NETWORK_FILE, attach_context_network, fit_tables_on_split
 from .visualize import FrameOutputs
 from .frames import frame_detection_regions, frame_visibility_labels
 
@@ -99,8 +100,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="Where2comm: communication threshold on the confidence maps, in [0, 1) (default: "
                              "the config's communication.threshold)")
     wire = parser.add_argument_group("link (collaborators' messages; ReVQom models)")
-    wire.add_argument("--coding", default="fixed", choices=["fixed", "entropy", "context", "auto"],
-                      help="version-2 message coding (all but fixed need --table_frames)")
+    wire.add_argument("--coding", default="fixed", choices=list(CODINGS),
+                      help="version-2 message coding (entropy, context and auto need --table_frames; network a "
+                           "context network, see --context_network)")
     wire.add_argument("--num_stages", type=int, help="stage prefix each collaborator sends (default: all)")
     wire.add_argument("--tile_loss", type=float, help="probability of losing each tile packet, in [0, 1)")
     wire.add_argument("--tile_size", type=int, default=8,
@@ -119,6 +121,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     wire.add_argument("--loss_seed", type=int, default=0, help="seed of the loss pattern")
     wire.add_argument("--table_frames", type=int, default=0,
                       help="fit the entropy tables on this many training-split frames first")
+    wire.add_argument("--context_network", metavar="FILE",
+                      help="a learned context network (revqom-learned-coding writes MODEL_DIR/"
+                           f"{CONTEXT_NETWORK_FILE}, the default of --coding network); given, --coding auto "
+                           "may use it too")
     wire.add_argument("--tag", default="", help="write eval_<tag>.yaml and eval_summary_<tag>.json")
     wire.add_argument("--bypass_codec", choices=BYPASS_ROWS,
                       help="a diagnostic: the codec passes every map (all) or the collaborators' maps only "
@@ -224,7 +230,7 @@ def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: in
         raise UsageError(f"tag must be letters, digits, '_', '.' or '-', got {tag!r}")
     if table_frames < 0:
         raise UsageError(f"table_frames must be >= 0, got {table_frames}")
-    if link.coding not in (None, "fixed") and table_frames == 0:
+    if link.coding not in (None, "fixed", "network") and table_frames == 0:
         raise UsageError(f"coding={link.coding!r} needs entropy tables: pass table_frames > 0 "
                          "(frames of the training split to fit them on)")
     if (link != PLAIN_LINK or table_frames) and settings is None:
@@ -232,6 +238,20 @@ def _check_request(settings: ReVQomSettings | None, link: Link, table_frames: in
                          "(compression: revqom)")
     if settings is not None and link.num_stages is not None and link.num_stages > settings.num_stages:
         raise UsageError(f"link.num_stages = {link.num_stages} exceeds the model's n_q = {settings.num_stages}")
+
+
+def _context_network_path(model_dir: Path, link: Link, context_network: str | None) -> Path | None:
+    """The context-network file an evaluation uses: ``context_network`` when given, else
+    with the ``network`` coding the model dir's own (:class:`UsageError` if it has none)."""
+    if context_network is not None:
+        return Path(context_network)
+    if link.coding != "network":
+        return None
+    path = model_dir / CONTEXT_NETWORK_FILE
+    if not path.is_file():
+        raise UsageError(f"coding='network' needs a context network: {path} does not exist (fit one with "
+                         f"revqom-learned-coding {model_dir} --data DATA, or pass context_network)")
+    return path
 
 
 def _where2comm_communication(hypes: dict) -> dict | None:
@@ -372,7 +392,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
              link: Link = PLAIN_LINK, table_frames: int = 0, tag: str = "",
              frame_seed: int = 0, save_vis: str | None = None, vis_frames: int = 10, save_npy: bool = False,
              comm_thre: float | None = None, bootstrap: int = BOOTSTRAP_RESAMPLES,
-             score_threshold: float | None = None, bypass_codec: str | None = None) -> dict[str, Any]:
+             score_threshold: float | None = None, bypass_codec: str | None = None,
+             context_network: str | None = None) -> dict[str, Any]:
     """Run inference over a split; returns the summary written to ``eval_summary.json``.
 
     Args:
@@ -398,11 +419,17 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
             its codecs pass every map unchanged; ``"collaborators"``, the collaborators' maps
             only (each ego's is coded and decoded as trained). The summary records it as
             ``codec_bypassed`` and counts raw float32 bytes.
+        context_network: a context-network file to attach to the codec slots it was fitted
+            on (default with ``link.coding == "network"``: ``MODEL_DIR/context_network.safetensors``,
+            written by ``revqom-learned-coding``); the summary records its file and digest.
     """
     model_path = Path(model_dir)
     hypes = model_hypes(model_path, dataset_dir)
     settings = revqom_settings(hypes)
     _check_request(settings, link, table_frames, tag, bypass_codec)
+    network_path = _context_network_path(model_path, link, context_network)
+    if network_path is not None and (settings is None or bypass_codec):
+        raise UsageError("a context network codes ReVQom messages: it needs a ReVQom model and no bypass_codec")
     if comm_thre is not None:
         set_where2comm_threshold(hypes, comm_thre)
     if score_threshold is not None:
@@ -417,6 +444,7 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
     if table_frames:
         context = link.coding in {"context", "auto"}
         used_table_frames = fit_tables_on_split(model, hypes, table_frames, context, num_workers, frame_seed)
+    network = None if network_path is None else attach_context_network(model, network_path)
     for slot in slots:
         slot.link = link
         slot.bypass = bypass_codec
@@ -448,6 +476,8 @@ def evaluate(model_dir: str, epoch: int | str | None = None, dataset_dir: str | 
         summary.update(stats.meter.code_summary(tables, None if link == PLAIN_LINK else link))
     if table_frames:
         summary["table_frames"] = used_table_frames
+    if network is not None:
+        summary.update(context_network=str(network_path), context_network_digest=network.digest.hex())
     write_results(model_path, summary, stats.detections, tag)
     write_frame_matches(model_path / f"{frame_matches_stem(tag)}.json.gz", stats)
     return summary
@@ -552,7 +582,8 @@ def infer_main(argv: list[str]) -> int:
                        link=link_from_args(args), table_frames=args.table_frames, tag=args.tag,
                        frame_seed=args.frame_seed, save_vis=args.save_vis, vis_frames=args.vis_frames,
                        save_npy=args.save_npy, comm_thre=args.comm_thre, bootstrap=args.bootstrap,
-                       score_threshold=args.score_threshold, bypass_codec=args.bypass_codec)
+                       score_threshold=args.score_threshold, bypass_codec=args.bypass_codec,
+                       context_network=args.context_network)
     print(TABLE_HEADER)
     print(format_row(summary))
     return 0

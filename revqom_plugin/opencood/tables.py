@@ -1,21 +1,29 @@
-"""Entropy tables for a model's codec slots, fitted on the training split's code usage.
+"""Entropy models for a model's codec slots: tables fitted on the training split's code
+usage, and learned context networks attached from their files.
 
 A deployment ships the tables with the codebooks; here they are learned from the codes
 the trained model produces on training frames, never on the frames it is evaluated on.
+A context network (``revqom-learned-coding`` fits one on training frames too) is read
+from its file and attached to the slot whose codebooks it was fitted on.
 """
 
 from __future__ import annotations
 
 import copy
+import os
 
 import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from ..bitstream import CodebookMismatchError, ContextNetwork, load_context_network
 from ..codec import PLAIN_LINK
 from .batch import to_device
 from .datasets import build_dataset
 from .slots import codec_slots
+
+#: the file name ``revqom-learned-coding`` gives a model's context network, in its model dir
+CONTEXT_NETWORK_FILE = "context_network.safetensors"
 
 
 def collect_codes(model: nn.Module, hypes: dict, split_dir: str, num_frames: int | None,
@@ -77,3 +85,29 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
     for slot, maps in zip(codec_slots(model), codes):
         slot.wire.fit_entropy_tables(maps, context=context)
     return len(codes[0])
+
+
+def attach_context_network(model: nn.Module, path: str | os.PathLike) -> ContextNetwork:
+    """Load the context-network file ``path`` and attach it to every codec slot of
+    ``model`` whose codebooks it was fitted on (their ``wire.context_network``).
+
+    Raises:
+        CodebookFileError: not a valid context-network file.
+        CodebookMismatchError: no slot has the codebooks the network was fitted on.
+    """
+    network, metadata = load_context_network(path)
+    fitted_on = bytes.fromhex(metadata["codebook_fingerprint"])
+    slots = codec_slots(model)
+    if not slots:
+        raise ValueError("the model has no ReVQom codec slot to attach a context network to")
+    mismatch: CodebookMismatchError | None = None
+    attached = 0
+    for slot in slots:
+        try:
+            slot.wire.attach_context_network(network, fitted_on, f"context network {os.fspath(path)}")
+            attached += 1
+        except CodebookMismatchError as error:
+            mismatch = error
+    if not attached and mismatch is not None:
+        raise mismatch
+    return network
