@@ -1,5 +1,6 @@
 """The loopback demo: a sender and a receiver process exchanging tile packets over UDP."""
 
+import json
 import secrets
 import socket
 import struct
@@ -7,6 +8,8 @@ import time
 
 import numpy as np
 import pytest
+
+from support.context_networks import K, N_Q, structured_maps, trained_network
 
 from revqom_plugin.bitstream import CodebookRegistry, CodebookSet, encode_tiles, fit_tables
 from revqom_plugin.deploy.loopback import (
@@ -101,6 +104,35 @@ def test_loopback_demo_with_tile_bundles() -> None:
         assert frame.sent_bytes < sum(map(len, tiles))  # the same tiles in fewer bytes
         assert frame.valid_fraction < 1.0 or frame.dropped == 0  # a dropped bundle loses its tiles
     assert summary["rejected"] == 0
+
+
+def test_loopback_with_network_coded_messages() -> None:
+    """Both processes load the learned context network from its own file and agree on it."""
+    network = trained_network()[1]
+    maps = structured_maps(4, seed=8, height=16, width=16)
+    tables = fit_tables(list(structured_maps(4, seed=9, height=16, width=16)), K, N_Q, context=True)
+    code_set = CodebookSet(np.random.default_rng(0).standard_normal((N_Q, K, 4)).astype(np.float32), tables, network)
+    report = run_loopback(code_set, maps[:3], loss=0.0, tile_size=8, coding="network", interval=0.005, seed=4,
+                          deadline_s=20.0)
+    summary = report.summary()
+    assert summary["frames_received"] == 3 and summary["rejected"] == 0
+    for frame in report.frames:
+        assert frame.exact is True and frame.valid_fraction == 1.0
+        fixed = encode_tiles(maps[frame.frame_id], code_set, tile_size=8, coding="fixed")
+        assert frame.sent_bytes < sum(map(len, fixed))
+
+
+def test_loopback_cli_fits_a_network_for_the_network_coding(tmp_path) -> None:
+    from revqom_plugin.deploy import loopback_demo
+
+    out = tmp_path / "report.json"
+    assert loopback_demo.main(["--coding", "network", "--source", "random", "--network_steps", "2", "--frames", "2",
+                               "--height", "16", "--width", "16", "--codebook_size", "16", "--tile_size", "8",
+                               "--loss", "0", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["summary"]["frames_received"] == 2 and all(f["exact"] for f in report["frames"])
+    with pytest.raises(SystemExit):
+        loopback_demo.main(["--coding", "network", "--network_steps", "0"])
 
 
 def test_loopback_survives_a_concurrent_attacker() -> None:

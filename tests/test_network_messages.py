@@ -161,8 +161,9 @@ def test_the_wire_and_the_link_send_network_coded_messages(tmp_path) -> None:
     wire = CodecWire(codec)
     network = trained_network()[1]
     own = codebook_fingerprint(codec.quantizer.codebooks.numpy())
-    with pytest.raises(CodebookMismatchError):
-        wire.attach_context_network(network, bytes(16))
+    save_context_network(tmp_path / "other.safetensors", network, bytes(16))
+    with pytest.raises(CodebookMismatchError):  # fitted on other codebooks
+        wire.import_context_network(str(tmp_path / "other.safetensors"))
     plain = wire.fingerprint()
     path = tmp_path / "network.safetensors"
     save_context_network(path, network, own)
@@ -179,7 +180,7 @@ def test_the_wire_and_the_link_send_network_coded_messages(tmp_path) -> None:
         assert decode_message(message, codebooks=wire.codebook_set()).network_model
     tiled = transmit(wire, features, Link(coding="network", max_bytes=300, tile_size=4), frame_id=5)
     assert all(0 < size <= 300 for size in tiled.sent_bytes.values())
-    wire.attach_context_network(None)
+    wire.context_network = None
     assert wire.fingerprint() == plain
     with pytest.raises(ValueError, match="needs codebooks with a context network"):
         transmit(wire, features, Link(coding="network"))

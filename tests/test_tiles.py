@@ -13,6 +13,7 @@ from revqom_plugin.bitstream import (
     TileAssembler,
     assemble_tiles,
     decode_message,
+    encode_frame,
     encode_tiles,
     fit_tables,
     tile_grid,
@@ -188,6 +189,19 @@ def test_tile_by_tile_fill_sends_the_most_important_tiles_at_full_depth() -> Non
     groups = encode_tiles(TARGET, CODE_SET, **fixed, stages_per_packet=1, max_bytes=budget, fill="tiles",
                           priority=priority)
     assert sum(map(len, groups)) <= budget and tile_levels(groups)[5] == 3
+
+
+def test_map_fill_sends_the_largest_whole_map_prefix_that_fits_else_tiles() -> None:
+    prefixes = [encode_frame(TARGET, CODE_SET, num_stages=k) for k in (1, 2, 3)]
+    for budget, stages in ((len(prefixes[2]), 3), (len(prefixes[2]) - 1, 2), (len(prefixes[0]), 1)):
+        packets = encode_tiles(TARGET, CODE_SET, tile_size=16, max_bytes=budget, fill="map")
+        assert packets == [prefixes[stages - 1]]  # one whole-map message, not tiled
+        assembly = assemble_tiles(packets, CODE_SET, H, W)
+        assert assembly.valid.all() and np.array_equal(assembly.prefix_indices()[:stages], TARGET[:stages])
+        assert (assembly.stage_counts == stages).all()
+    small = len(prefixes[0]) - 1  # not even stage 0 of the map: the stages fill over tiles
+    assert encode_tiles(TARGET, CODE_SET, tile_size=16, max_bytes=small, fill="map") == \
+        encode_tiles(TARGET, CODE_SET, tile_size=16, max_bytes=small, fill="stages")
 
 
 def test_budget_options_are_checked() -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from revqom_plugin.codec import Link
 from revqom_plugin.experiments import zoo, zoo_report
 from revqom_plugin.opencood.metrics import VISIBILITY_SUBSETS_VERSION
 from revqom_plugin.plots.rate_accuracy import point_label
@@ -1027,6 +1028,18 @@ def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
     assert set(zoo.LEARNED_CODING_MODELS) <= set(known) and len(set(zoo.LEARNED_CODING_MODELS)) == len(zoo.SEEDS)
     assert all("revqom" in name for name in zoo.LEARNED_CODING_MODELS)
     assert learned_coding_table(tmp_path) == "No learned-coding measurement in the zoo.\n"
+    entries = zoo.learned_coding_entries(list(known.values()))
+    assert [e.name for e in entries] == list(zoo.LEARNED_CODING_MODELS)
+    assert entries[0].evaluations == (*zoo.MAP_FILL_NETWORK, *zoo.MAP_FILL_CONTEXT)
+    assert all(e.evaluations == zoo.MAP_FILL_NETWORK for e in entries[1:])
+    learned = zoo.MAP_FILL_NETWORK[2]
+    assert learned.tag == "budget1024_map_network_bundle1400" and learned.table_frames == 0  # no tables needed
+    assert learned.link() == Link(coding="network", max_bytes=1024, fill="map", tile_size=8, priority="features",
+                                  bundle_bytes=zoo.BUNDLE_BYTES)
+    assert zoo_report.what_is_sent({"link": learned.link().to_dict()}) == (
+        "1024 B budget, network-coded: the largest whole-map stage prefix in one message, else 8x8 tiles in "
+        "bundles of <= 1400 B, stage 0 of every tile first")
+    assert zoo.MAP_FILL_CONTEXT[0].table_frames == zoo.ENTROPY_TABLE_FRAMES
 
     def rate(bytes_per_map: float) -> dict:
         bpp = bytes_per_map * 8 / 4096

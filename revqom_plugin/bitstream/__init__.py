@@ -27,6 +27,7 @@ from .context_network_file import (
     load_context_network,
     load_context_network_bytes,
     save_context_network,
+    with_context_network_file,
 )
 from .entropy import decode_indices_network, encode_indices_network
 from .errors import (
@@ -167,6 +168,7 @@ __all__ = [
     "quantize_probabilities",
     "save_codebooks",
     "save_context_network",
+    "with_context_network_file",
     "tile_grid",
     "unpack_indices",
 ]

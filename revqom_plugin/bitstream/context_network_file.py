@@ -18,11 +18,12 @@ import os
 import numpy as np
 from safetensors.numpy import save as save_safetensors
 
+from .codebook_set import CodebookSet
 from .codebook_file import fingerprint_entry, read_limited, read_safetensors, required_entry, required_int_entry
 from .context_network import ContextNetwork, IntegerLayer, StageNetwork
 from .entropy import encode_indices_network
 from .errors import CodebookFileError, CodebookMismatchError
-from .fingerprint import FINGERPRINT_BYTES
+from .fingerprint import FINGERPRINT_BYTES, codebook_fingerprint
 
 FILE_FORMAT = "revqom-context-network"
 FILE_VERSION = "1"
@@ -98,6 +99,23 @@ def load_context_network(path: str | os.PathLike, codebook_fingerprint: bytes | 
     """Read and verify a context-network file (see :func:`load_context_network_bytes`)."""
     data = read_limited(path, max_bytes, "context network file")
     return load_context_network_bytes(data, codebook_fingerprint, name=str(path))
+
+
+def with_context_network_file(code_set: CodebookSet, path: str | os.PathLike,
+                              max_bytes: int = MAX_FILE_BYTES) -> CodebookSet:
+    """``code_set`` with the context network of the file ``path``, which must have been
+    fitted on the codes of ``code_set``'s codebooks.
+
+    Raises:
+        CodebookFileError: not a valid context-network file, or one whose K or stages do
+            not fit the codebooks.
+        CodebookMismatchError: fitted on other codebooks.
+    """
+    network, _ = load_context_network(path, codebook_fingerprint(code_set.codebooks), max_bytes)
+    try:
+        return code_set.with_network(network)
+    except ValueError as error:
+        raise CodebookFileError(f"{path}: the context network does not fit the codebooks ({error})") from error
 
 
 def _stored_dtype(tensor_name: str) -> str:

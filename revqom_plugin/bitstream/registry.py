@@ -17,6 +17,7 @@ import numpy as np
 
 from .codebook_file import load_codebooks
 from .codebook_set import FINGERPRINT_PREFIX_BYTES, CodebookSet
+from .context_network_file import with_context_network_file
 from .errors import CodebookMismatchError
 from .fingerprint import FINGERPRINT_BYTES
 from .message import decode_message
@@ -86,13 +87,19 @@ class CodebookRegistry:
             self._active = name
         return code_set.fingerprint
 
-    def add_file(self, path: str | os.PathLike, name: str | None = None, **options: bool) -> bytes:
-        """Register a codebook file (verified on load); the name defaults to its metadata
-        ``name`` entry, else the file name without extension."""
+    def add_file(self, path: str | os.PathLike, name: str | None = None,
+                 context_network: str | os.PathLike | None = None, **options: bool) -> bytes:
+        """Register a codebook file (verified on load), with the context-network file
+        ``context_network`` fitted on its codebooks if given
+        (:func:`~.context_network_file.with_context_network_file`); the name defaults to
+        the codebook file's metadata ``name`` entry, else its file name without extension."""
         loaded = load_codebooks(path)
+        code_set = loaded.codebook_set
+        if context_network is not None:
+            code_set = with_context_network_file(code_set, context_network)
         if name is None:
             name = loaded.metadata.get("name") or os.path.splitext(os.path.basename(os.fspath(path)))[0]
-        return self.add(name, loaded.codebook_set, metadata=loaded.metadata, **options)
+        return self.add(name, code_set, metadata=loaded.metadata, **options)
 
     def remove(self, name: str) -> None:
         del self._entries[name]

@@ -34,8 +34,9 @@ from .framing import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_SYMBOLS
 from .message_v2 import OVERHEAD_BYTES_V2, TILE_OVERHEAD_BYTES, MessageV2, decode_message_v2, encode_message_v2
 
 CODINGS = ("fixed", "entropy", "context", "network", "auto")
-#: how :func:`encode_tiles` fills a byte budget: stage by stage over every tile, or tile by tile
-FILLS = ("stages", "tiles")
+#: how :func:`encode_tiles` fills a byte budget: stage by stage over every tile, tile by tile, or
+#: the largest whole-map stage prefix in one message (the stages fill when not even stage 0 fits)
+FILLS = ("stages", "tiles", "map")
 #: (entropy_coded, context_model, network_model) of each coding but ``auto``
 _FLAGS = {"fixed": (False, False, False), "entropy": (True, False, False), "context": (True, True, False),
           "network": (True, False, True)}
@@ -252,7 +253,11 @@ def encode_tiles(
             and its tile's lower stages are in. The result may be empty.
         fill: with ``max_bytes``, ``"stages"`` adds stage 0 of every tile before any
             stage 1 (a coarse whole map first); ``"tiles"`` gives each tile in turn as
-            many stages as fit (the most important places at full depth first).
+            many stages as fit (the most important places at full depth first);
+            ``"map"`` sends one whole-map message (not tiled: one header, one coder
+            stream, the context models see the whole map) with the largest stage prefix
+            that fits (:func:`encode_frame`), and only when not even stage 0 of the map
+            fits, tiles as ``"stages"`` does. A lost whole-map message loses the map.
         priority: with ``max_bytes``, the sender's importance of each pixel [H, W]
             (finite, >= 0; a tile's is its pixels' sum); None: the count of stage-0 codes
             other than the background code (the tables' most frequent, else this map's).
@@ -261,11 +266,18 @@ def encode_tiles(
             each, one header for many tiles. ``max_bytes`` then counts the bundles' bytes.
 
     Returns:
-        The packets (or bundles), in tile order (row-major), then stage order.
+        The packets (or bundles), in tile order (row-major), then stage order; with
+        ``fill="map"`` the one whole-map message when it fits.
     """
     indices, stages = _check_indices(indices, codebooks, num_stages)
     if fill not in FILLS:
         raise ValueError(f"fill must be one of {FILLS}, got {fill!r}")
+    if max_bytes is not None and fill == "map":
+        try:
+            return [encode_frame(indices, codebooks, coding=coding, num_stages=stages, max_bytes=max_bytes,
+                                 frame_id=frame_id, agent_id=agent_id)]
+        except BudgetExceededError:
+            fill = "stages"  # not even the map's stage 0 fits: stage 0 of the most important tiles first
     height, width = indices.shape[1:]
     tiles = tile_grid(height, width, tile_size)
 

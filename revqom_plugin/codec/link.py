@@ -46,8 +46,9 @@ class Link:
         seed: loss pattern seed; frame ``f`` draws from ``default_rng([seed, f])``.
         max_bytes: each collaborator's budget per frame in bytes (every packet, headers
             and CRCs included), sent as tile packets (version 2); None: no budget.
-        fill: how the budget is spent (``"stages"`` or ``"tiles"``, see
-            :func:`~revqom_plugin.bitstream.encode_tiles`).
+        fill: how the budget is spent (``"stages"``, ``"tiles"`` or ``"map"``: the largest
+            whole-map stage prefix in one message, tiles only when not even stage 0 fits;
+            see :func:`~revqom_plugin.bitstream.encode_tiles`).
         priority: which tiles go first under the budget: ``"codes"``, those with the most
             stage-0 codes other than the background code; ``"features"``, those whose
             features differ most from the map's typical pixel (:func:`feature_content`).

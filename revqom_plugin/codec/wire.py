@@ -21,7 +21,6 @@ import torch
 
 from ..bitstream import (
     Assembly,
-    CodebookMismatchError,
     CodebookSet,
     ContextNetwork,
     EntropyTables,
@@ -35,10 +34,9 @@ from ..bitstream import (
     encode_message,
     encode_tiles,
     fit_tables,
-    codebook_fingerprint,
     load_codebooks,
-    load_context_network,
     save_codebooks,
+    with_context_network_file,
 )
 from .revqom import ReVQomCodec
 
@@ -100,30 +98,16 @@ class CodecWire:
 
     def import_context_network(self, path: str) -> ContextNetwork:
         """Load a learned context network (``revqom-learned-coding`` writes one beside a
-        model) and attach it (:meth:`attach_context_network`); returns it.
+        model) and attach it (:attr:`context_network`; set that to None to detach); returns it.
 
         Raises:
-            CodebookFileError: not a valid context-network file.
-            CodebookMismatchError: it was fitted on other codebooks than this codec's.
+            CodebookFileError: not a valid context-network file (or one that does not fit).
+            CodebookMismatchError: it was fitted on other codebooks than this codec's current ones.
         """
-        network, metadata = load_context_network(path)
-        self.attach_context_network(network, bytes.fromhex(metadata["codebook_fingerprint"]), f"context network {path}")
-        return network
-
-    def attach_context_network(self, network: ContextNetwork | None, fitted_on: bytes = b"",
-                               what: str = "context network") -> None:
-        """Use ``network`` for the ``network`` coding (None detaches it).
-
-        ``fitted_on`` is the version-1 fingerprint of the codebooks whose codes it was
-        fitted on (a network file's ``codebook_fingerprint``): it must be this codec's
-        current codebooks' (:class:`CodebookMismatchError`), and K and n_q must fit.
-        """
-        if network is not None:
-            own = codebook_fingerprint(self.codec.quantizer.codebooks.detach().cpu().numpy())
-            if bytes(fitted_on) != own:
-                raise CodebookMismatchError(expected=own, received=bytes(fitted_on), what=what)
-            self.codebook_set().with_network(network)  # checks K and n_q against the codebooks
+        network = with_context_network_file(self.codebook_set(), path).network
+        assert network is not None
         self.context_network = network
+        return network
 
     # ------------------------------------------------------------------ sender
     @torch.no_grad()

@@ -5,7 +5,8 @@ to 127.0.0.1 only. The sender encodes each frame into tile packets (optionally u
 byte budget), drops packets at random with the configured loss rate (and may flip a bit
 in some, which the CRC catches), sends the rest, then a small end-of-frame datagram.
 The receiver looks the codebooks up in a :class:`CodebookRegistry` loaded from the
-codebook file, assembles each frame with a :class:`TileAssembler` and reports the
+codebook file (and the context-network file, when the codebook set has a learned context
+model), assembles each frame with a :class:`TileAssembler` and reports the
 received bytes, lost tiles, valid pixels and latency (sender's encode start to
 receiver's decoded frame; both use ``time.monotonic``, one clock on one machine).
 Everything is bounded: a fixed number of frames, socket timeouts, an overall deadline.
@@ -50,6 +51,8 @@ import numpy as np
 from ..bitstream.bundle import is_bundle, peek_bundle_header
 from ..bitstream.codebook_file import load_codebooks, save_codebooks
 from ..bitstream.codebook_set import CodebookSet
+from ..bitstream.context_network_file import save_context_network, with_context_network_file
+from ..bitstream.fingerprint import codebook_fingerprint
 from ..bitstream.message_v2 import peek_header
 from ..bitstream.registry import CodebookRegistry
 from ..bitstream.tiles import Assembly, TileAssembler, encode_frame, encode_tiles, tile_grid
@@ -239,12 +242,15 @@ def _send_frames(
 
 
 def _sender(
-    codebook_path: str, frames_path: str, options: SenderOptions, key: bytes, destination: mp.Queue,
-    results: mp.Queue,
+    codebook_paths: tuple[str, str | None], frames_path: str, options: SenderOptions, key: bytes,
+    destination: mp.Queue, results: mp.Queue,
 ) -> None:
     """Process: bind, report the port, wait for the receiver's port on ``destination``, send."""
     try:
+        codebook_path, network_path = codebook_paths
         code_set = load_codebooks(codebook_path).codebook_set
+        if network_path is not None:
+            code_set = with_context_network_file(code_set, network_path)
         frames = np.load(frames_path, allow_pickle=False)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.bind((HOST, 0))
@@ -382,14 +388,14 @@ def _receive(sock: socket.socket, state: LoopbackReceiver, deadline_s: float) ->
 
 
 def _receiver(
-    codebook_path: str, height: int, width: int, truth_path: str | None, key: bytes, senders: mp.Queue,
-    deadline_s: float, results: mp.Queue,
+    codebook_paths: tuple[str, str | None], height: int, width: int, truth_path: str | None, key: bytes,
+    senders: mp.Queue, deadline_s: float, results: mp.Queue,
 ) -> None:
     """Process: bind, report the port, take the sender addresses from ``senders``, receive,
     report the frames and the refusals."""
     try:
         registry = CodebookRegistry()
-        registry.add_file(codebook_path, name="demo")
+        registry.add_file(codebook_paths[0], name="demo", context_network=codebook_paths[1])
         truth = np.load(truth_path, allow_pickle=False) if truth_path else None
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # the kernel may cap it
@@ -462,7 +468,7 @@ def _stop(processes: list[BaseProcess]) -> None:
 
 
 def _exchange(
-    context: BaseContext, codebook_path: str, frames_path: str, shape: tuple[int, int],
+    context: BaseContext, codebook_paths: tuple[str, str | None], frames_path: str, shape: tuple[int, int],
     options: SenderOptions, verify: bool, deadline_s: float, attacker: Attacker | None,
 ) -> dict[str, tuple[str, object]]:
     """Start both processes, tell the receiver the sender's address, start the attacker,
@@ -472,9 +478,9 @@ def _exchange(
     destination: mp.Queue = context.Queue()
     senders: mp.Queue = context.Queue()
     processes = [
-        context.Process(target=_sender, args=(codebook_path, frames_path, options, key, destination, results),
+        context.Process(target=_sender, args=(codebook_paths, frames_path, options, key, destination, results),
                         name="revqom-sender", daemon=True),
-        context.Process(target=_receiver, args=(codebook_path, *shape, frames_path if verify else None, key,
+        context.Process(target=_receiver, args=(codebook_paths, *shape, frames_path if verify else None, key,
                                                 senders, deadline_s, results),
                         name="revqom-receiver", daemon=True),
     ]
@@ -567,10 +573,14 @@ def run_loopback(
     with tempfile.TemporaryDirectory(prefix="revqom-loopback-") as workdir:
         codebook_path = os.path.join(workdir, "codebooks.safetensors")
         frames_path = os.path.join(workdir, "frames.npy")
-        save_codebooks(codebook_path, code_set, {"name": "demo"})
+        save_codebooks(codebook_path, code_set, {"name": "demo"})  # codebooks and tables
+        network_path = None
+        if code_set.network is not None:  # its own file, bound to the codebooks
+            network_path = os.path.join(workdir, "context_network.safetensors")
+            save_context_network(network_path, code_set.network, codebook_fingerprint(code_set.codebooks))
         np.save(frames_path, frames.astype(np.int64), allow_pickle=False)
-        collected = _exchange(mp.get_context(start_method), codebook_path, frames_path, (height, width), options,
-                              verify, deadline_s, attacker)
+        collected = _exchange(mp.get_context(start_method), (codebook_path, network_path), frames_path,
+                              (height, width), options, verify, deadline_s, attacker)
     report.wall_s = time.monotonic() - start
     _merge(collected, report)
     return report

@@ -6,6 +6,10 @@ torch) or from synthetic code maps (``--source random``, numpy only); no dataset
 
     revqom-loopback --frames 20 --loss 0.1 --max_bytes 3000
     revqom-loopback --source random --tile_size 16 --loss 0.3 --corrupt 0.05
+    revqom-loopback --coding network --frames 10 --tile_size 0
+
+``--coding network`` first fits a learned context model on the training maps (torch,
+``--network_steps`` a stage); both processes load it from its own file.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..bitstream import CodebookSet, fit_tables
+from ..bitstream.tiles import CODINGS
 from .loopback import format_report, run_loopback
 from .synthetic_codes import blob_map
 
@@ -43,7 +48,9 @@ def synthetic_features(
     return out
 
 
-def codec_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray]:
+def codec_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray, np.ndarray]:
+    """(codebooks with tables, the training maps [8, n_q, H, W], the frames to send
+    [F, n_q, H, W]) of a small codec fitted on synthetic features."""
     import torch
 
     from revqom_plugin.codec import CodecWire, ReVQomCodec
@@ -57,17 +64,29 @@ def codec_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[Co
             codec(train)
     codec.eval()
     wire = CodecWire(codec)
-    wire.fit_entropy_tables(codec.encode(train), context=True)
+    train_maps = codec.encode(train)
+    wire.fit_entropy_tables(train_maps, context=True)
     test = torch.from_numpy(synthetic_features(rng, args.frames, 64, args.height, args.width))
-    return wire.codebook_set(), codec.encode(test).numpy()
+    return wire.codebook_set(), train_maps.numpy(), codec.encode(test).numpy()
 
 
-def random_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray]:
+def random_frames(args: argparse.Namespace, rng: np.random.Generator) -> tuple[CodebookSet, np.ndarray, np.ndarray]:
+    """As :func:`codec_frames`, with synthetic code maps and random codebooks (numpy only)."""
     size, stages = args.codebook_size, args.stages
     make = lambda: blob_map(rng, size, stages, args.height, args.width)
-    tables = fit_tables([make() for _ in range(8)], size, stages, context=True)
+    train_maps = np.stack([make() for _ in range(8)])
+    tables = fit_tables(list(train_maps), size, stages, context=True)
     codebooks = rng.standard_normal((stages, size, 16)).astype(np.float32)
-    return CodebookSet(codebooks, tables), np.stack([make() for _ in range(args.frames)])
+    return CodebookSet(codebooks, tables), train_maps, np.stack([make() for _ in range(args.frames)])
+
+
+def with_fitted_network(code_set: CodebookSet, train_maps: np.ndarray, steps: int, seed: int) -> CodebookSet:
+    """``code_set`` with a small learned context network fitted on ``train_maps`` (torch)."""
+    from revqom_plugin.codec.context_network import train_context_network, to_integer_network
+
+    model = train_context_network(train_maps, code_set.codebook_size, steps=steps, batch_size=4, embed_dim=8,
+                                  hidden_dim=32, seed=seed, progress=sys.stderr.isatty())
+    return code_set.with_network(to_integer_network(model))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stages_per_packet", type=int, default=None)
     parser.add_argument("--bundle_bytes", type=int, default=None,
                         help="send the tiles in tile bundles (format version 3) of at most this many bytes")
-    parser.add_argument("--coding", default="auto", choices=("fixed", "entropy", "context", "auto"))
+    parser.add_argument("--coding", default="auto", choices=CODINGS)
+    parser.add_argument("--network_steps", type=int, default=100,
+                        help="with --coding network: training steps a stage of the context network")
     parser.add_argument("--source", default="codec", choices=("codec", "random"))
     parser.add_argument("--height", type=int, default=128)
     parser.add_argument("--width", type=int, default=128)
@@ -93,8 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not 1 <= args.frames <= 10_000:
         parser.error("--frames must be in 1..10000")
+    if args.network_steps < 1:
+        parser.error("--network_steps must be >= 1")
     rng = np.random.default_rng(args.seed)
-    code_set, frames = (codec_frames if args.source == "codec" else random_frames)(args, rng)
+    code_set, train_maps, frames = (codec_frames if args.source == "codec" else random_frames)(args, rng)
+    if args.coding == "network":
+        code_set = with_fitted_network(code_set, train_maps, args.network_steps, args.seed)
     report = run_loopback(
         code_set, frames, loss=args.loss, corrupt=args.corrupt, max_bytes=args.max_bytes,
         tile_size=args.tile_size or None, stages_per_packet=args.stages_per_packet, coding=args.coding,

@@ -10,7 +10,9 @@ Every model of :data:`ZOO` is trained with ``revqom-train`` on the ``zoo`` data 
 checkpoint exists is not trained again and an evaluation whose summary exists is not
 run again, so an interrupted ``make zoo`` resumes. Each model is evaluated on the test
 split (with 95 % intervals over test frames); Where2comm at several communication
-thresholds. ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
+thresholds. ``learned`` fits a learned context model on each of :data:`LEARNED_CODING_MODELS`
+(``revqom-learned-coding``) and then evaluates it in real network-coded messages under the
+byte budgets (:func:`learned_coding_evaluations`). ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
 relative to the repository: ``data/synthetic_zoo/...``), the final ``net_epochN.pth``,
 the evaluations (``eval_summary*.json``, ``eval_frames*.json.gz``: every frame's matches,
 for paired comparisons), ``learned`` 's learned context model and its measurement
@@ -29,7 +31,7 @@ import platform
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -189,7 +191,8 @@ def budget_evaluation(max_bytes: int, fill: str = DEFAULT_BUDGET_LINK["fill"],
         ("" if tile_size == DEFAULT_BUDGET_LINK["tile_size"] else f"_tile{tile_size}") + \
         ("" if coding == "fixed" else f"_{coding}") + ("" if bundle_bytes is None else f"_bundle{bundle_bytes}")
     return ZooEvaluation(tag, max_bytes=max_bytes, fill=fill, priority=priority, tile_size=tile_size, coding=coding,
-                         table_frames=0 if coding == "fixed" else ENTROPY_TABLE_FRAMES, bundle_bytes=bundle_bytes)
+                         table_frames=0 if coding in ("fixed", "network") else ENTROPY_TABLE_FRAMES,
+                         bundle_bytes=bundle_bytes)
 
 
 #: the budgets on the 400-step best codec (BEST_TRY, against WHERE2COMM_LONG's curve at equal
@@ -530,6 +533,21 @@ SECOND_STAGES = {first: f"{first}_then_joint{SECOND_STAGE_STEPS}" for first in F
 LEARNED_CODING_MODELS = tuple(seeded_name(SECOND_STAGES[FROZEN_NETWORK_BEST_TRY], seed) for seed in SEEDS)
 #: What the ``learned`` step writes into a run folder, published with it.
 LEARNED_CODING_FILES = ("context_network.safetensors", "learned_coding.json")
+#: the budgets spent on the largest whole-map stage prefix that fits one message (tiles in bundles
+#: only when not even stage 0 fits; release 23), network-coded on every seed of
+#: LEARNED_CODING_MODELS: what the learned coding buys at equal bytes, against
+#: BUNDLED_CONTEXT_STAGES_FILL; run by the ``learned`` step, once the network is fitted
+MAP_FILL_NETWORK = tuple(budget_evaluation(b, fill="map", coding="network", bundle_bytes=BUNDLE_BYTES)
+                         for b in BUDGETS)
+#: the same fill context-coded, on seed 0: how much of the gain is the fill's, how much the coding's
+MAP_FILL_CONTEXT = tuple(budget_evaluation(b, fill="map", coding="context", bundle_bytes=BUNDLE_BYTES)
+                         for b in BUDGETS)
+
+
+def learned_coding_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
+    """The ``learned`` step's evaluations of a LEARNED_CODING_MODELS entry of ``seed``:
+    :data:`MAP_FILL_NETWORK`, and on seed 0 :data:`MAP_FILL_CONTEXT` too."""
+    return (*MAP_FILL_NETWORK, *(MAP_FILL_CONTEXT if seed == 0 else ()))
 
 
 def second_stage_entry(first_stage: str, seed: int, more: tuple[ZooEvaluation, ...] = ()) -> ZooModel:
@@ -772,11 +790,12 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
 def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num_workers: int) -> list[dict[str, Any]]:
     """The learned context model (``revqom-learned-coding``, default options) on each entry of
     :data:`LEARNED_CODING_MODELS`, redone when its summary is missing or was made on other
-    data; the summaries."""
+    data; the summaries. Then evaluate the network-coded messages with :func:`evaluate_zoo`
+    on :func:`learned_coding_entries`."""
     from . import learned_coding
 
     summaries = []
-    for entry in (e for e in entries if e.name in LEARNED_CODING_MODELS):
+    for entry in learned_coding_entries(entries):
         model_dir = runs / entry.name
         path = model_dir / learned_coding.RESULT_FILE
         summary = json.loads(path.read_text()) if path.is_file() else None
@@ -786,6 +805,13 @@ def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num
                 [str(model_dir), "--data", str(data), "--num_workers", str(num_workers)]))
         summaries.append(summary)
     return summaries
+
+
+def learned_coding_entries(entries: list[ZooModel]) -> list[ZooModel]:
+    """The entries of :data:`LEARNED_CODING_MODELS`, each with its ``learned`` step's
+    evaluations (:func:`learned_coding_evaluations`) in place of its own."""
+    return [replace(e, evaluations=learned_coding_evaluations(e.seed))
+            for e in entries if e.name in LEARNED_CODING_MODELS]
 
 
 def publish(entries: list[ZooModel], data: Path, runs: Path, zoo: Path) -> None:
@@ -899,6 +925,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+def evaluation_line(summary: dict[str, Any]) -> str:
+    """One evaluation's progress line: the model, the tag, AP@0.5 with its interval, the bytes."""
+    return (f"[zoo] {summary['zoo_name']} {summary['tag']}: AP@0.5 {format_value(summary.get('ap50'), '.3f')} "
+            f"{summary.get('ap50_ci95')}, {format_value(summary.get('bytes_per_agent_frame'), '.0f')} "
+            "bytes/agent/frame")
+
+
 def main(argv: list[str] | None = None) -> int:
     """``revqom-zoo``; user errors end in one line (exit 2)."""
     return run_tool("revqom-zoo", zoo_main, argv)
@@ -918,13 +951,15 @@ def zoo_main(argv: list[str]) -> int:
     if "evaluate" in steps:
         tags = None if args.tags is None else {"" if t == "plain" else t for t in args.tags.split(",")}
         for s in evaluate_zoo(args.entries, data, runs, args.device, args.num_workers, args.max_frames, tags):
-            print(f"[zoo] {s['zoo_name']} {s['tag']}: AP@0.5 {format_value(s.get('ap50'), '.3f')} "
-                  f"{s.get('ap50_ci95')}, {format_value(s.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
+            print(evaluation_line(s))
     if "learned" in steps:
         for s in measure_learned_codings(args.entries, data, runs, args.num_workers):
             rate = s["rates"]["network"]
             print(f"[zoo] {s['model_dir']} learned coding: {rate['bits_per_pixel']:.2f} bpp, "
                   f"{rate['bytes_per_map']:.0f} bytes a map")
+        for s in evaluate_zoo(learned_coding_entries(args.entries), data, runs, args.device, args.num_workers,
+                              args.max_frames):
+            print(evaluation_line(s))
     if "publish" in steps:
         publish(args.entries, data, runs, zoo)
         print(f"[zoo] published {len(args.entries)} models into {zoo}")
@@ -1027,7 +1062,9 @@ def zoo_main(argv: list[str]) -> int:
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
                                 [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),
                                  *((coded.tag, budget_evaluation(coded.max_bytes, fill="stages").tag)
-                                   for coded in BUNDLED_CONTEXT_STAGES_FILL)])})
+                                   for coded in BUNDLED_CONTEXT_STAGES_FILL),
+                                 *((learned.tag, coded.tag)
+                                   for learned, coded in zip(MAP_FILL_NETWORK, BUNDLED_CONTEXT_STAGES_FILL))])})
         print(f"[zoo] wrote {path}")
     return 0
 

@@ -791,6 +791,11 @@ def what_is_sent(summary: dict[str, Any]) -> str:
     """The link of an evaluation in words: the whole map, a stage prefix, or a budget and how it is spent."""
     link = _link_of(summary)
     if link.get("max_bytes") is not None:
+        coded = "" if link.get("coding") in (None, "fixed") else f", {link['coding']}-coded"
+        if link.get("fill") == "map":
+            bundles = "" if link.get("bundle_bytes") is None else f" in bundles of <= {link['bundle_bytes']} B"
+            return f"{link['max_bytes']} B budget{coded}: the largest whole-map stage prefix in one message, else " \
+                f"{link.get('tile_size')}x{link.get('tile_size')} tiles{bundles}, stage 0 of every tile first"
         fill = "whole tiles in turn" if link.get("fill") == "tiles" else "stage 0 of every tile first"
         order = "by feature content" if link.get("priority") == "features" else "by non-background codes"
         return f"{link['max_bytes']} B budget, {link.get('tile_size')}x{link.get('tile_size')} tiles" \

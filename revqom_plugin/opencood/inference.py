@@ -111,7 +111,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                       help="each collaborator's byte budget per frame (tile packets, headers included); the "
                            "receiver fills unsent tiles with the ego's features")
     wire.add_argument("--fill", choices=FILLS, default="stages",
-                      help="with --max_bytes: stage 0 of every tile first ('stages'), or whole tiles in turn ('tiles')")
+                      help="with --max_bytes: stage 0 of every tile first ('stages'), whole tiles in turn ('tiles'), or "
+                           "the largest whole-map stage prefix in one message, tiles only if stage 0 does not fit "
+                           "('map')")
     wire.add_argument("--priority", choices=PRIORITIES, default="codes",
                       help="with --max_bytes: tiles with the most non-background codes first ('codes'), or those "
                            "whose features differ most from the map's typical pixel ('features')")

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..bitstream import CodebookMismatchError, ContextNetwork, load_context_network
+from ..bitstream import CodebookMismatchError, ContextNetwork
 from ..codec import PLAIN_LINK
 from .batch import to_device
 from .datasets import build_dataset
@@ -88,26 +88,22 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
 
 
 def attach_context_network(model: nn.Module, path: str | os.PathLike) -> ContextNetwork:
-    """Load the context-network file ``path`` and attach it to every codec slot of
-    ``model`` whose codebooks it was fitted on (their ``wire.context_network``).
+    """Load the context-network file ``path`` into every codec slot of ``model`` whose
+    codebooks it was fitted on (their ``wire.context_network``); returns the network.
 
     Raises:
         CodebookFileError: not a valid context-network file.
         CodebookMismatchError: no slot has the codebooks the network was fitted on.
+        ValueError: the model has no codec slot.
     """
-    network, metadata = load_context_network(path)
-    fitted_on = bytes.fromhex(metadata["codebook_fingerprint"])
     slots = codec_slots(model)
     if not slots:
         raise ValueError("the model has no ReVQom codec slot to attach a context network to")
-    mismatch: CodebookMismatchError | None = None
-    attached = 0
+    attached: list[ContextNetwork] = []
     for slot in slots:
         try:
-            slot.wire.attach_context_network(network, fitted_on, f"context network {os.fspath(path)}")
-            attached += 1
-        except CodebookMismatchError as error:
-            mismatch = error
-    if not attached and mismatch is not None:
-        raise mismatch
-    return network
+            attached.append(slot.wire.import_context_network(os.fspath(path)))
+        except CodebookMismatchError:
+            if slot is slots[-1] and not attached:
+                raise
+    return attached[0]
