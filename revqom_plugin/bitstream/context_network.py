@@ -26,11 +26,15 @@ of 1/16 nat below the largest logit) and then frequencies summing to ``2**precis
 
 from __future__ import annotations
 
+import functools
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TypeVar
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 #: Largest magnitude of an integer weight or embedding entry.
 MAX_WEIGHT = (1 << 12) - 1
@@ -51,6 +55,29 @@ _CHUNK_ELEMENTS = 1 << 22
 PREV_KERNEL = 5
 MIX_KERNEL = 3
 ABOVE_ROWS, ABOVE_COLUMNS = 2, 5
+
+_Result = TypeVar("_Result")
+
+
+@functools.cache
+def _blas_threads() -> ThreadpoolController:
+    """numpy's BLAS thread pools (found once)."""
+    return ThreadpoolController()
+
+
+def _one_blas_thread(method: Callable[..., _Result]) -> Callable[..., _Result]:
+    """Run ``method`` with numpy's BLAS on one thread. The network's products are small (a
+    row of a map at a time on the receiver), and on a machine whose cores are busy
+    OpenBLAS's spinning worker threads made them 50 times slower (11.4 s against 0.21 s
+    to decode a 64 x 64 map beside an evaluation on 2 cores); the results are the same
+    integers either way."""
+
+    @functools.wraps(method)
+    def limited(*args: object, **kwargs: object) -> _Result:
+        with _blas_threads().limit(limits=1, user_api="blas"):
+            return method(*args, **kwargs)
+
+    return limited
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,6 +236,7 @@ class ContextNetwork:
         return digest.digest()[:16]
 
     # ----------------------------------------------------------------- models
+    @_one_blas_thread
     def earlier_features(self, indices: np.ndarray, stage: int) -> np.ndarray | None:
         """[h, w, hidden] float64 integers: the earlier stages' part of stage ``stage``'s
         pre-activation (None for stage 0), from ``indices`` [>= stage, h, w]."""
@@ -219,6 +247,7 @@ class ContextNetwork:
         features = np.maximum(_convolve(embedded, network.earlier, PREV_KERNEL // 2, PREV_KERNEL // 2), 0)
         return _convolve(features, network.mix, MIX_KERNEL // 2, MIX_KERNEL // 2)
 
+    @_one_blas_thread
     def frequencies(self, current: np.ndarray, earlier: np.ndarray | None, stage: int,
                     rows: slice | None = None) -> np.ndarray:
         """Integer frequencies [rows, w, K] (int64, each >= 1, summing to ``2**precision``).
