@@ -15,13 +15,16 @@ from revqom_plugin.bitstream import (
     CodebookSet,
     Message,
     TileAssembler,
+    codebook_fingerprint,
     encode_frame,
     encode_message,
     encode_tiles,
     fit_tables,
     load_codebooks,
     save_codebooks,
+    save_context_network,
 )
+from revqom_plugin.codec.context_network import ContextNetworkModel, to_integer_network
 from revqom_plugin.deploy.codebook_cli import main as cli
 from revqom_plugin.deploy.synthetic_codes import blob_map
 from revqom_plugin.codec import ReVQomCodec
@@ -118,6 +121,25 @@ def test_cli_export_inspect_diff(tmp_path, checkpoint, capsys) -> None:
     assert cli(["inspect", str(plain), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert (info["codebook_size"], info["num_stages"], info["dim"], info["tables"]) == (16, 2, 16, None)
+
+    network = to_integer_network(ContextNetworkModel(16, 2, embed_dim=4, hidden_dim=8))
+    fitted = tmp_path / "network.safetensors"
+    save_context_network(fitted, network, codebook_fingerprint(load_codebooks(ctx).codebooks))
+    assert cli(["inspect", str(ctx), "--context_network", str(fitted), "--json"]) == 0
+    described = json.loads(capsys.readouterr().out)["context_network"]
+    assert described["digest"] == network.digest.hex() and described["num_stages"] == 2
+    assert described["message_fingerprint"] == load_codebooks(ctx).codebook_set.with_network(network).fingerprint.hex()
+    assert cli(["inspect", str(plain), "--context_network", str(fitted)]) == 0  # the same codewords, no tables
+    assert "messages carry" in capsys.readouterr().out
+    foreign = tmp_path / "foreign.safetensors"
+    save_context_network(foreign, network, bytes(16))
+    assert cli(["inspect", str(ctx), "--context_network", str(foreign)]) == 2
+    assert "context network" in capsys.readouterr().err
+    registry = CodebookRegistry()
+    assert registry.add_file(ctx, context_network=fitted).hex() == described["message_fingerprint"]
+    assert registry.resolve(bytes.fromhex(described["message_fingerprint"])).network is not None
+    with pytest.raises(CodebookMismatchError):
+        registry.add_file(ctx, name="other", context_network=foreign)
 
     assert cli(["diff", str(plain), str(plain)]) == 0
     assert "identical" in capsys.readouterr().out

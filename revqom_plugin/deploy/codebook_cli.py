@@ -2,7 +2,7 @@
 
     revqom-codebook export CHECKPOINT -o codebooks.safetensors [--prefix KEY_PREFIX]
                            [--tables none|ema|indices] [--indices maps.npy ...] [--context]
-    revqom-codebook inspect codebooks.safetensors [--json]
+    revqom-codebook inspect codebooks.safetensors [--context_network network.safetensors] [--json]
     revqom-codebook diff a.safetensors b.safetensors [--atol 0] [--json]
 
 ``export`` reads a checkpoint state dict with ``torch.load(weights_only=True)`` (never
@@ -10,6 +10,8 @@ unpickling objects), takes ``<prefix>codebooks`` (a key ending in ``quantizer.co
 is found automatically when there is exactly one), optionally fits entropy tables from
 the quantizer's EMA counts (``--tables ema``) or from index maps saved with ``numpy.save``
 (``--tables indices``, loaded with ``allow_pickle=False``), and writes a codebook file.
+``inspect --context_network`` also checks a learned context network against the codebooks
+and prints the fingerprint that messages of the set with it carry.
 
 Exit status: 0 success (``diff``: identical), 1 ``diff`` found differences, 2 error.
 """
@@ -26,6 +28,7 @@ import numpy as np
 
 from ..bitstream.codebook_file import load_codebooks, reserved_metadata_keys, save_codebooks
 from ..bitstream.codebook_set import CodebookSet
+from ..bitstream.context_network_file import with_context_network_file
 from ..bitstream.errors import CodebookFileError, MessageError
 from ..bitstream.tables import fit_tables
 from ..errors import UsageError
@@ -113,8 +116,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- inspect
-def describe(path: str) -> dict[str, object]:
-    """What ``inspect`` prints, as a dict."""
+def describe(path: str, context_network: str | None = None) -> dict[str, object]:
+    """What ``inspect`` prints, as a dict; with ``context_network`` (a context-network file
+    fitted on these codebooks), its sizes and digest and the fingerprint of the set with it."""
     loaded = load_codebooks(path)
     norms = np.linalg.norm(loaded.codebooks, axis=2)
     info: dict[str, object] = {
@@ -142,11 +146,21 @@ def describe(path: str) -> dict[str, object]:
             "order0_bits_per_pixel": float(sum(r["entropy_bits"] for r in rows)),
             "stages": rows,
         }
+    info["context_network"] = None
+    if context_network is not None:
+        code_set = with_context_network_file(loaded.codebook_set, context_network)
+        network = code_set.network
+        assert network is not None
+        info["context_network"] = {
+            "file": str(context_network), "digest": network.digest.hex(), "num_stages": network.num_stages,
+            "embed_dim": network.embed_dim, "hidden_dim": network.hidden_dim,
+            "activation_bits": network.activation_bits, "message_fingerprint": code_set.fingerprint.hex(),
+        }
     return info
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    info = describe(args.file)
+    info = describe(args.file, args.context_network)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -168,6 +182,10 @@ def _inspect(args: argparse.Namespace) -> int:
         for row in tables["stages"]:
             print(f"    stage {row['stage']}: {row['entropy_bits']:.3f} bits, top code {row['top_code']} "
                   f"p={row['top_code_probability']:.4f}, {row['context_rows']} context rows")
+    network = info["context_network"]
+    if network is not None:
+        print(f"  context network {network['file']}: {network['num_stages']} stages, E={network['embed_dim']} "
+              f"h={network['hidden_dim']}, digest {network['digest']}; messages carry {network['message_fingerprint']}")
     return 0
 
 
@@ -249,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     export.set_defaults(run=_export)
     inspect = sub.add_parser("inspect", help="print K, n_q, dim, tables and the fingerprint of a codebook file")
     inspect.add_argument("file")
+    inspect.add_argument("--context_network", metavar="FILE",
+                         help="a learned context network fitted on these codebooks (checked against them)")
     inspect.add_argument("--json", action="store_true")
     inspect.set_defaults(run=_inspect)
     diff = sub.add_parser("diff", help="compare two codebook files")
