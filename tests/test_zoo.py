@@ -925,7 +925,7 @@ def test_budget_table_pairs_each_budget_with_the_whole_map_and_the_plot_draws_on
     assert not [p for p in zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried})
                 if p.get("max_bytes") or (p.get("link") or {}).get("max_bytes")]  # no curve link: no budget drawn
     points = zoo_report.plot_points(found, {}, {name: [name]}, {"400 steps": tried},
-                                    budget_curve_link=zoo.DEFAULT_BUDGET_LINK)
+                                    budget_curve_links=[zoo.DEFAULT_BUDGET_LINK])
     curve = [p for p in points if p.get("family") == f"{name}, under a byte budget"]
     assert sorted(p["bytes_per_agent_frame"] for p in curve) == [2038.0, 4086.0, 9254.0]  # the stage prefix is not
     assert not any(p.get("tag") == "stages1" or (p.get("link") or {}).get("num_stages") for p in points)
@@ -983,7 +983,7 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     _fake_evaluation(tmp_path / seeds[0], [True] * frames, codec="revqom", tag=other_tiles.tag, n_q=3, K=64,
                      bytes_per_agent_frame=1866.0, link=other_tiles.link().to_dict())
     found = zoo_report.load_zoo(tmp_path)
-    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.DEFAULT_BUDGET_LINK)
+    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_links=[zoo.DEFAULT_BUDGET_LINK])
     curve = [p for p in points if p["family"] == "two-stage, under a byte budget"]
     assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4084.0]  # 2 kB: not on every seed; 16x16: off
     assert curve[0]["ap50"] == pytest.approx((36 + 35 + 34) / 3 / frames)
@@ -998,7 +998,7 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
         _fake_evaluation(tmp_path / name, [i < 38 - seed for i in range(frames)], codec="revqom", tag=bundled.tag,
                          n_q=3, K=64, bytes_per_agent_frame=4090.0, link=bundled.link().to_dict())
     points = zoo_report.plot_points(zoo_report.load_zoo(tmp_path), {}, {"two-stage": seeds}, {},
-                                    budget_curve_link=zoo.PLOTTED_BUDGET_LINK)
+                                    budget_curve_links=[zoo.PLOTTED_BUDGET_LINK])
     family = f"two-stage, under a byte budget, context-coded in bundles of <= {zoo.BUNDLE_BYTES} B"
     curve = [p for p in points if p.get("family") == family]
     assert [p["bytes_per_agent_frame"] for p in curve] == [9254.0, 4090.0]  # the fixed-rate budgets are off it
@@ -1010,7 +1010,7 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
                              tag=evaluation.tag, n_q=3, K=64, bytes_per_agent_frame=sent,
                              link=evaluation.link().to_dict())
     found = zoo_report.load_zoo(tmp_path)
-    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_link=zoo.PLOTTED_BUDGET_LINK,
+    points = zoo_report.plot_points(found, {}, {"two-stage": seeds}, {}, budget_curve_links=[zoo.PLOTTED_BUDGET_LINK],
                                     prefix_curve_coding="context")
     prefixes = [p for p in points if p.get("family") == "two-stage, context-coded stage prefixes"]
     assert [p["bytes_per_agent_frame"] for p in prefixes] == [4719.0, 1178.0]
@@ -1019,6 +1019,17 @@ def test_a_seed_family_draws_one_budget_curve_of_its_means(tmp_path: Path) -> No
     assert len([p for p in points if p.get("family") == family]) == 2  # the budget curve is still drawn
     assert zoo_report.is_coded_whole_map({"link": zoo.CONTEXT.link().to_dict()}, "context")
     assert not zoo_report.is_coded_whole_map({"link": bundled.link().to_dict()}, "context")
+    learned = zoo.MAP_FILL_NETWORK[0]  # the learned coding's whole-map prefixes under a budget, every seed
+    for seed, name in enumerate(seeds):
+        _fake_evaluation(tmp_path / name, [i < 37 - seed for i in range(frames)], codec="revqom", tag=learned.tag,
+                         n_q=3, K=64, bytes_per_agent_frame=2870.0, link=learned.link().to_dict())
+    points = zoo_report.plot_points(zoo_report.load_zoo(tmp_path), {}, {"two-stage": seeds}, {},
+                                    budget_curve_links=zoo.PLOTTED_BUDGET_LINKS)
+    network = [p for p in points if p.get("family") == "two-stage, under a byte budget, the largest whole-map "
+               f"prefix first, network-coded in bundles of <= {zoo.BUNDLE_BYTES} B"]
+    assert [p["bytes_per_agent_frame"] for p in network] == [9254.0, 2870.0]
+    assert network[1]["ap50"] == pytest.approx((37 + 36 + 35) / 3 / frames)
+    assert len([p for p in points if p.get("family") == family]) == 2  # the context-coded curve stays
 
 
 def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:

@@ -204,6 +204,8 @@ STAGES_FILL = tuple(budget_evaluation(b, fill="stages") for b in BUDGETS)
 #: the stages fill with context-coded tile packets (release 21), on seed 0 of the best two-stage
 #: model: how many more pixels the budget carries when the codes are coded losslessly
 CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context") for b in BUDGETS)
+#: the fields of a budget evaluation's link that tell one budget curve from another
+BUDGET_LINK_FIELDS = ("fill", "priority", "tile_size", "coding", "bundle_bytes")
 #: the largest tile bundle the zoo sends (a datagram within a 1500-byte Ethernet MTU)
 BUNDLE_BYTES = 1400
 #: the context-coded stages fill in tile bundles (release 21: a 37-byte header per bundle and 7
@@ -212,9 +214,8 @@ BUNDLE_BYTES = 1400
 BUNDLED_CONTEXT_STAGES_FILL = tuple(budget_evaluation(b, fill="stages", coding="context", bundle_bytes=BUNDLE_BYTES)
                                     for b in BUDGETS)
 #: the link of the budget curves the rate-accuracy plot draws (release 21; release 18-20's
-#: drew DEFAULT_BUDGET_LINK): BUNDLED_CONTEXT_STAGES_FILL's, the zoo's best use of a budget
-PLOTTED_BUDGET_LINK = {key: getattr(BUNDLED_CONTEXT_STAGES_FILL[0], key)
-                       for key in ("fill", "priority", "tile_size", "coding", "bundle_bytes")}
+#: drew DEFAULT_BUDGET_LINK): BUNDLED_CONTEXT_STAGES_FILL's, the zoo's best use of a budget with tables
+PLOTTED_BUDGET_LINK = {key: getattr(BUNDLED_CONTEXT_STAGES_FILL[0], key) for key in BUDGET_LINK_FIELDS}
 #: whole-map stage prefixes (stage 0, stages 0-1), context-coded, in one message per collaborator
 #: (one 54-byte header, every pixel): against the budgets of about as many bytes; ``stages<n>_context``;
 #: on every seed of the best two-stage model and on BEST_TRY
@@ -542,6 +543,12 @@ MAP_FILL_NETWORK = tuple(budget_evaluation(b, fill="map", coding="network", bund
 #: the same fill context-coded, on seed 0: how much of the gain is the fill's, how much the coding's
 MAP_FILL_CONTEXT = tuple(budget_evaluation(b, fill="map", coding="context", bundle_bytes=BUNDLE_BYTES)
                          for b in BUDGETS)
+
+
+#: the budget curves the rate-accuracy plot draws: PLOTTED_BUDGET_LINK's and, since release 23,
+#: MAP_FILL_NETWORK's (the learned coding's whole-map prefixes under the budget)
+PLOTTED_BUDGET_LINKS = (PLOTTED_BUDGET_LINK,
+                        {key: getattr(MAP_FILL_NETWORK[0], key) for key in BUDGET_LINK_FIELDS})
 
 
 def learned_coding_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
@@ -1057,7 +1064,7 @@ def zoo_main(argv: list[str]) -> int:
         path = write_report(zoo, Path(args.report_dir), {entry.name: entry.label for entry in ZOO},
                             controls, families, long_references(), recipes, matched, curves, where2comm_curves,
                             left_off_plot=WHERE2COMM_OFF_PLOT, budget_curve=WHERE2COMM_LONG,
-                            budget_curve_link=PLOTTED_BUDGET_LINK, prefix_curve_coding=CONTEXT.coding,
+                            budget_curve_links=PLOTTED_BUDGET_LINKS, prefix_curve_coding=CONTEXT.coding,
                             budget_seeds={codec_names[FROZEN_NETWORK_BEST_TRY] + f", {second_stage}": (
                                 second_stages[FROZEN_NETWORK_BEST_TRY],
                                 [*((stages.tag, budget_evaluation(stages.max_bytes).tag) for stages in STAGES_FILL),

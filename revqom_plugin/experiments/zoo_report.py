@@ -929,9 +929,10 @@ def budget_curve_points(zoo: dict[str, dict[str, Evaluation]], names: Sequence[s
                         curve_link: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The budget curve of one model, or of a family of fine-tuning seeds (``names``): its whole
     map and each budget with ``curve_link``'s fields (:func:`on_budget_curve`), over the seeds
-    as :func:`_curve_points`, named ``"<label>, under a byte budget"`` and how the curve link
-    codes and packs the tiles."""
-    return _curve_points(zoo, names, f"{label}, under a byte budget{_packing_words(curve_link)}",
+    as :func:`_curve_points`, named ``"<label>, under a byte budget"``, the map fill's words
+    and how the curve link codes and packs the tiles."""
+    prefixes = ", the largest whole-map prefix first" if curve_link.get("fill") == "map" else ""
+    return _curve_points(zoo, names, f"{label}, under a byte budget{prefixes}{_packing_words(curve_link)}",
                          lambda summary: on_budget_curve(summary, curve_link), "")
 
 
@@ -955,7 +956,7 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
                 recipes: dict[str, Recipe],
                 curves_of_models: dict[str, Sequence[str]] | None = None,
                 left_off: Sequence[str] = (),
-                budget_curve_link: Mapping[str, Any] | None = None,
+                budget_curve_links: Sequence[Mapping[str, Any]] = (),
                 prefix_curve_coding: str | None = None) -> list[dict[str, Any]]:
     """The rate-accuracy plot's points: each seed family as its mean (:func:`seed_family_points`),
     each recipe's K sweep as one curve, and every other evaluation but the entropy-coded ones
@@ -963,9 +964,9 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
     such models come from different recipes); ``curves_of_models`` (label -> model names) joins other
     models of one recipe into a curve of their own (a Where2comm model's with all its thresholds);
     the other Where2comm thresholds, the other autoencoders' N and the single raw-feature models
-    are joined by codec. A model's budget evaluations with ``budget_curve_link``'s fields
-    and its whole map are a curve of their own (:func:`budget_curve_points`; none without
-    ``budget_curve_link``), over the seeds of its family where it has one (a try's too); its
+    are joined by codec. A model's budget evaluations with the fields of one of
+    ``budget_curve_links`` and its whole map are a curve of their own, one a link
+    (:func:`budget_curve_points`; none without links), over the seeds of its family where it has one (a try's too); its
     other evaluations that send less (another budget's fill, priority or tile size, a stage
     prefix) are left out, as are the settings' later seeds (the sweep is seed 0's) and the
     models named in ``left_off`` (superseded ones). With ``prefix_curve_coding``, a model's
@@ -986,7 +987,8 @@ def plot_points(zoo: dict[str, dict[str, Evaluation]], labels: dict[str, str], f
         family_label = family_of.get(name, label)
         if name not in left_off and family_label not in curved:
             seeds = families[family_of[name]] if name in family_of else [name]
-            found = [*(budget_curve_points(zoo, seeds, family_label, budget_curve_link) if budget_curve_link else ()),
+            found = [*(point for link in budget_curve_links
+                       for point in budget_curve_points(zoo, seeds, family_label, link)),
                      *(prefix_curve_points(zoo, seeds, family_label, prefix_curve_coding) if prefix_curve_coding
                        else ())]
             if found:
@@ -1011,7 +1013,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
                  curves_of_models: dict[str, Sequence[str]] | None = None,
                  where2comm_curves: dict[str, tuple[str, str | None]] | None = None,
                  left_off_plot: Sequence[str] = (), budget_curve: str | None = None,
-                 budget_curve_link: Mapping[str, Any] | None = None,
+                 budget_curve_links: Sequence[Mapping[str, Any]] = (),
                  budget_seeds: dict[str, tuple[Sequence[str], Sequence[tuple[str, str]]]] | None = None,
                  prefix_curve_coding: str | None = None) -> Path:
     """``OUT/zoo_results.md`` and ``OUT/rate_accuracy.png`` from the published zoo, the models
@@ -1022,7 +1024,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     ``curves_of_models`` as in :func:`plot_points`, ``where2comm_curves`` (label -> the Where2comm
     model and its raw-feature reference or None; default release 3's ``where2comm``) as in
     :func:`where2comm_comparison`, ``left_off_plot`` as ``left_off`` of :func:`plot_points`,
-    ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_link`` and
+    ``budget_curve`` as ``curve_model`` of :func:`budget_table`, ``budget_curve_links`` and
     ``prefix_curve_coding`` as in :func:`plot_points`, ``budget_seeds`` (label -> a recipe's models by seed and the tags to hold
     against each other) as in :func:`budget_seeds_table`. A recipe's K sweep
     is one curve of the plot and gets a table with its ablations (which the plot leaves out)."""
@@ -1030,7 +1032,7 @@ def write_report(zoo_dir: Path, out: Path, labels: dict[str, str], controls: Seq
     zoo = dict(sorted(load_zoo(zoo_dir).items(), key=lambda item: position.get(item[0], len(position))))
     out.mkdir(parents=True, exist_ok=True)
     rate_accuracy_plot(plot_points(zoo, labels, families or {}, recipes or {}, curves_of_models, left_off_plot,
-                                   budget_curve_link, prefix_curve_coding),
+                                   budget_curve_links, prefix_curve_coding),
                        out / "rate_accuracy.png",
                        title="Synthetic zoo benchmark, 300 test frames")
     text = ["# The zoo on the synthetic benchmark (test split)", "", score_threshold_line(zoo), "",
