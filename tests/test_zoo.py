@@ -1041,8 +1041,7 @@ def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
     assert learned_coding_table(tmp_path) == "No learned-coding measurement in the zoo.\n"
     entries = zoo.learned_coding_entries(list(known.values()))
     assert [e.name for e in entries] == list(zoo.LEARNED_CODING_MODELS)
-    assert entries[0].evaluations == (*zoo.MAP_FILL_NETWORK, *zoo.MAP_FILL_CONTEXT)
-    assert all(e.evaluations == zoo.MAP_FILL_NETWORK for e in entries[1:])
+    assert all(e.evaluations == zoo.MAP_FILL_NETWORK for e in entries)
     learned = zoo.MAP_FILL_NETWORK[2]
     assert learned.tag == "budget1024_map_network_bundle1400" and learned.table_frames == 0  # no tables needed
     assert learned.link() == Link(coding="network", max_bytes=1024, fill="map", tile_size=8, priority="features",
@@ -1050,7 +1049,6 @@ def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
     assert zoo_report.what_is_sent({"link": learned.link().to_dict()}) == (
         "1024 B budget, network-coded: the largest whole-map stage prefix in one message, else 8x8 tiles in "
         "bundles of <= 1400 B, stage 0 of every tile first")
-    assert zoo.MAP_FILL_CONTEXT[0].table_frames == zoo.ENTROPY_TABLE_FRAMES
 
     def rate(bytes_per_map: float) -> dict:
         bpp = bytes_per_map * 8 / 4096

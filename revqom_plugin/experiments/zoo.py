@@ -12,7 +12,7 @@ run again, so an interrupted ``make zoo`` resumes. Each model is evaluated on th
 split (with 95 % intervals over test frames); Where2comm at several communication
 thresholds. ``learned`` fits a learned context model on each of :data:`LEARNED_CODING_MODELS`
 (``revqom-learned-coding``) and then evaluates it in real network-coded messages under the
-byte budgets (:func:`learned_coding_evaluations`). ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
+byte budgets (:data:`MAP_FILL_NETWORK`). ``publish`` copies into ``ZOO/<name>/``: ``config.yaml`` (data paths
 relative to the repository: ``data/synthetic_zoo/...``), the final ``net_epochN.pth``,
 the evaluations (``eval_summary*.json``, ``eval_frames*.json.gz``: every frame's matches,
 for paired comparisons), ``learned`` 's learned context model and its measurement
@@ -537,24 +537,16 @@ LEARNED_CODING_FILES = ("context_network.safetensors", "learned_coding.json")
 #: the budgets spent on the largest whole-map stage prefix that fits one message (tiles in bundles
 #: only when not even stage 0 fits; release 23), network-coded on every seed of
 #: LEARNED_CODING_MODELS: what the learned coding buys at equal bytes, against
-#: BUNDLED_CONTEXT_STAGES_FILL; run by the ``learned`` step, once the network is fitted
+#: BUNDLED_CONTEXT_STAGES_FILL; run by the ``learned`` step, once the network is fitted. The
+#: same fill with the context tables is not evaluated: its whole-map prefixes are
+#: CONTEXT_PREFIXES' evaluations (release 21), on every seed
 MAP_FILL_NETWORK = tuple(budget_evaluation(b, fill="map", coding="network", bundle_bytes=BUNDLE_BYTES)
                          for b in BUDGETS)
-#: the same fill context-coded, on seed 0: how much of the gain is the fill's, how much the coding's
-MAP_FILL_CONTEXT = tuple(budget_evaluation(b, fill="map", coding="context", bundle_bytes=BUNDLE_BYTES)
-                         for b in BUDGETS)
-
-
 #: the budget curves the rate-accuracy plot draws: PLOTTED_BUDGET_LINK's and, since release 23,
 #: MAP_FILL_NETWORK's (the learned coding's whole-map prefixes under the budget)
 PLOTTED_BUDGET_LINKS = (PLOTTED_BUDGET_LINK,
                         {key: getattr(MAP_FILL_NETWORK[0], key) for key in BUDGET_LINK_FIELDS})
 
-
-def learned_coding_evaluations(seed: int) -> tuple[ZooEvaluation, ...]:
-    """The ``learned`` step's evaluations of a LEARNED_CODING_MODELS entry of ``seed``:
-    :data:`MAP_FILL_NETWORK`, and on seed 0 :data:`MAP_FILL_CONTEXT` too."""
-    return (*MAP_FILL_NETWORK, *(MAP_FILL_CONTEXT if seed == 0 else ()))
 
 
 def second_stage_entry(first_stage: str, seed: int, more: tuple[ZooEvaluation, ...] = ()) -> ZooModel:
@@ -815,9 +807,9 @@ def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num
 
 
 def learned_coding_entries(entries: list[ZooModel]) -> list[ZooModel]:
-    """The entries of :data:`LEARNED_CODING_MODELS`, each with its ``learned`` step's
-    evaluations (:func:`learned_coding_evaluations`) in place of its own."""
-    return [replace(e, evaluations=learned_coding_evaluations(e.seed))
+    """The entries of :data:`LEARNED_CODING_MODELS`, each with the ``learned`` step's
+    evaluations (:data:`MAP_FILL_NETWORK`) in place of its own."""
+    return [replace(e, evaluations=MAP_FILL_NETWORK)
             for e in entries if e.name in LEARNED_CODING_MODELS]
 
 
