@@ -548,7 +548,6 @@ PLOTTED_BUDGET_LINKS = (PLOTTED_BUDGET_LINK,
                         {key: getattr(MAP_FILL_NETWORK[0], key) for key in BUDGET_LINK_FIELDS})
 
 
-
 def second_stage_entry(first_stage: str, seed: int, more: tuple[ZooEvaluation, ...] = ()) -> ZooModel:
     """The frozen-network codec ``first_stage`` (seed ``seed``) fine-tuned with its network
     (SECOND_STAGE_*): the same codec, hypes and evaluations as the first stage (and ``more``)."""
