@@ -355,7 +355,7 @@ def test_learned_coding_cli(model_dir: Path, capsys: pytest.CaptureFixture) -> N
 def test_evaluate_with_network_coded_messages(model_dir: Path) -> None:
     """Real network-coded messages in an evaluation: the bytes ``revqom-learned-coding``
     measured on the same codes, and the detections of fixed-rate messages."""
-    from revqom_plugin.bitstream import load_context_network
+    from revqom_plugin.bitstream import CodebookMismatchError, load_context_network, save_context_network
     from revqom_plugin.errors import UsageError
     from revqom_plugin.experiments import learned_coding
     from revqom_plugin.opencood import inference
@@ -380,5 +380,9 @@ def test_evaluate_with_network_coded_messages(model_dir: Path) -> None:
     assert 0 < bundled["bytes_per_agent_frame"] <= 2000 and bundled["context_network"] == str(path)
     with pytest.raises(UsageError, match="needs a context network"):
         inference._context_network_path(model_dir.parent, Link(coding="network"), None)
+    foreign = model_dir.parent / "foreign_network.safetensors"
+    save_context_network(foreign, load_context_network(path)[0], bytes(16))  # fitted on other codebooks
+    with pytest.raises(CodebookMismatchError, match="context network"):
+        run(model_dir, Link(coding="network"), tag="foreign", context_network=str(foreign))
     with pytest.raises(UsageError, match="needs a ReVQom model"):
         run(model_dir, context_network=str(path), bypass_codec="all")

@@ -28,6 +28,7 @@ from .context_network_file import (
     load_context_network_bytes,
     save_context_network,
     with_context_network_file,
+    with_fitted_network,
 )
 from .entropy import decode_indices_network, encode_indices_network
 from .errors import (
@@ -169,6 +170,7 @@ __all__ = [
     "save_codebooks",
     "save_context_network",
     "with_context_network_file",
+    "with_fitted_network",
     "tile_grid",
     "unpack_indices",
 ]

@@ -104,18 +104,34 @@ def load_context_network(path: str | os.PathLike, codebook_fingerprint: bytes | 
 def with_context_network_file(code_set: CodebookSet, path: str | os.PathLike,
                               max_bytes: int = MAX_FILE_BYTES) -> CodebookSet:
     """``code_set`` with the context network of the file ``path``, which must have been
-    fitted on the codes of ``code_set``'s codebooks.
+    fitted on the codes of ``code_set``'s codebooks (:func:`with_fitted_network`).
 
     Raises:
         CodebookFileError: not a valid context-network file, or one whose K or stages do
             not fit the codebooks.
         CodebookMismatchError: fitted on other codebooks.
     """
-    network, _ = load_context_network(path, codebook_fingerprint(code_set.codebooks), max_bytes)
+    network, metadata = load_context_network(path, max_bytes=max_bytes)
+    return with_fitted_network(code_set, network, bytes.fromhex(metadata["codebook_fingerprint"]),
+                               f"context network {path}")
+
+
+def with_fitted_network(code_set: CodebookSet, network: ContextNetwork, fitted_on: bytes,
+                        name: str = "context network") -> CodebookSet:
+    """``code_set`` with ``network``, whose file says it was fitted on the codes of the
+    codebooks of version-1 fingerprint ``fitted_on`` (its ``codebook_fingerprint``).
+
+    Raises:
+        CodebookMismatchError: ``fitted_on`` is not ``code_set``'s codebooks' fingerprint.
+        CodebookFileError: the network's K or stages do not fit the codebooks.
+    """
+    own = codebook_fingerprint(code_set.codebooks)
+    if bytes(fitted_on) != own:
+        raise CodebookMismatchError(expected=own, received=bytes(fitted_on), what=name)
     try:
         return code_set.with_network(network)
     except ValueError as error:
-        raise CodebookFileError(f"{path}: the context network does not fit the codebooks ({error})") from error
+        raise CodebookFileError(f"{name}: it does not fit the codebooks ({error})") from error
 
 
 def _stored_dtype(tensor_name: str) -> str:

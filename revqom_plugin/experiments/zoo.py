@@ -788,8 +788,8 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
 def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num_workers: int) -> list[dict[str, Any]]:
     """The learned context model (``revqom-learned-coding``, default options) on each entry of
     :data:`LEARNED_CODING_MODELS`, redone when its summary is missing or was made on other
-    data; the summaries. Then evaluate the network-coded messages with :func:`evaluate_zoo`
-    on :func:`learned_coding_entries`."""
+    data; the summaries (``revqom-zoo --steps learned`` then evaluates the network-coded
+    messages: :func:`evaluate_zoo` on :func:`learned_coding_entries`)."""
     from . import learned_coding
 
     summaries = []

@@ -16,7 +16,13 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..bitstream import CodebookMismatchError, ContextNetwork
+from ..bitstream import (
+    CodebookMismatchError,
+    ContextNetwork,
+    codebook_fingerprint,
+    load_context_network,
+    with_fitted_network,
+)
 from ..codec import PLAIN_LINK
 from .batch import to_device
 from .datasets import build_dataset
@@ -88,8 +94,9 @@ def fit_tables_on_split(model: nn.Module, hypes: dict, num_frames: int, context:
 
 
 def attach_context_network(model: nn.Module, path: str | os.PathLike) -> ContextNetwork:
-    """Load the context-network file ``path`` into every codec slot of ``model`` whose
-    codebooks it was fitted on (their ``wire.context_network``); returns the network.
+    """Load the context-network file ``path`` once and attach it to every codec slot of
+    ``model`` whose codebooks it was fitted on (their ``wire.context_network``); returns the
+    network.
 
     Raises:
         CodebookFileError: not a valid context-network file.
@@ -99,11 +106,13 @@ def attach_context_network(model: nn.Module, path: str | os.PathLike) -> Context
     slots = codec_slots(model)
     if not slots:
         raise ValueError("the model has no ReVQom codec slot to attach a context network to")
-    attached: list[ContextNetwork] = []
-    for slot in slots:
-        try:
-            attached.append(slot.wire.import_context_network(os.fspath(path)))
-        except CodebookMismatchError:
-            if slot is slots[-1] and not attached:
-                raise
-    return attached[0]
+    network, metadata = load_context_network(path)
+    fitted_on = bytes.fromhex(metadata["codebook_fingerprint"])
+    name = f"context network {os.fspath(path)}"
+    own = [codebook_fingerprint(slot.wire.codebook_set().codebooks) for slot in slots]
+    if fitted_on not in own:
+        raise CodebookMismatchError(expected=own[0], received=fitted_on, what=name)
+    for slot, fingerprint in zip(slots, own):
+        if fingerprint == fitted_on:
+            slot.wire.context_network = with_fitted_network(slot.wire.codebook_set(), network, fitted_on, name).network
+    return network
