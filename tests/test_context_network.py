@@ -71,7 +71,9 @@ def test_learns_the_structure_and_rounding_costs_little(trained) -> None:
     # the integer network codes like the float one: ANS adds at most about one 32-bit word a map (0.27 bpp here)
     assert sum(float_bits) - 0.05 < total < sum(float_bits) + 0.4
     ideal = sum(network.code_length_bits(m) for m in maps) / pixels  # [n_q] bits a pixel
-    assert ideal == pytest.approx(float_bits, abs=0.01) and ideal.sum() <= total
+    # rounding to integers: within 0.02 bits a stage (the 4 x 9 window's noise stage overfits
+    # these 32 small maps, 5.3 bits, and rounds 0.014 away; the 2 x 5 window's stayed within 0.01)
+    assert ideal == pytest.approx(float_bits, abs=0.02) and ideal.sum() <= total
     order0 = fit_tables(structured_maps(32), K, N_Q)
     assert total < sum(8 * len(encode_indices(m, order0)) for m in maps) / pixels
 
@@ -102,6 +104,37 @@ def test_the_same_data_and_seed_give_the_same_network() -> None:
     assert first.digest == again.digest != other.digest
 
 
+def _every_third_row_repeats(count: int, seed: int = 0) -> np.ndarray:
+    """[count, 1, H, W] stage-0 codes < K whose row r equals row r - 3: the two rows above
+    tell nothing of a row, the third above tells all."""
+    rng = np.random.default_rng(seed)
+    return np.stack([np.tile(rng.integers(0, K, (3, W)), (H // 3 + 1, 1))[None, :H] for _ in range(count)])
+
+
+def test_the_window_of_rows_above_is_the_network_s_own() -> None:
+    """A network reads the rows its window covers (R x C, the shape of its ``above`` layer):
+    codes that repeat every third row cost about 4 bits a pixel with the two rows of the
+    releases 22-23 window and about a quarter of that with four; either codes losslessly and
+    its receiver's row-by-row frequencies are the sender's."""
+    maps = _every_third_row_repeats(32)
+    networks = {window: to_integer_network(train_context_network(maps, K, steps=150, batch_size=8, embed_dim=4,
+                                                                 hidden_dim=16, above_window=window, progress=False))
+                for window in ((2, 5), (4, 3))}
+    test_maps = _every_third_row_repeats(8, seed=1)
+    bits = {}
+    for window, network in networks.items():
+        assert network.above_window == window
+        bits[window] = sum(network.code_length_bits(m).sum() for m in test_maps) / test_maps[:, 0].size
+        for indices in test_maps[:2]:
+            payload = encode_indices_network(indices, network)
+            assert np.array_equal(decode_indices_network(payload, network, 1, H, W), indices)
+            whole = network.frequencies(indices[0], None, 0)
+            rows = np.concatenate([network.frequencies(indices[0], None, 0, slice(r, r + 1)) for r in range(H)])
+            assert np.array_equal(whole, rows)
+    assert bits[(2, 5)] > 3.5 and bits[(4, 3)] < 1.5  # the first three rows: 4 bits each, 12 rows in all
+    assert networks[(2, 5)].digest != networks[(4, 3)].digest
+
+
 def test_bad_payloads_raise_typed_errors(trained) -> None:
     _, network = trained
     indices = structured_maps(1, seed=2)[0]
@@ -110,8 +143,12 @@ def test_bad_payloads_raise_typed_errors(trained) -> None:
         decode_indices_network(payload[:-1], network, N_Q, H, W)
     with pytest.raises(CorruptMessageError, match="left after"):
         decode_indices_network(payload + payload, network, N_Q, H, W)
-    with pytest.raises(CorruptMessageError):
-        decode_indices_network(payload[:4], network, N_Q, H, W)
+    try:  # one word of a longer payload: an error, or (a confident network codes in few bits) other codes
+        short = decode_indices_network(payload[:4], network, N_Q, H, W)
+    except CorruptMessageError:
+        pass
+    else:
+        assert len(payload) > 4 and not np.array_equal(short, indices)
     rng = np.random.default_rng(1)
     for _ in range(20):  # garbage decodes to garbage or raises the typed error, never anything else
         garbage = rng.integers(0, 256, len(payload), dtype=np.uint8).tobytes()
@@ -146,6 +183,17 @@ def test_network_validation(trained) -> None:
         ContextNetwork(network.stages, network.exp_table[::-1], network.activation_bits)
     with pytest.raises(ValueError, match="activation_bits"):
         ContextNetwork(network.stages, network.exp_table, 40)
+    for window in ((9, 5), (2, 4), (2, 17)):  # too many rows, even or too many columns
+        wide = dataclasses.replace(network.stages[0], above=IntegerLayer(
+            np.zeros((*stage.above.weight.shape[:2], *window), dtype=np.int64), stage.above.bias, 0))
+        with pytest.raises(ValueError, match="window of rows above"):
+            ContextNetwork((wide, *network.stages[1:]), network.exp_table, network.activation_bits)
+    other_window = dataclasses.replace(stage, above=IntegerLayer(
+        np.zeros((*stage.above.weight.shape[:2], 3, 3), dtype=np.int64), stage.above.bias, 0))
+    with pytest.raises(ValueError, match="above weight"):  # every stage reads the same window
+        ContextNetwork((network.stages[0], other_window), network.exp_table, network.activation_bits)
+    with pytest.raises(ValueError, match="above_window"):
+        train_context_network(structured_maps(2), K, steps=1, above_window=(2, 4), progress=False)
     big = train_context_network(structured_maps(2), K, steps=1, embed_dim=4, hidden_dim=8, progress=False)
     with torch.no_grad():
         big.stages[0].embedding.weight.mul_(1000)

@@ -5,12 +5,14 @@ predicts a probability row over the ``K`` codes from
 
 * every code of the earlier stages ``0..s-1`` in a 5 x 5 window around the pixel (a
   receiver decodes stage by stage, so it knows them all, below and right included), and
-* the codes of stage ``s`` in the two rows above, columns ``c-2..c+2`` (so a receiver
-  decodes a whole row at once, as with the tabled context model of :mod:`.tables`).
+* the codes of stage ``s`` in the ``R`` rows above, columns ``c-(C-1)/2..c+(C-1)/2`` (so a
+  receiver decodes a whole row at once, as with the tabled context model of :mod:`.tables`).
+  The window ``R x C`` is the network's own (the shape of its ``above`` layer, the same for
+  every stage): 4 x 9 by default since release 24, 2 x 5 in the files of releases 22-23.
 
 Per stage: an embedding ``[K, E]`` of the codes; for ``s > 0`` a 5 x 5 convolution of the
 earlier stages' embeddings (``E s`` channels) to ``h`` channels, a ReLU and a 3 x 3
-convolution; a 2 x 5 convolution of the rows above (``E`` to ``h``); their sum, a ReLU, a 1 x 1
+convolution; an ``R x C`` convolution of the rows above (``E`` to ``h``); their sum, a ReLU, a 1 x 1
 convolution, a ReLU and a 1 x 1 convolution to ``K`` logits. Zero padding at the map's
 edges, so any ``h x w`` (a tile, a map) is coded the same way.
 
@@ -54,7 +56,9 @@ _CHUNK_ELEMENTS = 1 << 22
 
 PREV_KERNEL = 5
 MIX_KERNEL = 3
-ABOVE_ROWS, ABOVE_COLUMNS = 2, 5
+#: Bounds of the window of rows above (rows ``R``, odd columns ``C``): with them every
+#: layer's products stay exact (``in * R * C * MAX_ACTIVATION * MAX_WEIGHT < 2**53``).
+MAX_ABOVE_ROWS, MAX_ABOVE_COLUMNS = 8, 15
 
 _Result = TypeVar("_Result")
 
@@ -129,7 +133,7 @@ class StageNetwork:
         embedding: [K, E] integers.
         earlier: the 5 x 5 convolution of the earlier stages (``E s`` -> h), None for stage 0.
         mix: the 3 x 3 convolution after it (h -> h), None for stage 0.
-        above: the 2 x 5 convolution of the rows above (E -> h).
+        above: the R x C convolution of the rows above (E -> h).
         hidden: the 1 x 1 convolution h -> h.
         logits: the 1 x 1 convolution h -> K.
     """
@@ -173,12 +177,17 @@ class ContextNetwork:
             raise ValueError(f"a context network has 1..{MAX_STAGES} stages, got {len(self.stages)}")
         size, embed = np.shape(self.stages[0].embedding)
         hidden_size = self.stages[0].hidden.weight.shape[0]
+        window = tuple(self.stages[0].above.weight.shape[2:])
         if not 2 <= size <= MAX_CODEBOOK_SIZE or size & (size - 1):
             raise ValueError(f"K must be a power of two in 2..{MAX_CODEBOOK_SIZE}, got {size}")
         if not 1 <= embed <= MAX_EMBED or not 1 <= hidden_size <= MAX_HIDDEN:
             raise ValueError(f"embedding width 1..{MAX_EMBED} and hidden width 1..{MAX_HIDDEN} expected")
+        if len(window) != 2 or not 1 <= window[0] <= MAX_ABOVE_ROWS or not 1 <= window[1] <= MAX_ABOVE_COLUMNS \
+                or window[1] % 2 == 0:
+            raise ValueError(f"the window of rows above must be 1..{MAX_ABOVE_ROWS} rows by an odd 1..{MAX_ABOVE_COLUMNS} "
+                             f"columns, got {list(window)}")
         for stage, network in enumerate(self.stages):
-            _check_stage(network, stage, size, embed, hidden_size)
+            _check_stage(network, stage, size, embed, hidden_size, window)
         table = np.asarray(self.exp_table)
         _check_integers(table, 1 << 30, "exp_table")
         if table.ndim != 1 or not 2 <= len(table) <= 4096 or table.min() < 1 or np.any(np.diff(table) > 0):
@@ -205,6 +214,13 @@ class ContextNetwork:
     @property
     def hidden_dim(self) -> int:
         return int(self.stages[0].hidden.weight.shape[0])
+
+    @property
+    def above_window(self) -> tuple[int, int]:
+        """(R, C): the rows above a pixel and the columns around it that its stage's codes
+        are predicted from."""
+        rows, columns = self.stages[0].above.weight.shape[2:]
+        return int(rows), int(columns)
 
     # --------------------------------------------------------------- identity
     def tensors(self) -> dict[str, np.ndarray]:
@@ -261,10 +277,11 @@ class ContextNetwork:
         height, width = current.shape
         rows = rows or slice(0, height)
         start, stop = rows.start, rows.stop
-        embedded = self._embed(network, current[max(0, start - ABOVE_ROWS): max(0, stop - 1)])
-        padded = np.zeros((stop - start + ABOVE_ROWS - 1, width + ABOVE_COLUMNS - 1, embedded.shape[-1]))
-        top = ABOVE_ROWS - min(start, ABOVE_ROWS)
-        padded[top: top + embedded.shape[0], ABOVE_COLUMNS // 2: ABOVE_COLUMNS // 2 + width] = embedded
+        above_rows, above_columns = self.above_window
+        embedded = self._embed(network, current[max(0, start - above_rows): max(0, stop - 1)])
+        padded = np.zeros((stop - start + above_rows - 1, width + above_columns - 1, embedded.shape[-1]))
+        top = above_rows - min(start, above_rows)
+        padded[top: top + embedded.shape[0], above_columns // 2: above_columns // 2 + width] = embedded
         pre = _valid_convolution(padded, network.above)
         if earlier is not None:
             pre = pre + earlier[start:stop]
@@ -316,15 +333,17 @@ def _check_integers(array: np.ndarray, bound: int, name: str) -> None:
         raise ValueError(f"{name}: magnitudes must be <= {bound}")
 
 
-def _check_stage(network: StageNetwork, stage: int, size: int, embed: int, hidden: int) -> None:
-    """Shapes of stage ``stage``'s network for K = ``size``, E = ``embed``, h = ``hidden``."""
+def _check_stage(network: StageNetwork, stage: int, size: int, embed: int, hidden: int,
+                 window: tuple[int, ...]) -> None:
+    """Shapes of stage ``stage``'s network for K = ``size``, E = ``embed``, h = ``hidden``
+    and the window of rows above ``window`` (R, C)."""
     embedding = np.asarray(network.embedding)
     _check_integers(embedding, MAX_WEIGHT, f"stage {stage} embedding")
     if embedding.shape != (size, embed):
         raise ValueError(f"stage {stage}: embedding must be [{size}, {embed}], got {embedding.shape}")
     object.__setattr__(network, "embedding", embedding.astype(np.int64))
     expected = {
-        "above": (hidden, embed, ABOVE_ROWS, ABOVE_COLUMNS),
+        "above": (hidden, embed, *window),
         "hidden": (hidden, hidden, 1, 1),
         "logits": (size, hidden, 1, 1),
     }

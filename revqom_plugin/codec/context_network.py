@@ -22,8 +22,6 @@ from torch import nn
 from tqdm import tqdm
 
 from ..bitstream.context_network import (
-    ABOVE_COLUMNS,
-    ABOVE_ROWS,
     MAX_WEIGHT,
     MIX_KERNEL,
     PREV_KERNEL,
@@ -34,26 +32,31 @@ from ..bitstream.context_network import (
 )
 
 DEFAULT_ACTIVATION_BITS = 8
+#: (R, C), the default window of rows above (release 24; 2 x 5 before): on the best
+#: two-stage model's codes (seed 1, stage 0, 600 steps) 1.84 bits per pixel against 1.96.
+DEFAULT_ABOVE_WINDOW = (4, 9)
 
 
 class StageModel(nn.Module):
     """The float network of stage ``stage``: logits [N, K, H, W] of index maps [N, >= stage + 1, H, W]."""
 
-    def __init__(self, stage: int, codebook_size: int, embed_dim: int, hidden_dim: int) -> None:
+    def __init__(self, stage: int, codebook_size: int, embed_dim: int, hidden_dim: int,
+                 above_window: tuple[int, int] = DEFAULT_ABOVE_WINDOW) -> None:
         super().__init__()
         self.stage = stage
+        self.above_rows, self.above_columns = above_window
         self.embedding = nn.Embedding(codebook_size, embed_dim)
         self.earlier = nn.Conv2d(embed_dim * stage, hidden_dim, PREV_KERNEL, padding=PREV_KERNEL // 2) if stage else None
         self.mix = nn.Conv2d(hidden_dim, hidden_dim, MIX_KERNEL, padding=MIX_KERNEL // 2) if stage else None
-        self.above = nn.Conv2d(embed_dim, hidden_dim, (ABOVE_ROWS, ABOVE_COLUMNS))
+        self.above = nn.Conv2d(embed_dim, hidden_dim, above_window)
         self.hidden = nn.Conv2d(hidden_dim, hidden_dim, 1)
         self.logits = nn.Conv2d(hidden_dim, codebook_size, 1)
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
         height = maps.shape[-2]
         current = self.embedding(maps[:, self.stage]).permute(0, 3, 1, 2)
-        side = ABOVE_COLUMNS // 2
-        pre = self.above(F.pad(current, (side, side, ABOVE_ROWS, 0)))[:, :, :height]
+        side = self.above_columns // 2
+        pre = self.above(F.pad(current, (side, side, self.above_rows, 0)))[:, :, :height]
         if self.earlier is not None and self.mix is not None:
             earlier = self.embedding(maps[:, : self.stage]).permute(0, 1, 4, 2, 3).flatten(1, 2)
             pre = pre + self.mix(F.relu(self.earlier(earlier)))
@@ -68,12 +71,19 @@ class ContextNetworkModel(nn.Module):
         num_stages: n_q.
         embed_dim: E, the width of the code embeddings (16 in our measurements).
         hidden_dim: h, the width of the hidden layers (64 in our measurements).
+        above_window: (R, C), the rows above a pixel and the (odd) columns around it that
+            the same stage's codes are read from (R <= 8, C <= 15 in the integer network).
     """
 
-    def __init__(self, codebook_size: int, num_stages: int, embed_dim: int = 16, hidden_dim: int = 64) -> None:
+    def __init__(self, codebook_size: int, num_stages: int, embed_dim: int = 16, hidden_dim: int = 64,
+                 above_window: tuple[int, int] = DEFAULT_ABOVE_WINDOW) -> None:
         super().__init__()
+        rows, columns = above_window
+        if rows < 1 or columns < 1 or columns % 2 == 0:
+            raise ValueError(f"above_window must be (rows >= 1, odd columns >= 1), got {above_window}")
         self.codebook_size = codebook_size
-        self.stages = nn.ModuleList(StageModel(s, codebook_size, embed_dim, hidden_dim) for s in range(num_stages))
+        self.stages = nn.ModuleList(StageModel(s, codebook_size, embed_dim, hidden_dim, (rows, columns))
+                                    for s in range(num_stages))
 
     def bits(self, maps: torch.Tensor, stage: int) -> torch.Tensor:
         """Code length in bits of stage ``stage`` of ``maps`` [N, n_q, H, W] (long), summed."""
@@ -82,7 +92,8 @@ class ContextNetworkModel(nn.Module):
 
 def train_context_network(maps: np.ndarray | torch.Tensor, codebook_size: int, steps: int = 600,
                           batch_size: int = 16, learning_rate: float = 1e-2, embed_dim: int = 16,
-                          hidden_dim: int = 64, seed: int = 0, progress: bool = True) -> ContextNetworkModel:
+                          hidden_dim: int = 64, above_window: tuple[int, int] = DEFAULT_ABOVE_WINDOW,
+                          seed: int = 0, progress: bool = True) -> ContextNetworkModel:
     """Fit a :class:`ContextNetworkModel` to index maps [N, n_q, H, W] (Adam, cosine decay).
 
     Each stage's network is trained alone for ``steps`` steps of ``batch_size`` maps drawn
@@ -98,7 +109,7 @@ def train_context_network(maps: np.ndarray | torch.Tensor, codebook_size: int, s
         raise ValueError(f"indices out of range [0, {codebook_size})")
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model = ContextNetworkModel(codebook_size, data.shape[1], embed_dim, hidden_dim)
+    model = ContextNetworkModel(codebook_size, data.shape[1], embed_dim, hidden_dim, above_window)
     pixels = batch_size * data.shape[2] * data.shape[3]
     for stage in range(data.shape[1]):
         network = model.stages[stage]

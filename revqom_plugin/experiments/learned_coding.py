@@ -16,8 +16,8 @@ For one model dir (a ReVQom model with one codec slot):
    bootstrap interval over test frames, per-stage bits, coder times) and print a table.
 
 Bytes per map count a version-2 message's header and CRC (54 bytes) on top of each
-payload, as the zoo's entropy-coded evaluations do; the learned coding is not a message
-coding yet, so its bytes are that of the same message carrying its payload.
+payload, as the zoo's entropy-coded evaluations do: for the learned coding, the size of a
+network-coded version-2 message.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from ..bitstream import (
     save_context_network,
 )
 from ..bitstream.entropy import encode_indices
-from ..codec.context_network import train_context_network, to_integer_network
+from ..codec.context_network import DEFAULT_ABOVE_WINDOW, train_context_network, to_integer_network
 from ..errors import UserError
 from ..opencood.inference import load_trained_model
 from ..opencood.slots import codec_slots
@@ -60,12 +60,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("model_dir", help="a trained ReVQom model dir (config.yaml and a checkpoint)")
     parser.add_argument("--data", default=None,
                         help="dataset root with train/ and test/ (default: the config's root_dir and validate_dir)")
-    parser.add_argument("--train_frames", type=int, default=200, help="training frames whose codes train the network")
+    parser.add_argument("--train_frames", type=int, default=800, help="training frames whose codes train the network")
     parser.add_argument("--table_frames", type=int, default=40,
                         help="training frames the order-0 and context tables are fitted on (the zoo's 40)")
-    parser.add_argument("--steps", type=int, default=600, help="training steps per stage")
+    parser.add_argument("--steps", type=int, default=900, help="training steps per stage")
     parser.add_argument("--embed_dim", type=int, default=16)
     parser.add_argument("--hidden_dim", type=int, default=64)
+    parser.add_argument("--above_window", type=int, nargs=2, default=list(DEFAULT_ABOVE_WINDOW), metavar=("ROWS", "COLUMNS"),
+                        help="rows above a pixel and (odd) columns around it that its stage's codes are read from")
     parser.add_argument("--seed", type=int, default=0, help="seed of the network's initialisation and batches")
     parser.add_argument("--max_test_frames", type=int, default=None, help="test frames to code (default: all)")
     parser.add_argument("--retrain", action="store_true", help=f"train again even if {CONTEXT_NETWORK_FILE} exists")
@@ -131,6 +133,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "test_frames": len(test_codes), "maps_coded": maps_coded, "pixels_per_map": pixels_per_map,
         "train_frames": min(args.train_frames, len(train_codes)), "table_frames": len(table_maps),
         "network": {**training, "embed_dim": network.embed_dim, "hidden_dim": network.hidden_dim,
+                    "above_window": list(network.above_window),
                     "activation_bits": network.activation_bits, "file": CONTEXT_NETWORK_FILE,
                     "ideal_bits_per_pixel_per_stage": (stage_bits / maps_coded / pixels_per_map).tolist()},
         "rates": rates,
@@ -141,6 +144,17 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     }
     (model_dir / RESULT_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def made_by_the_default_recipe(summary: dict[str, Any]) -> bool:
+    """Whether a ``learned_coding.json`` summary's network was trained with this tool's
+    default options (training frames, steps, seed, widths and window; the window was 2 x 5
+    before the summaries recorded it)."""
+    defaults, network = parse_args(["model_dir"]), summary.get("network", {})
+    made = (summary.get("train_frames"), network.get("steps_per_stage"), network.get("seed"), network.get("embed_dim"),
+            network.get("hidden_dim"), network.get("above_window", [2, 5]))
+    return made == (defaults.train_frames, defaults.steps, defaults.seed, defaults.embed_dim, defaults.hidden_dim,
+                    defaults.above_window)
 
 
 #: The codings measured on every map, by name: the fixed rate, order-0 and context tables
@@ -160,7 +174,8 @@ def _network(path: Path, codes: list[torch.Tensor], size: int, fingerprint: byte
     maps = torch.cat(codes)
     start = time.perf_counter()
     model = train_context_network(maps, size, steps=args.steps, embed_dim=args.embed_dim,
-                                  hidden_dim=args.hidden_dim, seed=args.seed, progress=sys.stderr.isatty())
+                                  hidden_dim=args.hidden_dim, above_window=tuple(args.above_window), seed=args.seed,
+                                  progress=sys.stderr.isatty())
     training = {"train_maps": int(maps.shape[0]), "steps_per_stage": args.steps, "seed": args.seed,
                 "train_seconds": time.perf_counter() - start}
     network = to_integer_network(model)

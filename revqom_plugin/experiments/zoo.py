@@ -772,7 +772,8 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
             summary = json.loads(path.read_text()) if path.is_file() else None
             stale = summary is None or summary.get("dataset") != str(data / "test") or \
                 summary.get("score_threshold") != evaluation.score_threshold or \
-                summary.get("visibility_subsets_version") != VISIBILITY_SUBSETS_VERSION
+                summary.get("visibility_subsets_version") != VISIBILITY_SUBSETS_VERSION or \
+                summary.get("context_network_digest", "") != _context_network_digest(model_dir, summary)
             if stale or max_frames is not None:
                 print(f"[zoo] evaluating {entry.name} {evaluation.tag or ''}".rstrip())
                 link = evaluation.link()
@@ -785,11 +786,27 @@ def evaluate_zoo(entries: list[ZooModel], data: Path, runs: Path, device: str, n
     return summaries
 
 
+def _context_network_digest(model_dir: Path, summary: dict[str, Any]) -> str:
+    """The hex digest of the context network an evaluation summary's messages were coded
+    with, as it is now on disk ("" for a summary without one, or when the file is gone)."""
+    from ..bitstream import CodebookFileError, load_context_network
+
+    path = summary.get("context_network")
+    if not path:
+        return ""
+    try:
+        return load_context_network(model_dir / Path(path).name)[0].digest.hex()
+    except (OSError, CodebookFileError):
+        return ""
+
+
 def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num_workers: int) -> list[dict[str, Any]]:
     """The learned context model (``revqom-learned-coding``, default options) on each entry of
     :data:`LEARNED_CODING_MODELS`, redone when its summary is missing or was made on other
-    data; the summaries (``revqom-zoo --steps learned`` then evaluates the network-coded
-    messages: :func:`evaluate_zoo` on :func:`learned_coding_entries`)."""
+    data, and with the network trained again when it was made by another recipe; the
+    summaries (``revqom-zoo --steps learned`` then evaluates the network-coded messages:
+    :func:`evaluate_zoo` on :func:`learned_coding_entries`, which redoes those made with
+    another network)."""
     from . import learned_coding
 
     summaries = []
@@ -797,10 +814,13 @@ def measure_learned_codings(entries: list[ZooModel], data: Path, runs: Path, num
         model_dir = runs / entry.name
         path = model_dir / learned_coding.RESULT_FILE
         summary = json.loads(path.read_text()) if path.is_file() else None
-        if summary is None or summary.get("test_dir") != str(data / "test"):
-            print(f"[zoo] learned coding {entry.name}")
+        other_recipe = summary is not None and not learned_coding.made_by_the_default_recipe(summary)
+        if summary is None or other_recipe or summary.get("test_dir") != str(data / "test"):
+            print(f"[zoo] learned coding {entry.name}" + (" (a network of another recipe: trained again)"
+                                                          if other_recipe else ""))
             summary = learned_coding.measure(learned_coding.parse_args(
-                [str(model_dir), "--data", str(data), "--num_workers", str(num_workers)]))
+                [str(model_dir), "--data", str(data), "--num_workers", str(num_workers),
+                 *(["--retrain"] if other_recipe else [])]))
         summaries.append(summary)
     return summaries
 
