@@ -10,9 +10,12 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
+from support.context_networks import K, structured_maps
 
 from revqom_plugin.codec import Link
 from revqom_plugin.experiments import zoo, zoo_report
@@ -580,6 +583,68 @@ def test_an_evaluation_at_another_score_threshold_is_redone(tmp_path: Path, monk
     (folder / "eval_summary.json").write_text(json.dumps(old_subsets))
     zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
     assert len(calls) == 2
+
+
+def test_network_coded_evaluations_are_redone_when_the_network_changes(tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from revqom_plugin.bitstream import save_context_network
+    from revqom_plugin.codec.context_network import train_context_network, to_integer_network
+    from revqom_plugin.opencood import inference
+
+    entry = replace(zoo.zoo_by_name()[zoo.LEARNED_CODING_MODELS[0]], evaluations=zoo.MAP_FILL_NETWORK[:1])
+    data, folder = tmp_path / "data", tmp_path / entry.name
+    folder.mkdir()
+    path = folder / "context_network.safetensors"
+    network, other = (to_integer_network(train_context_network(structured_maps(4), K, steps=2, embed_dim=4,
+                                                               hidden_dim=8, seed=seed, progress=False))
+                      for seed in (0, 1))
+    save_context_network(path, network, bytes(16))
+    calls = []
+    monkeypatch.setattr(inference, "evaluate", lambda model_dir, **options: calls.append(options["tag"]) or {})
+    cached = {"dataset": str(data / "test"), "score_threshold": zoo.EVALUATION_SCORE_THRESHOLD,
+              "visibility_subsets_version": VISIBILITY_SUBSETS_VERSION, "context_network": str(path),
+              "context_network_digest": network.digest.hex()}
+    (folder / f"eval_summary_{zoo.MAP_FILL_NETWORK[0].tag}.json").write_text(json.dumps(cached))
+    zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
+    assert calls == []  # made with the network on disk: it stands
+    save_context_network(path, other, bytes(16))  # the network was trained again
+    zoo.evaluate_zoo([entry], data, tmp_path, "cpu", 0)
+    assert calls == [zoo.MAP_FILL_NETWORK[0].tag]
+
+
+def test_a_learned_coding_of_another_recipe_is_measured_again_with_a_new_network() -> None:
+    from revqom_plugin.experiments import learned_coding
+
+    defaults = learned_coding.parse_args(["model_dir"])
+    summary = {"train_frames": defaults.train_frames,
+               "network": {"steps_per_stage": defaults.steps, "seed": defaults.seed, "embed_dim": defaults.embed_dim,
+                           "hidden_dim": defaults.hidden_dim, "above_window": list(defaults.above_window)}}
+    assert learned_coding.made_by_the_default_recipe(summary)
+    assert defaults.above_window == [4, 9]
+    release_23 = {"train_frames": 200, "network": {"steps_per_stage": 600, "seed": 0, "embed_dim": 16,
+                                                   "hidden_dim": 64}}  # no window recorded: 2 x 5
+    assert not learned_coding.made_by_the_default_recipe(release_23)
+    for key, value in (("steps_per_stage", 1), ("above_window", [2, 5]), ("hidden_dim", 8)):
+        assert not learned_coding.made_by_the_default_recipe({**summary, "network": {**summary["network"], key: value}})
+
+
+@pytest.mark.parametrize("path", sorted(REPOSITORY_ZOO.glob("*/context_network.safetensors")),
+                         ids=lambda p: p.parent.name)
+def test_every_published_context_network_loads_and_codes_its_model_s_codes_losslessly(path: Path) -> None:
+    """Against its model's codebooks (the fingerprint in its file must be theirs), with the
+    window its learned_coding.json records (2 x 5 before release 24)."""
+    from revqom_plugin.bitstream import codebook_fingerprint, decode_indices_network, encode_indices_network, \
+        load_context_network
+    from revqom_plugin.opencood.checkpoint import read_state_dict
+
+    state = read_state_dict(str(next(path.parent.glob("net_epoch*.pth"))))
+    codebooks = next(value for key, value in state.items() if key.endswith("quantizer.codebooks"))
+    network, _ = load_context_network(path, codebook_fingerprint(codebooks.numpy()))
+    recorded = json.loads((path.parent / "learned_coding.json").read_text())["network"]
+    assert list(network.above_window) == recorded.get("above_window", [2, 5])
+    codes = np.random.default_rng(0).integers(0, network.codebook_size, (network.num_stages, 8, 8))
+    payload = encode_indices_network(codes, network)
+    assert np.array_equal(decode_indices_network(payload, network, network.num_stages, 8, 8), codes)
 
 
 def test_publish_copies_a_finished_run_and_refuses_an_unfinished_one(tmp_path: Path) -> None:
