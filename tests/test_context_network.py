@@ -71,9 +71,7 @@ def test_learns_the_structure_and_rounding_costs_little(trained) -> None:
     # the integer network codes like the float one: ANS adds at most about one 32-bit word a map (0.27 bpp here)
     assert sum(float_bits) - 0.05 < total < sum(float_bits) + 0.4
     ideal = sum(network.code_length_bits(m) for m in maps) / pixels  # [n_q] bits a pixel
-    # rounding to integers: within 0.02 bits a stage (the 4 x 9 window's noise stage overfits
-    # these 32 small maps, 5.3 bits, and rounds 0.014 away; the 2 x 5 window's stayed within 0.01)
-    assert ideal == pytest.approx(float_bits, abs=0.02) and ideal.sum() <= total
+    assert ideal == pytest.approx(float_bits, abs=0.01) and ideal.sum() <= total
     order0 = fit_tables(structured_maps(32), K, N_Q)
     assert total < sum(8 * len(encode_indices(m, order0)) for m in maps) / pixels
 
@@ -143,12 +141,8 @@ def test_bad_payloads_raise_typed_errors(trained) -> None:
         decode_indices_network(payload[:-1], network, N_Q, H, W)
     with pytest.raises(CorruptMessageError, match="left after"):
         decode_indices_network(payload + payload, network, N_Q, H, W)
-    try:  # one word of a longer payload: an error, or (a confident network codes in few bits) other codes
-        short = decode_indices_network(payload[:4], network, N_Q, H, W)
-    except CorruptMessageError:
-        pass
-    else:
-        assert len(payload) > 4 and not np.array_equal(short, indices)
+    with pytest.raises(CorruptMessageError):
+        decode_indices_network(payload[:4], network, N_Q, H, W)
     rng = np.random.default_rng(1)
     for _ in range(20):  # garbage decodes to garbage or raises the typed error, never anything else
         garbage = rng.integers(0, 256, len(payload), dtype=np.uint8).tobytes()

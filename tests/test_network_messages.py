@@ -68,6 +68,35 @@ def test_network_coded_messages_round_trip_and_beat_the_tables(code_set: Codeboo
     assert budget.num_stages == 2  # the largest prefix under the budget
 
 
+def test_a_sender_trying_prefixes_computes_each_stage_s_frequencies_once(code_set: CodebookSet,
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    network = trained_network()[1]
+    indices = structured_maps(1, seed=11)[0]
+    whole = [network.frequencies(indices[s], network.earlier_features(indices, s), s) for s in range(N_Q)]
+    computed = []
+    original = ContextNetwork.frequencies
+    monkeypatch.setattr(ContextNetwork, "frequencies",
+                        lambda self, current, earlier, stage, rows=None:  # a whole map's, not a receiver's row
+                        (rows is None and computed.append(stage)) or original(self, current, earlier, stage, rows))
+    stage0 = encode_frame(indices, code_set, coding="network", num_stages=1)
+    assert computed == [0]
+    data = encode_frame(indices, code_set, coding="network", max_bytes=len(stage0))  # tries 3 stages, then fewer
+    assert decode_message(data, codebooks=code_set).num_stages < N_Q and len(data) <= len(stage0)
+    assert sorted(computed) == [0, 1, 2]  # each stage once: stage 0 remembered from the first message
+    assert len(encode_frame(indices, code_set, coding="network")) > len(stage0) and sorted(computed) == [0, 1, 2]
+    bits = network.code_length_bits(indices)  # the measurement of a map's prefixes shares them too
+    assert sorted(computed) == [0, 1, 2] and bits.shape == (N_Q,)
+    for stage in range(N_Q):
+        remembered = network.map_frequencies(indices, stage)
+        assert np.array_equal(remembered, whole[stage]) and not remembered.flags.writeable
+    other = indices.copy()
+    other[1, 0, 0] = (other[1, 0, 0] + 1) % K  # stage 1 differs: stage 0's frequencies stand, not stage 1's or 2's
+    network.map_frequencies(other, 0)
+    assert sorted(computed) == [0, 1, 2]
+    network.map_frequencies(other, 2)
+    assert sorted(computed) == [0, 1, 2, 2]
+
+
 def test_auto_uses_the_tables_where_they_win(code_set: CodebookSet) -> None:
     noise = np.random.default_rng(3).integers(0, K, (N_Q, H, W))
     chosen = encode_frame(noise, code_set, coding="auto")

@@ -1130,4 +1130,4 @@ def test_learned_coding_models_and_their_table(tmp_path: Path) -> None:
     table = learned_coding_table(tmp_path)
     row = next(line for line in table.splitlines() if line.startswith("| model_a"))
     assert "3100 B, 6.05 [5.95, 6.15]" in row and "4600 B, 8.98" in row and "900 B, 1.76" in row and "1.70, 2.00, 2.20" in row
-    assert "600, 600, 12" in row and "80 / 120" in row
+    assert "600, 600, 2x5, 12" in row and "80 / 120" in row  # no window recorded: release 22-23's 2 x 5

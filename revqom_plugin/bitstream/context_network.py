@@ -30,8 +30,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TypeVar
 
@@ -53,6 +55,9 @@ MAX_HIDDEN = 256
 MAX_EMBED = 64
 #: Elements of a layer's input patches computed at once (bounds temporaries to 32 MiB).
 _CHUNK_ELEMENTS = 1 << 22
+#: Whole-map frequency arrays a network remembers (:meth:`ContextNetwork.map_frequencies`):
+#: a sender trying three stage prefixes of one map needs three; 2 MiB each for 64 x 64 x 64.
+_REMEMBERED_MAPS = 6
 
 PREV_KERNEL = 5
 MIX_KERNEL = 3
@@ -171,6 +176,8 @@ class ContextNetwork:
     activation_bits: int
 
     precision: int = PRECISION
+    _remembered: OrderedDict = field(default_factory=OrderedDict, init=False, repr=False)
+    _remembered_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.stages) <= MAX_STAGES:
@@ -289,6 +296,29 @@ class ContextNetwork:
         activations = np.maximum(network.hidden.apply(activations), 0)
         return self._frequencies(network.logits.apply(activations))
 
+    def map_frequencies(self, indices: np.ndarray, stage: int) -> np.ndarray:
+        """The frequencies [h, w, K] a sender codes stage ``stage`` of ``indices`` [>= stage + 1,
+        h, w] (a whole map or tile) with: :meth:`frequencies` of every row, read-only.
+
+        They depend only on stages ``0..stage``, so they are remembered (keyed by those codes,
+        for the last few maps): a sender that tries several stage prefixes of one map under a
+        byte budget, or measures a map's prefixes and ideal code length, computes each stage
+        once.
+        """
+        codes = np.ascontiguousarray(np.asarray(indices)[: stage + 1], dtype=np.int64)
+        key = (stage, codes.shape, codes.tobytes())
+        with self._remembered_lock:
+            if key in self._remembered:
+                self._remembered.move_to_end(key)
+                return self._remembered[key]
+        freqs = self.frequencies(codes[stage], self.earlier_features(codes, stage), stage)
+        freqs.flags.writeable = False
+        with self._remembered_lock:
+            self._remembered[key] = freqs
+            while len(self._remembered) > _REMEMBERED_MAPS:
+                self._remembered.popitem(last=False)
+        return freqs
+
     def code_length_bits(self, indices: np.ndarray) -> np.ndarray:
         """[ns] ideal code length in bits of each stage of ``indices`` [ns, h, w] (stages
         ``0..ns-1``): ``sum -log2 q(symbol | context)``; the coded size is within a few words
@@ -296,7 +326,7 @@ class ContextNetwork:
         indices = np.asarray(indices, dtype=np.intp)
         lengths = np.empty(indices.shape[0])
         for stage in range(indices.shape[0]):
-            freqs = self.frequencies(indices[stage], self.earlier_features(indices, stage), stage)
+            freqs = self.map_frequencies(indices, stage)
             chosen = np.take_along_axis(freqs, indices[stage][..., None], -1)
             lengths[stage] = float(-np.log2(chosen / float(1 << self.precision)).sum())
         return lengths

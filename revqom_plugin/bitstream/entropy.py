@@ -201,7 +201,7 @@ def encode_indices_network(indices: np.ndarray, network: ContextNetwork) -> byte
     coder = _constriction().stream.stack.AnsCoder()
     scale = float(1 << network.precision)
     for stage in reversed(range(indices.shape[0])):
-        freqs = network.frequencies(indices[stage], network.earlier_features(indices, stage), stage)
+        freqs = network.map_frequencies(indices, stage)
         coder.encode_reverse(np.ascontiguousarray(indices[stage].ravel()), family,
                              freqs.reshape(-1, size).astype(np.float64) / scale)
     return np.asarray(coder.get_compressed(), dtype=np.uint32).astype("<u4").tobytes()

@@ -740,7 +740,7 @@ def learned_coding_table(zoo_dir: Path) -> str:
     if not paths:
         return "No learned-coding measurement in the zoo.\n"
     lines = ["| model | fixed | order-0 ANS | context ANS | context ANS, the network's frames | learned | "
-             "learned, stage 0 | learned, stages 0-1 | learned ideal bits per stage | train maps, steps, minutes | "
+             "learned, stage 0 | learned, stages 0-1 | learned ideal bits per stage | train maps, steps, window, minutes | "
              "encode / decode ms |", "|" + "---|" * 11]
 
     def cell(rate: dict[str, Any] | None) -> str:
@@ -757,6 +757,7 @@ def learned_coding_table(zoo_dir: Path) -> str:
                      f"{cell(rates.get('context'))} | {cell(rates.get('context_matched'))} | {cell(rates.get('network'))} | "
                      f"{cell(rates.get('network_stages1'))} | {cell(rates.get('network_stages2'))} | {per_stage} | "
                      f"{network.get('train_maps', '-')}, {network.get('steps_per_stage', '-')}, "
+                     f"{'x'.join(str(n) for n in network.get('above_window', (2, 5)))}, "
                      f"{format_value(network.get('train_seconds', float('nan')) / 60, '.0f')} | "
                      f"{summary['encode_ms_per_map']:.0f} / {summary['decode_ms_per_map']:.0f} |")
     return "\n".join(lines) + "\n"

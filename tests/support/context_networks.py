@@ -31,7 +31,9 @@ def trained_network() -> tuple[torch.nn.Module, ContextNetwork]:
     """(float model, integer network) trained on :func:`structured_maps` (150 steps a
     stage); the same objects on every call. Each stage's network is independent of the
     later ones, so ``dataclasses.replace(network, stages=network.stages[:2])`` is the
-    network of the first two stages."""
+    network of the first two stages. Its window of rows above is 2 x 5: the default 4 x 9
+    spans most of these 12 x 10 maps and overfits their noise stage (5.3 bits a pixel
+    against the 4 of no model)."""
     model = train_context_network(structured_maps(32), K, steps=150, batch_size=8, learning_rate=1e-2, embed_dim=4,
-                                  hidden_dim=16, progress=False)
+                                  hidden_dim=16, above_window=(2, 5), progress=False)
     return model, to_integer_network(model)
