@@ -58,7 +58,7 @@ demo: $(STAMP)
 # steps (the second stage and its control), about 5 minutes each;
 # zoo/*/recipe.yaml has the measured times), evaluated on the test split (184 evaluations,
 # about 2-5 minutes each), the learned context model fitted to and measured on the codes of 3
-# models (about 20 minutes each) and evaluated network-coded under 3 budgets each (about 6
+# models (about 30 minutes each) and evaluated network-coded under 3 budgets each (about 6
 # minutes an evaluation), copied into zoo/: about 34 hours on 2 cores.
 zoo: $(STAMP)
 	$(VENV)/bin/revqom-make-data --preset zoo --out data/synthetic_zoo
