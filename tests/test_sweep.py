@@ -79,7 +79,7 @@ def test_quick_sweep_link_and_alpha(quick_demo: tuple[Path, Path, dict], tmp_pat
     assert "## Ablations" in report and "## Stage prefixes and tile loss" in report
     assert "| alpha | 0.99 |" in report and "| alpha | 0.5 |" in report
     assert "## Reference models" in report, report
-    assert f"| {LABELS['where2comm']} |" in report and f"| {LABELS['cobevt_raw']} |" in report
+    assert f"| {LABELS['no_collaboration']} |" in report and f"| {LABELS['cobevt_raw']} |" in report
     for figure in ("ablations.png", "link.png"):
         assert (out / figure).stat().st_size > 1000, figure
 

@@ -8,19 +8,23 @@ Steps (each one skipped when its output is already there, so an interrupted run 
    frames, the first 10 scenes), generated into ``data/synthetic_zoo_demo`` (the scenes
    are the zoo data's own: a scene's seed depends on its split and index only); with
    ``--data`` an existing zoo data folder (``revqom-make-data --preset zoo``) instead;
-2. the baselines: the zoo's raw CoBEVT (its fine-tunes' base, :data:`~.zoo.FINE_TUNE_BASE`),
-   its control (the same fine-tuning with raw features), no collaboration, Where2comm and
-   OpenCOOD autoencoder (C/32) models, copied from ``--zoo`` into ``OUT/models`` (the zoo
-   folder is never written; a baseline the zoo lacks is left out and named in the
-   results); without the zoo's base they are all trained here with the zoo's recipes (the
-   base: the zoo's one-epoch raw CoBEVT);
+2. the baselines of the paper's step (:data:`BASELINES`): the zoo's raw CoBEVT (its
+   fine-tunes' base, :data:`~.zoo.FINE_TUNE_BASE`), its control (the same 100-step
+   fine-tuning with raw features), no collaboration and the zoo's ReVQom-S, copied from
+   ``--zoo`` into ``OUT/models`` (the zoo folder is never written; a baseline the zoo lacks
+   is left out and named in the results); without the zoo's base they are all trained here
+   with the zoo's recipes (the base: the zoo's one-epoch raw CoBEVT);
 3. the paper's step: CoBEVT + ReVQom-S (K=64, n_q=3) initialised from that raw CoBEVT
    (``--init_from``) and fine-tuned ``--steps`` steps with the zoo's recipe (default 100
    steps, lr decaying from 0.001: :data:`~.zoo.FINE_TUNE_STEPS`, :data:`~.zoo.FINE_TUNE_SCHEDULE`);
-   the zoo's ReVQom-S (seed 0) is evaluated beside it;
-4. every model evaluated on the first ``--max_frames`` test frames (default 100), with
+4. the zoo's longer trainings (:data:`ZOO_ROWS`, from the zoo only, never trained here):
+   raw CoBEVT and no collaboration fine-tuned 400 steps, Where2comm trained as CoBEVT at two
+   thresholds, OpenCOOD's autoencoder (C/16) and ReVQom-S fine-tuned 400 steps from the
+   base, and the best codec's two-stage model (BatchNorm + 3x3 decoder, release 17) with its
+   raw control, whole and under a 2 kB budget of network-coded whole-map stage prefixes;
+5. every row evaluated on the first ``--max_frames`` test frames (default 100), with
    95 % intervals over the frames;
-5. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
+6. ``OUT/results.md`` (table, ego-visible / collaboration-only AP), ``OUT/rate_accuracy.png``,
    ``OUT/codebook_assignment.png``, ``OUT/bev_detection.png``, ``OUT/timings.json``.
 
 ``--quick`` (smoke runs, CI): the ``ci`` data preset (``data/synthetic_opv2v_ci``), the
@@ -42,21 +46,57 @@ from typing import Any
 from ..cli import run_tool
 from .compare import format_value
 from .runs import train_model
-from .zoo import (CONTROL, EVALUATION_SCORE_THRESHOLD, FINE_TUNE_BASE, FINE_TUNE_STEPS, ZooModel, revqom_name,
-                  train_zoo, zoo_by_name, zoo_hypes)
+from .zoo import (AUTOENCODER_FROM_BASE, BASELINE_ADAPTATION_STEPS, CONTROL, FINE_TUNE_BASE,
+                  FINE_TUNE_STEPS, FROZEN_NETWORK_BEST_TRY, LEARNED_CODING_FILES, LONG_CONTROL,
+                  LONG_NO_COLLABORATION, LONG_REVQOM, MAP_FILL_NETWORK, SECOND_STAGE_CONTROL, SECOND_STAGES,
+                  WHERE2COMM_LONG, ZooEvaluation, ZooModel, revqom_name, train_zoo, zoo_by_name, zoo_hypes)
 
-#: the zoo models the demo shows (demo name -> zoo name), in training order
+#: the zoo models of the paper's step (demo name -> zoo name), in training order; trained here
+#: when the zoo lacks the base
 BASELINES = {"cobevt_raw": FINE_TUNE_BASE, "control": CONTROL, "no_collaboration": "no_collaboration",
-             "where2comm": "where2comm", "autoencoder_c32": "cobevt_autoencoder_c32",
              "zoo_revqom_k64": revqom_name(0)}
-#: Where2comm's communication threshold in the demo (and the sweep's reference rows)
-WHERE2COMM_THRESHOLD = 0.01
+#: Where2comm's communication thresholds in the demo: its best AP on the zoo's test split
+#: (305 kB) and a point near ReVQom-S's bytes (5.6 kB)
+WHERE2COMM_THRESHOLDS = (0.03, 0.2)
+#: the budget of the best codec's network-coded row, bytes per collaborator and frame
+BEST_CODEC_BUDGET = 2048
+
+
+def _zoo_evaluation(zoo_name: str, tag: str) -> ZooEvaluation:
+    """The zoo's own evaluation ``tag`` of ``zoo_name`` (so the demo's row is made as the zoo's is)."""
+    return next(e for e in zoo_by_name()[zoo_name].evaluations if e.tag == tag)
+
+
+#: the zoo's longer trainings the demo evaluates beside the paper's step (demo row -> the zoo
+#: model and its evaluation); taken from the zoo only, left out (and named) when it lacks them
+ZOO_ROWS: dict[str, tuple[str, ZooEvaluation]] = {
+    "control_long": (LONG_CONTROL, ZooEvaluation()),
+    "no_collaboration_long": (LONG_NO_COLLABORATION, ZooEvaluation()),
+    **{f"where2comm_thre{t:g}": (WHERE2COMM_LONG, _zoo_evaluation(WHERE2COMM_LONG, f"thre{t:g}"))
+       for t in WHERE2COMM_THRESHOLDS},
+    "autoencoder_c16_long": (AUTOENCODER_FROM_BASE[16], ZooEvaluation()),
+    "revqom_k64_long": (LONG_REVQOM, ZooEvaluation()),
+    "second_stage_control": (SECOND_STAGE_CONTROL, ZooEvaluation()),
+    "best_codec": (SECOND_STAGES[FROZEN_NETWORK_BEST_TRY], ZooEvaluation()),
+    "best_codec_budget": (SECOND_STAGES[FROZEN_NETWORK_BEST_TRY],
+                          next(e for e in MAP_FILL_NETWORK if e.max_bytes == BEST_CODEC_BUDGET)),
+}
+_LONG = f"{BASELINE_ADAPTATION_STEPS} steps"
+_BEST = "ReVQom-S + BatchNorm + 3x3 decoder (not in the paper), trained alone, then 200 steps with the network"
 #: labels of the rows
 LABELS = {"cobevt_raw": "CoBEVT (raw features)", "control": "CoBEVT (raw features), the zoo's control",
           "no_collaboration": "No collaboration (ego only)",
-          "where2comm": f"Where2comm (threshold {WHERE2COMM_THRESHOLD:g})", "autoencoder_c32": "CoBEVT + OpenCOOD autoencoder (C/32)",
           "zoo_revqom_k64": f"CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's ({FINE_TUNE_STEPS} steps)",
-          "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here"}
+          "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here",
+          "control_long": f"CoBEVT (raw features), the zoo's {_LONG}",
+          "no_collaboration_long": f"No collaboration (ego only), the zoo's {_LONG}",
+          **{f"where2comm_thre{t:g}": f"Where2comm trained as CoBEVT, {_LONG} (threshold {t:g})"
+             for t in WHERE2COMM_THRESHOLDS},
+          "autoencoder_c16_long": f"CoBEVT + OpenCOOD autoencoder (C/16), the zoo's {_LONG}",
+          "revqom_k64_long": f"CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's {_LONG}",
+          "second_stage_control": "CoBEVT (raw features), the zoo's 800 + 200 steps",
+          "best_codec": f"CoBEVT + {_BEST}",
+          "best_codec_budget": f"CoBEVT + {_BEST}, {BEST_CODEC_BUDGET} B budget, network-coded whole-map prefixes"}
 #: figure role (see figures.write_demo_figures) -> model name
 FIGURE_ROLES = {"revqom": "cobevt_revqom_k64", "raw": "cobevt_raw"}
 #: split AP keys written by the evaluation when it separates ego-visible and collaboration-only objects
@@ -113,27 +153,45 @@ def is_zoo_data(data: Path) -> bool:
     return protocol.is_file() and (load_yaml_file(protocol).get("config") or {}).get("preset") == "zoo"
 
 
+def copy_from_zoo(source: Path, target: Path) -> bool:
+    """Copy a zoo model's config, latest checkpoint and context network (when it has one) into
+    ``target``; False (nothing copied) when ``source`` has no config or checkpoint."""
+    checkpoints = sorted(source.glob("net_epoch*.pth"))
+    if not (source / "config.yaml").is_file() or not checkpoints:
+        return False
+    target.mkdir(parents=True, exist_ok=True)
+    context_network = source / LEARNED_CODING_FILES[0]
+    for path in (source / "config.yaml", checkpoints[-1], *([context_network] if context_network.is_file() else [])):
+        if not (target / path.name).is_file():
+            shutil.copy2(path, target / path.name)
+    return True
+
+
 def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
-    """The baselines the zoo has, copied into ``out/models`` (config and checkpoint only),
-    or None when the zoo lacks the raw CoBEVT every other model starts from."""
+    """The baselines the zoo has, copied into ``out/models/<demo name>``, or None when the zoo
+    lacks the raw CoBEVT every other model starts from."""
     if zoo is None:
         return None
     found: dict[str, Path] = {}
     for name, zoo_name in BASELINES.items():
-        source = zoo / zoo_name
-        checkpoints = sorted(source.glob("net_epoch*.pth"))
-        if not (source / "config.yaml").is_file() or not checkpoints:
+        if not copy_from_zoo(zoo / zoo_name, out / "models" / name):
             if name == "cobevt_raw":
                 print(f"[demo] the zoo {zoo} has no trained {zoo_name}: training the baselines here instead")
                 return None
             print(f"[demo] the zoo {zoo} has no trained {zoo_name}: left out")
             continue
-        target = out / "models" / name
-        target.mkdir(parents=True, exist_ok=True)
-        for path in (source / "config.yaml", checkpoints[-1]):
-            if not (target / path.name).is_file():
-                shutil.copy2(path, target / path.name)
-        found[name] = target
+        found[name] = out / "models" / name
+    return found
+
+
+def zoo_row_dirs(zoo: Path | None, out: Path) -> dict[str, Path]:
+    """The :data:`ZOO_ROWS` the zoo has (row -> its model copied into ``out/models/<zoo name>``)."""
+    found: dict[str, Path] = {}
+    for row, (zoo_name, _) in ZOO_ROWS.items():
+        if zoo is not None and copy_from_zoo(zoo / zoo_name, out / "models" / zoo_name):
+            found[row] = out / "models" / zoo_name
+        else:
+            print(f"[demo] the zoo {zoo} has no trained {zoo_name}: {LABELS[row]} left out")
     return found
 
 
@@ -227,12 +285,13 @@ def demo_main(argv: list[str]) -> int:
     t = time.perf_counter()
     zoo = Path(args.zoo) if args.zoo and Path(args.zoo).is_dir() else None
     model_dirs = baseline_dirs(zoo, out)
-    timings["baselines"] = f"from the zoo {zoo}" if model_dirs is not None else "trained here"
+    timings["baselines"] = f"from {zoo}" if model_dirs is not None else "trained here"
     if model_dirs is None:
         model_dirs, trained = train_baselines(data, out, args.quick, args.device, workers)
         if trained:
             timings["train_seconds"]["baselines"] = time.perf_counter() - t
-    timings["left_out"] = [LABELS[name] for name in BASELINES if name not in model_dirs]
+    row_dirs = zoo_row_dirs(zoo, out)
+    timings["left_out"] = [LABELS[name] for name in (*BASELINES, *ZOO_ROWS) if name not in {**model_dirs, **row_dirs}]
 
     t = time.perf_counter()
     recipe = dataclasses.replace(zoo_by_name()[revqom_name(0)], name="cobevt_revqom_k64", steps=steps)
@@ -242,13 +301,15 @@ def demo_main(argv: list[str]) -> int:
                    validate=False, max_batches=steps, tag="[demo]"):
         timings["train_seconds"]["cobevt_revqom_k64"] = time.perf_counter() - t
 
+    rows = {**{name: (model_dir, ZooEvaluation()) for name, model_dir in model_dirs.items()},
+            **{row: (row_dirs[row], ZOO_ROWS[row][1]) for row in row_dirs}}
     summaries = []
-    for name, model_dir in model_dirs.items():
+    for name, (model_dir, evaluation) in rows.items():
         t = time.perf_counter()
         summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
-                                     num_workers=workers, device_name=args.device,
-                                     comm_thre=WHERE2COMM_THRESHOLD if name == "where2comm" else None,
-                                     score_threshold=EVALUATION_SCORE_THRESHOLD)
+                                     num_workers=workers, device_name=args.device, link=evaluation.link(),
+                                     table_frames=evaluation.table_frames, tag=evaluation.tag, comm_thre=evaluation.comm_thre,
+                                     score_threshold=evaluation.score_threshold)
         timings["eval_seconds"][name] = time.perf_counter() - t
         summaries.append({**summary, "method": LABELS[name], "model_dir": str(model_dir)})
         print(f"[demo] {LABELS[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "

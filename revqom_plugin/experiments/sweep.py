@@ -46,7 +46,7 @@ from ..opencood.config import ReVQomSettings
 from ..opencood.hypes import load_hypes, save_hypes
 from ..plots import headless_pyplot, rate_accuracy_plot, save_figure
 from .compare import ap_cells, format_value, markdown_table
-from .demo import LABELS, WHERE2COMM_THRESHOLD
+from .demo import LABELS, WHERE2COMM_THRESHOLDS, ZOO_ROWS
 from .runs import prepare_hypes, train_model
 
 #: defaults of the ablations (the paper's ReVQom-S)
@@ -310,20 +310,30 @@ def sweep_main(argv: list[str]) -> int:
             results.append({**summary, "group": group, "variant": variant.name, "options": variant.block,
                             "evaluation": evaluation.tag or "plain", "model_dir": str(model_dir),
                             "train_seconds": timings["train_seconds"].get(variant.name)})
-    baselines = [{**evaluate_cached(d, PLAIN, test_dir, args,
-                                    comm_thre=WHERE2COMM_THRESHOLD if d.name == "where2comm" else None),
-                  "method": LABELS.get(d.name, d.name)}
-                 for d in baseline_dirs(demo, raw) if not args.report_only or summary_path(d, "").is_file()]
+    baselines = [{**evaluate_cached(d, PLAIN, test_dir, args, comm_thre=comm_thre), "method": label}
+                 for d, label, comm_thre in baseline_dirs(demo, raw)
+                 if not args.report_only or summary_path(d, "").is_file()]
     (out / "summaries.json").write_text(json.dumps({"variants": results, "baselines": baselines}, indent=2))
     write_report(results, baselines, out)
     print(f"[sweep] wrote {out / 'sweep.md'}")
     return 0
 
 
-def baseline_dirs(demo: Path | None, raw: Path) -> list[Path]:
-    """Evaluated reference models (raw CoBEVT, Where2comm, no collaboration) to put beside the sweep."""
-    dirs = [raw] + ([demo / "models" / n for n in ("where2comm", "no_collaboration")] if demo else [])
-    return [d for d in dirs if (d / "config.yaml").is_file() and list(d.glob("net_epoch*.pth"))]
+#: the demo's Where2comm row put beside the sweep (its threshold of best AP on the zoo's test split)
+WHERE2COMM_REFERENCE = f"where2comm_thre{WHERE2COMM_THRESHOLDS[0]:g}"
+
+
+def baseline_dirs(demo: Path | None, raw: Path) -> list[tuple[Path, str, float | None]]:
+    """Reference models to put beside the sweep, each with its row label and Where2comm
+    threshold (None for the others): raw CoBEVT, and from the demo (where it has them) the
+    zoo's Where2comm and no collaboration."""
+    references = [(raw, LABELS.get(raw.name, raw.name), None)]
+    if demo is not None:
+        where2comm, evaluation = ZOO_ROWS[WHERE2COMM_REFERENCE]
+        references += [(demo / "models" / where2comm, LABELS[WHERE2COMM_REFERENCE], evaluation.comm_thre),
+                       (demo / "models" / "no_collaboration", LABELS["no_collaboration"], None)]
+    return [(d, label, comm_thre) for d, label, comm_thre in references
+            if (d / "config.yaml").is_file() and list(d.glob("net_epoch*.pth"))]
 
 
 # ---------------------------------------------------------------------- report
