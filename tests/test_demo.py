@@ -98,3 +98,6 @@ def test_quick_demo_with_the_zoo_evaluates_its_longer_trainings_as_the_zoo_does(
                             "eval_summary_budget2048_map_network_bundle1400.json").read_text())
     assert budget["context_network_digest"] == published["context_network_digest"]  # the zoo's own network
     assert summaries[demo.LABELS["no_collaboration_long"]]["bytes_per_agent_frame"] == 0
+    # the plot joins only the rows of one model's curve: every other row is a point of its own
+    families = [s["family"] for s in summaries.values()]
+    assert {f for f in families if families.count(f) > 1} == set(demo.CURVES.values())

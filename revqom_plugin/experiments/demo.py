@@ -97,6 +97,11 @@ LABELS = {"cobevt_raw": "CoBEVT (raw features)", "control": "CoBEVT (raw feature
           "second_stage_control": "CoBEVT (raw features), the zoo's 800 + 200 steps",
           "best_codec": f"CoBEVT + {_BEST}",
           "best_codec_budget": f"CoBEVT + {_BEST}, {BEST_CODEC_BUDGET} B budget, network-coded whole-map prefixes"}
+#: the rows the rate-accuracy plot joins into one curve (row -> curve); every other row is a
+#: point of its own, so that no line joins two different models
+CURVES = {**{f"where2comm_thre{t:g}": "Where2comm trained as CoBEVT" for t in WHERE2COMM_THRESHOLDS},
+          "best_codec": "the best codec, whole map and under a budget",
+          "best_codec_budget": "the best codec, whole map and under a budget"}
 #: figure role (see figures.write_demo_figures) -> model name
 FIGURE_ROLES = {"revqom": "cobevt_revqom_k64", "raw": "cobevt_raw"}
 #: split AP keys written by the evaluation when it separates ego-visible and collaboration-only objects
@@ -311,7 +316,8 @@ def demo_main(argv: list[str]) -> int:
                                      table_frames=evaluation.table_frames, tag=evaluation.tag, comm_thre=evaluation.comm_thre,
                                      score_threshold=evaluation.score_threshold)
         timings["eval_seconds"][name] = time.perf_counter() - t
-        summaries.append({**summary, "method": LABELS[name], "model_dir": str(model_dir)})
+        summaries.append({**summary, "method": LABELS[name], "family": CURVES.get(name, LABELS[name]),
+                          "model_dir": str(model_dir)})
         print(f"[demo] {LABELS[name]}: AP@0.5 {format_value(summary.get('ap50'), '.3f')}, "
               f"{format_value(summary.get('bytes_per_agent_frame'), '.0f')} bytes/agent/frame")
 
