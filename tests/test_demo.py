@@ -94,8 +94,8 @@ def test_quick_demo_with_the_zoo_evaluates_its_longer_trainings_as_the_zoo_does(
     whole, budget = summaries[demo.LABELS["best_codec"]], summaries[demo.LABELS["best_codec_budget"]]
     assert whole["bytes_per_agent_frame"] == 38 + pixels * 18 / 8
     assert 0 < budget["bytes_per_agent_frame"] <= demo.BEST_CODEC_BUDGET
-    published = json.loads((REPOSITORY_ZOO / demo.ZOO_ROWS["best_codec_budget"][0] /
-                            "eval_summary_budget2048_map_network_bundle1400.json").read_text())
+    model, evaluation = demo.ZOO_ROWS["best_codec_budget"]
+    published = json.loads((REPOSITORY_ZOO / model / f"eval_summary_{evaluation.tag}.json").read_text())
     assert budget["context_network_digest"] == published["context_network_digest"]  # the zoo's own network
     assert summaries[demo.LABELS["no_collaboration_long"]]["bytes_per_agent_frame"] == 0
     # the plot joins only the rows of one model's curve: every other row is a point of its own

@@ -191,9 +191,12 @@ def baseline_dirs(zoo: Path | None, out: Path) -> dict[str, Path] | None:
 
 def zoo_row_dirs(zoo: Path | None, out: Path) -> dict[str, Path]:
     """The :data:`ZOO_ROWS` the zoo has (row -> its model copied into ``out/models/<zoo name>``)."""
+    if zoo is None:
+        print("[demo] no zoo: its longer trainings are left out")
+        return {}
     found: dict[str, Path] = {}
     for row, (zoo_name, _) in ZOO_ROWS.items():
-        if zoo is not None and copy_from_zoo(zoo / zoo_name, out / "models" / zoo_name):
+        if copy_from_zoo(zoo / zoo_name, out / "models" / zoo_name):
             found[row] = out / "models" / zoo_name
         else:
             print(f"[demo] the zoo {zoo} has no trained {zoo_name}: {LABELS[row]} left out")
@@ -313,8 +316,8 @@ def demo_main(argv: list[str]) -> int:
         t = time.perf_counter()
         summary = inference.evaluate(str(model_dir), dataset_dir=str(data / "test"), max_frames=max_frames,
                                      num_workers=workers, device_name=args.device, link=evaluation.link(),
-                                     table_frames=evaluation.table_frames, tag=evaluation.tag, comm_thre=evaluation.comm_thre,
-                                     score_threshold=evaluation.score_threshold)
+                                     table_frames=evaluation.table_frames, tag=evaluation.tag,
+                                     comm_thre=evaluation.comm_thre, score_threshold=evaluation.score_threshold)
         timings["eval_seconds"][name] = time.perf_counter() - t
         summaries.append({**summary, "method": LABELS[name], "family": CURVES.get(name, LABELS[name]),
                           "model_dir": str(model_dir)})
