@@ -186,8 +186,9 @@ def test_network_validation(trained) -> None:
         np.zeros((*stage.above.weight.shape[:2], 3, 3), dtype=np.int64), stage.above.bias, 0))
     with pytest.raises(ValueError, match="above weight"):  # every stage reads the same window
         ContextNetwork((network.stages[0], other_window), network.exp_table, network.activation_bits)
-    with pytest.raises(ValueError, match="above_window"):
-        train_context_network(structured_maps(2), K, steps=1, above_window=(2, 4), progress=False)
+    for window in ((2, 4), (9, 5)):  # the float model refuses what the integer network cannot read, before training
+        with pytest.raises(ValueError, match="above_window"):
+            train_context_network(structured_maps(2), K, steps=1, above_window=window, progress=False)
     big = train_context_network(structured_maps(2), K, steps=1, embed_dim=4, hidden_dim=8, progress=False)
     with torch.no_grad():
         big.stages[0].embedding.weight.mul_(1000)

@@ -189,10 +189,7 @@ class ContextNetwork:
             raise ValueError(f"K must be a power of two in 2..{MAX_CODEBOOK_SIZE}, got {size}")
         if not 1 <= embed <= MAX_EMBED or not 1 <= hidden_size <= MAX_HIDDEN:
             raise ValueError(f"embedding width 1..{MAX_EMBED} and hidden width 1..{MAX_HIDDEN} expected")
-        if len(window) != 2 or not 1 <= window[0] <= MAX_ABOVE_ROWS or not 1 <= window[1] <= MAX_ABOVE_COLUMNS \
-                or window[1] % 2 == 0:
-            raise ValueError(f"the window of rows above must be 1..{MAX_ABOVE_ROWS} rows by an odd 1..{MAX_ABOVE_COLUMNS} "
-                             f"columns, got {list(window)}")
+        check_above_window(window)
         for stage, network in enumerate(self.stages):
             _check_stage(network, stage, size, embed, hidden_size, window)
         table = np.asarray(self.exp_table)
@@ -354,6 +351,15 @@ def exp_table(length: int = 24 * EXP_STEPS_PER_NAT) -> np.ndarray:
     depends on its own ``exp``."""
     steps = np.arange(length, dtype=np.float64) / EXP_STEPS_PER_NAT
     return np.maximum(1, np.round(np.exp(-steps) * (1 << 30))).astype(np.int64)
+
+
+def check_above_window(window: tuple[int, ...]) -> None:
+    """Raise ValueError unless ``window`` (R, C) is a window of rows above a network can read:
+    1..MAX_ABOVE_ROWS rows by an odd 1..MAX_ABOVE_COLUMNS columns."""
+    if len(window) != 2 or not 1 <= window[0] <= MAX_ABOVE_ROWS or not 1 <= window[1] <= MAX_ABOVE_COLUMNS \
+            or window[1] % 2 == 0:
+        raise ValueError(f"the window of rows above (above_window) must be 1..{MAX_ABOVE_ROWS} rows by an odd "
+                         f"1..{MAX_ABOVE_COLUMNS} columns, got {list(window)}")
 
 
 def _check_integers(array: np.ndarray, bound: int, name: str) -> None:

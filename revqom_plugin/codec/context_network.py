@@ -28,6 +28,7 @@ from ..bitstream.context_network import (
     ContextNetwork,
     IntegerLayer,
     StageNetwork,
+    check_above_window,
     exp_table,
 )
 
@@ -72,17 +73,16 @@ class ContextNetworkModel(nn.Module):
         embed_dim: E, the width of the code embeddings (16 in our measurements).
         hidden_dim: h, the width of the hidden layers (64 in our measurements).
         above_window: (R, C), the rows above a pixel and the (odd) columns around it that
-            the same stage's codes are read from (R <= 8, C <= 15 in the integer network).
+            the same stage's codes are read from (R <= 8, C <= 15, as the integer network
+            reads them: :func:`~revqom_plugin.bitstream.context_network.check_above_window`).
     """
 
     def __init__(self, codebook_size: int, num_stages: int, embed_dim: int = 16, hidden_dim: int = 64,
                  above_window: tuple[int, int] = DEFAULT_ABOVE_WINDOW) -> None:
         super().__init__()
-        rows, columns = above_window
-        if rows < 1 or columns < 1 or columns % 2 == 0:
-            raise ValueError(f"above_window must be (rows >= 1, odd columns >= 1), got {above_window}")
+        check_above_window(tuple(above_window))
         self.codebook_size = codebook_size
-        self.stages = nn.ModuleList(StageModel(s, codebook_size, embed_dim, hidden_dim, (rows, columns))
+        self.stages = nn.ModuleList(StageModel(s, codebook_size, embed_dim, hidden_dim, tuple(above_window))
                                     for s in range(num_stages))
 
     def bits(self, maps: torch.Tensor, stage: int) -> torch.Tensor:
