@@ -87,7 +87,7 @@ def test_quick_demo_with_the_zoo_evaluates_its_longer_trainings_as_the_zoo_does(
     raw = summaries[demo.LABELS["control_long"]]["raw_bytes_per_agent_frame"]
     pixels = raw * 8 / (32 * 128)
     for threshold in demo.WHERE2COMM_THRESHOLDS:
-        where2comm = summaries[demo.LABELS[f"where2comm_thre{threshold:g}"]]
+        where2comm = summaries[demo.LABELS[demo.where2comm_row(threshold)]]
         assert where2comm["comm_thre"] == threshold and 0 <= where2comm["bytes_per_agent_frame"] <= raw
     autoencoder = summaries[demo.LABELS["autoencoder_c16_long"]]
     assert autoencoder["bytes_per_agent_frame"] == pixels * 128 / 16 * 4 and autoencoder["compression_ratio"] == 16

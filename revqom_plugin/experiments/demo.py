@@ -44,10 +44,11 @@ from pathlib import Path
 from typing import Any
 
 from ..cli import run_tool
+from ..opencood.tables import CONTEXT_NETWORK_FILE
 from .compare import format_value
 from .runs import train_model
 from .zoo import (AUTOENCODER_FROM_BASE, BASELINE_ADAPTATION_STEPS, CONTROL, FINE_TUNE_BASE,
-                  FINE_TUNE_STEPS, FROZEN_NETWORK_BEST_TRY, LEARNED_CODING_FILES, LONG_CONTROL,
+                  FINE_TUNE_STEPS, FROZEN_NETWORK_BEST_TRY, LONG_CONTROL,
                   LONG_NO_COLLABORATION, LONG_REVQOM, MAP_FILL_NETWORK, SECOND_STAGE_CONTROL, SECOND_STAGES,
                   WHERE2COMM_LONG, ZooEvaluation, ZooModel, revqom_name, train_zoo, zoo_by_name, zoo_hypes)
 
@@ -62,9 +63,16 @@ WHERE2COMM_THRESHOLDS = (0.03, 0.2)
 BEST_CODEC_BUDGET = 2048
 
 
-def _zoo_evaluation(zoo_name: str, tag: str) -> ZooEvaluation:
-    """The zoo's own evaluation ``tag`` of ``zoo_name`` (so the demo's row is made as the zoo's is)."""
-    return next(e for e in zoo_by_name()[zoo_name].evaluations if e.tag == tag)
+#: the zoo's own evaluations of its Where2comm at WHERE2COMM_THRESHOLDS (so the demo's rows are
+#: made as the zoo's are)
+_WHERE2COMM_EVALUATIONS = {t: next(e for e in zoo_by_name()[WHERE2COMM_LONG].evaluations if e.comm_thre == t)
+                           for t in WHERE2COMM_THRESHOLDS}
+
+
+def where2comm_row(threshold: float) -> str:
+    """The demo's row of Where2comm at ``threshold`` (one of WHERE2COMM_THRESHOLDS), named
+    after the zoo's evaluation tag."""
+    return f"where2comm_{_WHERE2COMM_EVALUATIONS[threshold].tag}"
 
 
 #: the zoo's longer trainings the demo evaluates beside the paper's step (demo row -> the zoo
@@ -72,8 +80,7 @@ def _zoo_evaluation(zoo_name: str, tag: str) -> ZooEvaluation:
 ZOO_ROWS: dict[str, tuple[str, ZooEvaluation]] = {
     "control_long": (LONG_CONTROL, ZooEvaluation()),
     "no_collaboration_long": (LONG_NO_COLLABORATION, ZooEvaluation()),
-    **{f"where2comm_thre{t:g}": (WHERE2COMM_LONG, _zoo_evaluation(WHERE2COMM_LONG, f"thre{t:g}"))
-       for t in WHERE2COMM_THRESHOLDS},
+    **{where2comm_row(t): (WHERE2COMM_LONG, evaluation) for t, evaluation in _WHERE2COMM_EVALUATIONS.items()},
     "autoencoder_c16_long": (AUTOENCODER_FROM_BASE[16], ZooEvaluation()),
     "revqom_k64_long": (LONG_REVQOM, ZooEvaluation()),
     "second_stage_control": (SECOND_STAGE_CONTROL, ZooEvaluation()),
@@ -90,7 +97,7 @@ LABELS = {"cobevt_raw": "CoBEVT (raw features)", "control": "CoBEVT (raw feature
           "cobevt_revqom_k64": "CoBEVT + ReVQom-S (K=64, n_q=3), fine-tuned here",
           "control_long": f"CoBEVT (raw features), the zoo's {_LONG}",
           "no_collaboration_long": f"No collaboration (ego only), the zoo's {_LONG}",
-          **{f"where2comm_thre{t:g}": f"Where2comm trained as CoBEVT, {_LONG} (threshold {t:g})"
+          **{where2comm_row(t): f"Where2comm trained as CoBEVT, {_LONG} (threshold {t:g})"
              for t in WHERE2COMM_THRESHOLDS},
           "autoencoder_c16_long": f"CoBEVT + OpenCOOD autoencoder (C/16), the zoo's {_LONG}",
           "revqom_k64_long": f"CoBEVT + ReVQom-S (K=64, n_q=3), the zoo's {_LONG}",
@@ -99,9 +106,8 @@ LABELS = {"cobevt_raw": "CoBEVT (raw features)", "control": "CoBEVT (raw feature
           "best_codec_budget": f"CoBEVT + {_BEST}, {BEST_CODEC_BUDGET} B budget, network-coded whole-map prefixes"}
 #: the rows the rate-accuracy plot joins into one curve (row -> curve); every other row is a
 #: point of its own, so that no line joins two different models
-CURVES = {**{f"where2comm_thre{t:g}": "Where2comm trained as CoBEVT" for t in WHERE2COMM_THRESHOLDS},
-          "best_codec": "the best codec, whole map and under a budget",
-          "best_codec_budget": "the best codec, whole map and under a budget"}
+CURVES = {**{where2comm_row(t): "Where2comm trained as CoBEVT" for t in WHERE2COMM_THRESHOLDS},
+          **dict.fromkeys(("best_codec", "best_codec_budget"), "the best codec, whole map and under a budget")}
 #: figure role (see figures.write_demo_figures) -> model name
 FIGURE_ROLES = {"revqom": "cobevt_revqom_k64", "raw": "cobevt_raw"}
 #: split AP keys written by the evaluation when it separates ego-visible and collaboration-only objects
@@ -165,7 +171,7 @@ def copy_from_zoo(source: Path, target: Path) -> bool:
     if not (source / "config.yaml").is_file() or not checkpoints:
         return False
     target.mkdir(parents=True, exist_ok=True)
-    context_network = source / LEARNED_CODING_FILES[0]
+    context_network = source / CONTEXT_NETWORK_FILE
     for path in (source / "config.yaml", checkpoints[-1], *([context_network] if context_network.is_file() else [])):
         if not (target / path.name).is_file():
             shutil.copy2(path, target / path.name)

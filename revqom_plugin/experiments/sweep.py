@@ -46,7 +46,7 @@ from ..opencood.config import ReVQomSettings
 from ..opencood.hypes import load_hypes, save_hypes
 from ..plots import headless_pyplot, rate_accuracy_plot, save_figure
 from .compare import ap_cells, format_value, markdown_table
-from .demo import LABELS, WHERE2COMM_THRESHOLDS, ZOO_ROWS
+from .demo import LABELS, WHERE2COMM_THRESHOLDS, ZOO_ROWS, where2comm_row
 from .runs import prepare_hypes, train_model
 
 #: defaults of the ablations (the paper's ReVQom-S)
@@ -320,7 +320,7 @@ def sweep_main(argv: list[str]) -> int:
 
 
 #: the demo's Where2comm row put beside the sweep (its threshold of best AP on the zoo's test split)
-WHERE2COMM_REFERENCE = f"where2comm_thre{WHERE2COMM_THRESHOLDS[0]:g}"
+WHERE2COMM_REFERENCE = where2comm_row(WHERE2COMM_THRESHOLDS[0])
 
 
 def baseline_dirs(demo: Path | None, raw: Path) -> list[tuple[Path, str, float | None]]:
